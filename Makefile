@@ -1,0 +1,40 @@
+# `make demo` and `make test` each build .venv on first use and reinstall when pyproject.toml changes.
+PYTHON ?= python3
+VENV ?= .venv
+# The CPU build of torch 2.13 is preferred; override TORCH (e.g. TORCH='torch<2.14') for another build.
+TORCH ?= torch==2.13.0
+BIN := $(VENV)/bin
+DEMO_DIR ?= runs/demo
+
+.PHONY: demo test lint bench clean
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+
+# Torch first and on its own, so that pip keeps the build chosen here instead of resolving one for a dependency.
+$(VENV)/.installed: pyproject.toml | $(BIN)/python
+	$(BIN)/python -m pip install --quiet "$(TORCH)"
+	$(BIN)/python -m pip install --quiet -e .
+	touch $@
+
+$(VENV)/.installed-dev: $(VENV)/.installed
+	$(BIN)/python -m pip install --quiet -e ".[dev]"
+	touch $@
+
+demo: $(VENV)/.installed
+	$(BIN)/sb3-wp demo --out $(DEMO_DIR)
+
+test: $(VENV)/.installed-dev
+	$(BIN)/ruff check sb3_wp tests benchmarks
+	$(BIN)/python -m pytest -q
+
+lint: $(VENV)/.installed-dev
+	$(BIN)/ruff check sb3_wp tests benchmarks
+	$(BIN)/ruff format --check sb3_wp tests benchmarks
+
+bench: $(VENV)/.installed
+	$(BIN)/sb3-wp bench
+
+clean:
+	rm -rf $(VENV) runs .pytest_cache

@@ -1,0 +1,351 @@
+"""Weight perturbation policy gradient as an SB3 algorithm."""
+
+from __future__ import annotations
+
+import inspect
+import sys
+import time
+from typing import Any, ClassVar, TypeVar
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.base_class import BaseAlgorithm
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
+from stable_baselines3.common.utils import safe_mean
+
+from sb3_wp.distributions import PerturbationDistribution, check_positive, make_distribution
+from sb3_wp.evaluation import CandidateEvaluator, Evaluation, make_evaluator
+from sb3_wp.policies import LinearPolicy, MlpPolicy, PerturbablePolicy
+from sb3_wp.rng import TorchRNG
+
+SelfWeightPerturbation = TypeVar("SelfWeightPerturbation", bound="WeightPerturbation")
+
+BASELINES = ("value", "moving_average", "none")
+
+
+class NonFiniteReturnError(RuntimeError):
+    """A candidate's return was NaN or infinite; the update was not applied."""
+
+
+class WeightPerturbation(BaseAlgorithm):
+    r"""
+    Weight perturbation (WP): a policy gradient from random perturbations of the policy's parameters.
+
+    Each update draws perturbations ``z_1..z_n`` from a :class:`~sb3_wp.distributions.PerturbationDistribution`,
+    evaluates the candidates ``w + z_i`` (and, with ``baseline="value"``, the unperturbed ``w``) and
+    moves the weights along the perturbations in proportion to the return they gained, paper Eq. 1 in
+    reward form:
+
+    .. math:: \Delta w = \frac{\eta}{n} \sum_i \big(R(w + z_i) - b\big)\, z_i
+
+    In expectation (linear regime) ``E[Δw] = η Σ ∇R`` with ``Σ = E[z zᵀ]``: gradient ascent for
+    isotropic noise, the natural gradient of the sampling distribution otherwise.
+
+    Paper: J. W. Roberts and R. Tedrake, "Signal-to-Noise Ratio Analysis of Policy Gradient
+    Algorithms", NIPS 2008.
+
+    :param policy: the policy (``LinearPolicy``, ``MlpPolicy``, ``BarycentricPolicy``, ``SplinePolicy``
+        or a :class:`~sb3_wp.policies.PerturbablePolicy` subclass)
+    :param env: the environment to learn from (if registered in Gym, can be str)
+    :param learning_rate: step size ``η``, a positive float or a schedule of ``progress_remaining``
+    :param noise: perturbation distribution: ``"gaussian"``, ``"shell"``, ``"reshaped"``, or an instance
+    :param noise_kwargs: keyword arguments of the named distribution (e.g. ``sigma``, ``radius``)
+    :param n_perturbations: distinct perturbations ``z`` per update
+    :param baseline: ``"value"`` (one unperturbed evaluation per update, ``b = R(w)``: the paper's
+        SNR-optimal baseline), ``"moving_average"`` (exponential average of past updates' mean
+        candidate return) or ``"none"`` (``b = 0``)
+    :param baseline_momentum: weight of the past in the moving-average baseline, in [0, 1)
+    :param antithetic: evaluate each perturbation in both signs, ``w ± z`` (``2 n_perturbations``
+        candidates); the baseline then cancels from the update exactly
+    :param n_eval_episodes: episodes per candidate; a candidate's return is their mean
+    :param evaluator_class: back-end that runs the candidates (default: chosen for the env and policy)
+    :param stats_window_size: window size for the rollout logging, number of episodes to average
+    :param tensorboard_log: the log location for tensorboard (if None, no logging)
+    :param policy_kwargs: additional arguments to be passed to the policy on creation
+    :param verbose: verbosity level: 0 no output, 1 info, 2 debug
+    :param seed: seed for the perturbations, the policy's initialisation and the environments
+    :param device: device for the policy (cpu, cuda, ...); the perturbations are drawn on the CPU
+    :param _init_setup_model: whether or not to build the network at the creation of the instance
+    """
+
+    policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
+        "LinearPolicy": LinearPolicy,
+        "MlpPolicy": MlpPolicy,
+    }
+    policy: PerturbablePolicy
+
+    def __init__(
+        self,
+        policy: str | type[PerturbablePolicy],
+        env: GymEnv | str,
+        learning_rate: float | Schedule = 1.0,
+        noise: str | PerturbationDistribution = "gaussian",
+        noise_kwargs: dict[str, Any] | None = None,
+        n_perturbations: int = 8,
+        baseline: str = "value",
+        baseline_momentum: float = 0.9,
+        antithetic: bool = False,
+        n_eval_episodes: int = 1,
+        evaluator_class: type[CandidateEvaluator] | None = None,
+        stats_window_size: int = 100,
+        tensorboard_log: str | None = None,
+        policy_kwargs: dict[str, Any] | None = None,
+        verbose: int = 0,
+        seed: int | None = None,
+        device: th.device | str = "auto",
+        _init_setup_model: bool = True,
+    ) -> None:
+        if isinstance(learning_rate, (int, float)) and not callable(learning_rate):
+            check_positive(learning_rate, "learning_rate")
+        _check_positive_int(n_perturbations, "n_perturbations")
+        _check_positive_int(n_eval_episodes, "n_eval_episodes")
+        if baseline not in BASELINES:
+            raise ValueError(f"baseline must be one of {list(BASELINES)}, got {baseline!r}")
+        if not (isinstance(baseline_momentum, (int, float)) and 0 <= baseline_momentum < 1):
+            raise ValueError(f"baseline_momentum must be a number in [0, 1), got {baseline_momentum!r}")
+        if not isinstance(antithetic, bool):
+            raise ValueError(f"antithetic must be a bool, got {antithetic!r}")
+        if noise_kwargs is not None and not isinstance(noise_kwargs, dict):
+            raise ValueError(f"noise_kwargs must be a dict or None, got {noise_kwargs!r}")
+
+        super().__init__(
+            policy=policy,
+            env=env,
+            learning_rate=learning_rate,
+            stats_window_size=stats_window_size,
+            tensorboard_log=tensorboard_log,
+            policy_kwargs=policy_kwargs,
+            verbose=verbose,
+            device=device,
+            seed=seed,
+            supported_action_spaces=None,
+            support_multi_env=True,
+        )
+        self.noise = noise
+        self.noise_kwargs = {} if noise_kwargs is None else dict(noise_kwargs)
+        self.n_perturbations = n_perturbations
+        self.baseline = baseline
+        self.baseline_momentum = float(baseline_momentum)
+        self.antithetic = antithetic
+        self.n_eval_episodes = n_eval_episodes
+        self.evaluator_class = evaluator_class
+        self._moving_average_return: float | None = None
+        if _init_setup_model:
+            self._setup_model()
+
+    def _setup_model(self) -> None:
+        self._setup_lr_schedule()
+        check_positive(self.lr_schedule(1.0), "learning_rate(1.0)")
+        self.set_random_seed(self.seed)
+        self._check_policy_kwargs()
+        self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
+        self.policy = self.policy.to(self.device)
+        self.distribution = make_distribution(self.noise, self.noise_kwargs)
+        self.distribution.setup(self.policy.n_params)
+        self.rng = TorchRNG(self.seed)
+        self.evaluator: CandidateEvaluator | None = None
+
+    def _check_policy_kwargs(self) -> None:
+        if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, PerturbablePolicy)):
+            raise ValueError(
+                f"policy must be one of {sorted(self.policy_aliases)} or a PerturbablePolicy subclass, "
+                f"got {self.policy_class!r}"
+            )
+        accepted = set(inspect.signature(self.policy_class.__init__).parameters) - {
+            "self",
+            "observation_space",
+            "action_space",
+        }
+        unknown = sorted(set(self.policy_kwargs) - accepted)
+        if unknown:
+            raise ValueError(
+                f"policy_kwargs {unknown} not accepted by {self.policy_class.__name__}; accepted: {sorted(accepted)}"
+            )
+
+    @property
+    def n_candidates(self) -> int:
+        """Candidates whose returns enter the update (the value baseline's rollout not included)."""
+        return self.n_perturbations * (2 if self.antithetic else 1)
+
+    def evaluate_candidates(
+        self, candidates: th.Tensor, n_episodes: int | None = None, callback: BaseCallback | None = None
+    ) -> Evaluation | None:
+        """
+        Run candidate parameter vectors in the training env; their steps count in ``num_timesteps``.
+
+        Used by the update and by callbacks that need extra rollouts (e.g. gradient probes).
+
+        :param candidates: parameter vectors, shape ``(K, n_params)``
+        :param n_episodes: episodes per candidate (default ``n_eval_episodes``)
+        :param callback: if given, its ``on_step`` runs after every vector step and may stop the evaluation
+        :return: the evaluation, or None if the callback stopped it
+        """
+        if self.evaluator is None:
+            if self.env is None:
+                raise ValueError("this model has no env: pass one to WeightPerturbation.load or call set_env")
+            evaluator_class = self.evaluator_class
+            self.evaluator = (
+                make_evaluator(self.env, self.policy) if evaluator_class is None else evaluator_class(self.env, self.policy)
+            )
+
+        def on_step(n_env_steps: int, step_locals: dict[str, Any]) -> bool:
+            self.num_timesteps += n_env_steps
+            self._update_info_buffer(step_locals["infos"], step_locals["dones"])
+            if callback is None:
+                return True
+            callback.update_locals(step_locals)
+            return callback.on_step()
+
+        seed = None if self.seed is None else self.seed + (self._n_updates + 1) * self.n_envs
+        candidates = candidates.to(device=self.device, dtype=self.policy.dtype)
+        return self.evaluator.evaluate(candidates, n_episodes or self.n_eval_episodes, on_step, seed=seed)
+
+    def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
+        super().set_env(env, force_reset=force_reset)
+        self.evaluator = None
+
+    def _compute_baseline(self, returns: np.ndarray, value: float | None) -> float:
+        if self.baseline == "value":
+            assert value is not None
+            return value
+        if self.baseline == "none":
+            return 0.0
+        if self._moving_average_return is None:
+            # No history yet: the current mean is the only estimate there is.
+            self._moving_average_return = float(returns.mean())
+        baseline = self._moving_average_return
+        momentum = self.baseline_momentum
+        self._moving_average_return = momentum * baseline + (1 - momentum) * float(returns.mean())
+        return baseline
+
+    def _check_finite(self, returns: np.ndarray, has_value: bool) -> None:
+        bad = np.flatnonzero(~np.isfinite(returns))
+        if len(bad) == 0:
+            return
+        index = int(bad[0])
+        what = "the unperturbed weights (value baseline)" if has_value and index == 0 else f"candidate {index}"
+        raise NonFiniteReturnError(
+            f"{what} returned {returns[index]} during update {self._n_updates + 1}; the update was not "
+            f"applied and the weights are those after update {self._n_updates}"
+        )
+
+    def _update(self, callback: BaseCallback) -> bool:
+        """One weight-perturbation update; False if a callback stopped it (then nothing is applied)."""
+        progress = self._current_progress_remaining
+        self.distribution.set_progress_remaining(progress)
+        weights = self.policy.flat_parameters().to(th.float64).cpu()
+        perturbations = self.distribution.sample(self.n_perturbations, self.rng.generator)
+        if self.antithetic:
+            perturbations = th.cat([perturbations, -perturbations])
+        candidates = weights + perturbations
+        has_value = self.baseline == "value"
+        if has_value:
+            candidates = th.cat([weights.unsqueeze(0), candidates])
+
+        callback.on_rollout_start()
+        evaluation = self.evaluate_candidates(candidates, callback=callback)
+        if evaluation is None:
+            return False
+        all_returns = evaluation.returns
+        self._check_finite(all_returns, has_value)
+        returns = all_returns[1:] if has_value else all_returns
+        baseline = self._compute_baseline(returns, float(all_returns[0]) if has_value else None)
+
+        learning_rate = self.lr_schedule(progress)
+        advantages = th.as_tensor(returns - baseline, dtype=th.float64)
+        update = learning_rate * (advantages @ perturbations) / len(perturbations)
+        self.policy.set_flat_parameters(weights + update)
+        self.distribution.update(update, perturbations, th.as_tensor(returns), baseline)
+        self._n_updates += 1
+
+        variances = self.distribution.variances()
+        self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+        self.logger.record("train/learning_rate", learning_rate)
+        self.logger.record("train/noise_scale", self.distribution.noise_scale)
+        self.logger.record("train/noise_var_min", float(variances.min()))
+        self.logger.record("train/noise_var_max", float(variances.max()))
+        self.logger.record("train/baseline", baseline)
+        self.logger.record("train/return_mean", float(returns.mean()))
+        self.logger.record("train/return_std", float(returns.std()))
+        self.logger.record("train/update_norm", float(update.norm()))
+        self.logger.record("train/weight_norm", float((weights + update).norm()))
+
+        callback.update_locals(
+            {
+                "weights": weights,
+                "perturbations": perturbations,
+                "returns": returns,
+                "baseline": baseline,
+                "update": update,
+                "learning_rate": learning_rate,
+                "n_updates": self._n_updates,
+                "evaluation": evaluation,
+            }
+        )
+        callback.on_rollout_end()
+        return True
+
+    def learn(
+        self: SelfWeightPerturbation,
+        total_timesteps: int,
+        callback: MaybeCallback = None,
+        log_interval: int = 1,
+        tb_log_name: str = "WeightPerturbation",
+        reset_num_timesteps: bool = True,
+        progress_bar: bool = False,
+    ) -> SelfWeightPerturbation:
+        """
+        Train until the first update boundary at or after ``total_timesteps`` env steps.
+
+        :param total_timesteps: env steps to train for (candidate and baseline rollouts included)
+        :param callback: callback(s) called after every vector step, and around every update
+        :param log_interval: dump the logs every this many updates
+        :param tb_log_name: the name of the run for TensorBoard logging
+        :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
+        :param progress_bar: display a progress bar using tqdm and rich
+        :return: the trained model
+        """
+        _check_positive_int(log_interval, "log_interval")
+        total_timesteps, callback = self._setup_learn(
+            total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
+        )
+        callback.on_training_start(locals(), globals())
+        try:
+            while self.num_timesteps < total_timesteps:
+                self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
+                if not self._update(callback):
+                    break
+                if self._n_updates % log_interval == 0:
+                    self.dump_logs()
+        finally:
+            callback.on_training_end()
+        return self
+
+    def dump_logs(self) -> None:
+        """Write the rollout and time statistics, then everything recorded, at the current step."""
+        time_elapsed = max((time.time_ns() - self.start_time) / 1e9, sys.float_info.epsilon)
+        fps = int((self.num_timesteps - self._num_timesteps_at_start) / time_elapsed)
+        if self.ep_info_buffer is not None and len(self.ep_info_buffer) > 0:
+            self.logger.record("rollout/ep_rew_mean", safe_mean([info["r"] for info in self.ep_info_buffer]))
+            self.logger.record("rollout/ep_len_mean", safe_mean([info["l"] for info in self.ep_info_buffer]))
+        if self.ep_success_buffer is not None and len(self.ep_success_buffer) > 0:
+            self.logger.record("rollout/success_rate", safe_mean(self.ep_success_buffer))
+        self.logger.record("time/iterations", self._n_updates, exclude="tensorboard")
+        self.logger.record("time/fps", fps)
+        self.logger.record("time/time_elapsed", int(time_elapsed), exclude="tensorboard")
+        self.logger.record("time/total_timesteps", self.num_timesteps, exclude="tensorboard")
+        self.logger.dump(step=self.num_timesteps)
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "evaluator"]
+
+    def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
+        return ["policy", "distribution", "rng"], []
+
+
+def _check_positive_int(value: Any, name: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+

@@ -1,0 +1,284 @@
+r"""Perturbation distributions for weight perturbation, in the ask-tell style of evosax and pycma.
+
+A distribution draws the perturbations ``z`` that weight perturbation adds to the policy's
+parameter vector ``w``; after every update it is told what happened (:meth:`update`), which is
+where an adaptive distribution such as the SNR-reshaped Gaussian learns. The algorithm talks to a
+distribution only through :class:`PerturbationDistribution`.
+
+Every distribution here has zero mean and a known second moment ``Σ = E[z zᵀ]``, so the expected
+weight-perturbation update in the linear regime is ``E[Δw] = η Σ ∇R`` (SPEC §1):
+
+- :class:`GaussianPerturbation`: ``z ~ N(0, σ² I)``, ``Σ = σ² I``.
+- :class:`ShellPerturbation`: ``z = r u`` with ``u`` uniform on the unit sphere, ``Σ = (r² / N) I``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import Any
+
+import torch as th
+
+Schedule = Callable[[float], float]
+
+
+def check_positive(value: Any, name: str) -> float:
+    """
+    Validate a positive, finite number.
+
+    :param value: the value given by the user
+    :param name: the parameter's name, for the error message
+    :return: the value as a float
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    if not math.isfinite(value) or value <= 0:
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    return float(value)
+
+
+def as_schedule(value: float | Schedule, name: str) -> Schedule:
+    """
+    Turn a positive constant or a schedule (a function of ``progress_remaining``, 1 → 0) into a schedule.
+
+    A constant is validated at once; a schedule's values are validated when it is called.
+
+    :param value: a positive finite float, or a callable ``progress_remaining -> value``
+    :param name: the parameter's name, for error messages
+    :return: a callable returning a validated positive float
+    """
+    if callable(value):
+        schedule = value
+
+        def checked(progress_remaining: float) -> float:
+            return check_positive(schedule(progress_remaining), f"{name}({progress_remaining:.3f})")
+
+        checked(1.0)
+        return checked
+    constant = check_positive(value, name)
+    return lambda _: constant
+
+
+def expected_gaussian_norm(n_params: int, sigma: float) -> float:
+    r"""
+    Expected length of an isotropic Gaussian sample, the shell radius that matches it (SPEC §2).
+
+    .. math:: E|z| = \sigma \sqrt{2}\, \Gamma((N + 1)/2) / \Gamma(N/2), \quad z \sim N(0, \sigma^2 I_N)
+
+    :param n_params: dimension ``N``
+    :param sigma: standard deviation per coordinate
+    :return: ``E|z|``
+    """
+    return sigma * math.sqrt(2.0) * math.exp(math.lgamma((n_params + 1) / 2) - math.lgamma(n_params / 2))
+
+
+class PerturbationDistribution(ABC):
+    """
+    A zero-mean distribution of parameter perturbations.
+
+    Life cycle, driven by :class:`sb3_wp.WeightPerturbation`: :meth:`setup` once the policy's size is
+    known; before each update :meth:`set_progress_remaining` then :meth:`sample`; after each update
+    :meth:`update` with what the update saw. Its state travels with a saved model through
+    :meth:`state_dict` / :meth:`load_state_dict`.
+    """
+
+    def __init__(self) -> None:
+        self.n_params: int | None = None
+        self.progress_remaining = 1.0
+
+    def setup(self, n_params: int) -> None:
+        """
+        Bind the distribution to a parameter vector of length ``n_params``.
+
+        :param n_params: number of policy parameters ``N``
+        """
+        if isinstance(n_params, bool) or not isinstance(n_params, int) or n_params < 1:
+            raise ValueError(f"n_params must be a positive integer, got {n_params!r}")
+        self.n_params = n_params
+
+    def set_progress_remaining(self, progress_remaining: float) -> None:
+        """
+        :param progress_remaining: training progress, from 1 (start) to 0 (end), for schedules
+        """
+        self.progress_remaining = progress_remaining
+
+    @abstractmethod
+    def sample(self, n: int, generator: th.Generator) -> th.Tensor:
+        """
+        Draw perturbations.
+
+        :param n: number of perturbations
+        :param generator: the only source of randomness (CPU), so that runs are reproducible
+        :return: float64 tensor of shape ``(n, n_params)``
+        """
+
+    @abstractmethod
+    def variances(self) -> th.Tensor:
+        """
+        :return: ``E[z_i²]`` per parameter, float64 tensor of shape ``(n_params,)``
+        """
+
+    def covariance(self) -> th.Tensor:
+        """
+        :return: the second moment ``Σ = E[z zᵀ]`` (diagonal for every distribution here), ``(n_params, n_params)``
+        """
+        return th.diag(self.variances())
+
+    @property
+    @abstractmethod
+    def noise_scale(self) -> float:
+        """The distribution's scale (σ or radius) at the current progress, logged as ``train/noise_scale``."""
+
+    def update(
+        self,
+        update: th.Tensor,
+        perturbations: th.Tensor,
+        returns: th.Tensor,
+        baseline: float,
+    ) -> None:
+        """
+        Called after every weight-perturbation update; stateless distributions ignore it.
+
+        :param update: the update ``Δw`` just applied, shape ``(n_params,)``
+        :param perturbations: the perturbations behind it, shape ``(n_candidates, n_params)``
+        :param returns: the candidates' returns, shape ``(n_candidates,)``
+        :param baseline: the baseline subtracted from the returns
+        """
+
+    def state_dict(self) -> dict[str, Any]:
+        """:return: the state to restore with :meth:`load_state_dict` (tensors and numbers only)"""
+        return {"progress_remaining": self.progress_remaining}
+
+    def load_state_dict(self, state_dict: dict[str, Any], strict: bool = True) -> None:
+        """
+        :param state_dict: a dict returned by :meth:`state_dict`
+        :param strict: raise if keys are missing or unexpected
+        """
+        expected = set(self.state_dict())
+        if strict and set(state_dict) != expected:
+            raise ValueError(f"{type(self).__name__} state keys {sorted(state_dict)} != expected {sorted(expected)}")
+        self._load_state(state_dict)
+
+    def _load_state(self, state_dict: dict[str, Any]) -> None:
+        self.progress_remaining = float(state_dict.get("progress_remaining", 1.0))
+
+    def _require_setup(self) -> int:
+        if self.n_params is None:
+            raise RuntimeError(f"{type(self).__name__}.setup(n_params) must be called before sampling")
+        return self.n_params
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(noise_scale={self.noise_scale:.4g}, n_params={self.n_params})"
+
+
+class GaussianPerturbation(PerturbationDistribution):
+    """
+    Isotropic Gaussian perturbations ``z ~ N(0, σ² I)``, the paper's default sampling.
+
+    :param sigma: standard deviation per parameter, a positive float or a schedule of
+        ``progress_remaining``
+    """
+
+    def __init__(self, sigma: float | Schedule = 0.1) -> None:
+        super().__init__()
+        self.sigma_schedule = as_schedule(sigma, "sigma")
+
+    @property
+    def sigma(self) -> float:
+        return self.sigma_schedule(self.progress_remaining)
+
+    @property
+    def noise_scale(self) -> float:
+        return self.sigma
+
+    def sample(self, n: int, generator: th.Generator) -> th.Tensor:
+        n_params = self._require_setup()
+        return self.sigma * th.randn(n, n_params, generator=generator, dtype=th.float64)
+
+    def variances(self) -> th.Tensor:
+        return th.full((self._require_setup(),), self.sigma**2, dtype=th.float64)
+
+
+class ShellPerturbation(PerturbationDistribution):
+    """
+    Perturbations of fixed length: ``z = r u`` with ``u`` uniform on the unit sphere (paper §5, Fig. 3).
+
+    :param radius: sampling radius ``r``, a positive float or a schedule of ``progress_remaining``;
+        by default the expected length ``E|z|`` of a Gaussian with standard deviation ``sigma``
+        (the paper's matching, SPEC §2)
+    :param sigma: standard deviation of the matched Gaussian, used only when ``radius`` is None
+    """
+
+    def __init__(self, radius: float | Schedule | None = None, sigma: float | Schedule = 0.1) -> None:
+        super().__init__()
+        self.radius_schedule = None if radius is None else as_schedule(radius, "radius")
+        self.sigma_schedule = as_schedule(sigma, "sigma")
+
+    @property
+    def radius(self) -> float:
+        if self.radius_schedule is not None:
+            return self.radius_schedule(self.progress_remaining)
+        return expected_gaussian_norm(self._require_setup(), self.sigma_schedule(self.progress_remaining))
+
+    @property
+    def noise_scale(self) -> float:
+        return self.radius
+
+    def sample(self, n: int, generator: th.Generator) -> th.Tensor:
+        n_params = self._require_setup()
+        directions = th.randn(n, n_params, generator=generator, dtype=th.float64)
+        return self.radius * directions / directions.norm(dim=1, keepdim=True)
+
+    def variances(self) -> th.Tensor:
+        n_params = self._require_setup()
+        return th.full((n_params,), self.radius**2 / n_params, dtype=th.float64)
+
+
+NOISE_REGISTRY: dict[str, type[PerturbationDistribution]] = {
+    "gaussian": GaussianPerturbation,
+    "shell": ShellPerturbation,
+}
+
+
+def make_distribution(
+    noise: str | PerturbationDistribution, noise_kwargs: dict[str, Any] | None = None
+) -> PerturbationDistribution:
+    """
+    Build a distribution from its registry name, or pass an instance through.
+
+    :param noise: a name in :data:`NOISE_REGISTRY` or a :class:`PerturbationDistribution`
+    :param noise_kwargs: keyword arguments for the named distribution's constructor
+    :return: the distribution
+    """
+    if isinstance(noise, PerturbationDistribution):
+        if noise_kwargs:
+            raise ValueError("noise_kwargs must be empty when noise is a PerturbationDistribution instance")
+        return noise
+    if not isinstance(noise, str) or noise not in NOISE_REGISTRY:
+        raise ValueError(
+            f"noise must be one of {sorted(NOISE_REGISTRY)} or a PerturbationDistribution instance, got {noise!r}"
+        )
+    distribution_class = NOISE_REGISTRY[noise]
+    kwargs = dict(noise_kwargs or {})
+    accepted = _constructor_parameters(distribution_class)
+    unknown = sorted(set(kwargs) - accepted)
+    if unknown:
+        raise ValueError(f"noise_kwargs {unknown} not accepted by noise={noise!r}; accepted: {sorted(accepted)}")
+    return distribution_class(**kwargs)
+
+
+def _constructor_parameters(cls: type) -> set[str]:
+    return {name for name in inspect.signature(cls.__init__).parameters if name != "self"}
+
+
+__all__ = [
+    "NOISE_REGISTRY",
+    "GaussianPerturbation",
+    "PerturbationDistribution",
+    "ShellPerturbation",
+    "expected_gaussian_norm",
+    "make_distribution",
+]

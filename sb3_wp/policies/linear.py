@@ -1,0 +1,49 @@
+"""Linear policy: ``a = W s (+ b)``, the classic policy of weight-perturbation and random-search methods."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch as th
+from gymnasium import spaces
+
+from sb3_wp.policies.base import PerturbablePolicy
+
+
+class LinearPolicy(PerturbablePolicy):
+    """
+    Linear map from the flattened observation to the outputs, initialised to zero.
+
+    Without a bias the parameter vector is exactly the weight matrix ``W`` (row-major, shape
+    ``(output_dim, obs_dim)``): on :class:`~sb3_wp.envs.QuadraticBowlEnv`, whose observation is the
+    constant ``[1.0]``, the policy's parameter vector is the bowl's ``w``.
+
+    :param observation_space: observation space (``Box``)
+    :param action_space: action space (``Box`` or ``Discrete``)
+    :param bias: add a bias ``b`` (after ``W`` in the parameter vector)
+    :param squash_output: squash ``Box`` actions with tanh and rescale them to the bounds
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        bias: bool = False,
+        squash_output: bool = False,
+    ) -> None:
+        super().__init__(observation_space, action_space, squash_output=squash_output)
+        self.bias = bias
+        self.linear = th.nn.Linear(self.obs_dim, self.output_dim, bias=bias)
+        with th.no_grad():
+            for parameter in self.linear.parameters():
+                parameter.zero_()
+
+    def forward_batch(self, obs: th.Tensor, params: th.Tensor) -> th.Tensor:
+        weight, *bias = self.unflatten(params)
+        outputs = th.einsum("koi,ki->ko", weight, obs)
+        return outputs + bias[0] if bias else outputs
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(bias=self.bias)
+        return data
