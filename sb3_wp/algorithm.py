@@ -17,7 +17,7 @@ from stable_baselines3.common.utils import safe_mean
 
 from sb3_wp.distributions import PerturbationDistribution, check_positive, make_distribution
 from sb3_wp.evaluation import CandidateEvaluator, Evaluation, make_evaluator
-from sb3_wp.policies import LinearPolicy, MlpPolicy, PerturbablePolicy
+from sb3_wp.policies import BarycentricPolicy, LinearPolicy, MlpPolicy, PerturbablePolicy, SplinePolicy
 from sb3_wp.rng import TorchRNG
 
 SelfWeightPerturbation = TypeVar("SelfWeightPerturbation", bound="WeightPerturbation")
@@ -73,6 +73,8 @@ class WeightPerturbation(BaseAlgorithm):
     policy_aliases: ClassVar[dict[str, type[BasePolicy]]] = {
         "LinearPolicy": LinearPolicy,
         "MlpPolicy": MlpPolicy,
+        "BarycentricPolicy": BarycentricPolicy,
+        "SplinePolicy": SplinePolicy,
     }
     policy: PerturbablePolicy
 
@@ -97,7 +99,9 @@ class WeightPerturbation(BaseAlgorithm):
         device: th.device | str = "auto",
         _init_setup_model: bool = True,
     ) -> None:
-        if isinstance(learning_rate, (int, float)) and not callable(learning_rate):
+        if callable(learning_rate):
+            check_positive(learning_rate(1.0), "learning_rate(1.0)")
+        else:
             check_positive(learning_rate, "learning_rate")
         _check_positive_int(n_perturbations, "n_perturbations")
         _check_positive_int(n_eval_episodes, "n_eval_episodes")
@@ -136,8 +140,9 @@ class WeightPerturbation(BaseAlgorithm):
             self._setup_model()
 
     def _setup_model(self) -> None:
+        # The rate is validated in __init__ only: a loaded model may carry a zero rate on purpose
+        # (rl_zoo3's enjoy loads with learning_rate=0.0 to say the model will not train).
         self._setup_lr_schedule()
-        check_positive(self.lr_schedule(1.0), "learning_rate(1.0)")
         self.set_random_seed(self.seed)
         self._check_policy_kwargs()
         self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
@@ -187,12 +192,15 @@ class WeightPerturbation(BaseAlgorithm):
                 raise ValueError("this model has no env: pass one to WeightPerturbation.load or call set_env")
             evaluator_class = self.evaluator_class
             self.evaluator = (
-                make_evaluator(self.env, self.policy) if evaluator_class is None else evaluator_class(self.env, self.policy)
+                make_evaluator(self.env, self.policy)
+                if evaluator_class is None
+                else evaluator_class(self.env, self.policy)
             )
 
         def on_step(n_env_steps: int, step_locals: dict[str, Any]) -> bool:
             self.num_timesteps += n_env_steps
-            self._update_info_buffer(step_locals["infos"], step_locals["dones"])
+            if self.ep_info_buffer is not None:
+                self._update_info_buffer(step_locals["infos"], step_locals["dones"])
             if callback is None:
                 return True
             callback.update_locals(step_locals)
@@ -348,4 +356,3 @@ class WeightPerturbation(BaseAlgorithm):
 def _check_positive_int(value: Any, name: str) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
-

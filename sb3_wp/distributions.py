@@ -10,6 +10,7 @@ weight-perturbation update in the linear regime is ``E[Δw] = η Σ ∇R`` (SPEC
 
 - :class:`GaussianPerturbation`: ``z ~ N(0, σ² I)``, ``Σ = σ² I``.
 - :class:`ShellPerturbation`: ``z = r u`` with ``u`` uniform on the unit sphere, ``Σ = (r² / N) I``.
+- :class:`ReshapedGaussianPerturbation`: ``z_i ~ N(0, x_i)`` with SNR-optimal ``x``, ``Σ = diag(x)``.
 """
 
 from __future__ import annotations
@@ -21,6 +22,9 @@ from collections.abc import Callable
 from typing import Any
 
 import torch as th
+
+from sb3_wp.reshaping import SOLVERS as RESHAPING_SOLVERS
+from sb3_wp.reshaping import optimal_variances
 
 Schedule = Callable[[float], float]
 
@@ -278,7 +282,140 @@ __all__ = [
     "NOISE_REGISTRY",
     "GaussianPerturbation",
     "PerturbationDistribution",
+    "ReshapedGaussianPerturbation",
     "ShellPerturbation",
     "expected_gaussian_norm",
     "make_distribution",
 ]
+
+
+class ReshapedGaussianPerturbation(PerturbationDistribution):
+    r"""
+    Anisotropic Gaussian ``z_i ~ N(0, x_i)`` whose variances maximise the SNR at a gradient estimate (paper §5.1).
+
+    Before each update the variances ``x`` maximise Eq. 16 at the estimate ``ĝ`` under the trace of the
+    isotropic Gaussian it replaces, ``Σ x_i = N σ₀²``, and a floor ``x_i ≥ x_min = min_variance_ratio · σ₀²``
+    (:func:`sb3_wp.reshaping.optimal_variances`). The estimate is an exponential average of past updates,
+
+    .. math:: \hat g \leftarrow \beta\, \hat g + (1 - \beta)\, \Delta w,
+
+    or a fixed vector given by the user. The first ``start_after`` updates sample isotropically while
+    the average settles (the paper starts reshaping at the 8th trial). Since ``E[Δw] = η Σ ∇R`` with
+    ``Σ = diag(x)``, the update follows the natural gradient of the sampling distribution.
+
+    Because Eq. 16 is scale-free, the state keeps the relative variances ``x / σ₀²`` (mean 1): a
+    ``sigma`` schedule rescales them without a new solve.
+
+    :param sigma: the isotropic standard deviation ``σ₀`` that fixes the trace, a positive float or a
+        schedule of ``progress_remaining``
+    :param momentum: weight ``β`` of the past in the gradient estimate, in [0, 1)
+    :param start_after: number of isotropic updates before reshaping starts
+    :param min_variance_ratio: the floor ``x_min / σ₀²``, in (0, 1]
+    :param solver: ``"auto"``, ``"slsqp"`` or ``"structured"`` (see :func:`sb3_wp.reshaping.optimal_variances`)
+    :param gradient_estimate: a fixed gradient estimate (shape ``(N,)``) used instead of the momentum average
+    """
+
+    def __init__(
+        self,
+        sigma: float | Schedule = 0.1,
+        momentum: float = 0.9,
+        start_after: int = 8,
+        min_variance_ratio: float = 0.05,
+        solver: str = "auto",
+        gradient_estimate: Any = None,
+    ) -> None:
+        super().__init__()
+        self.sigma_schedule = as_schedule(sigma, "sigma")
+        if isinstance(momentum, bool) or not isinstance(momentum, (int, float)) or not 0 <= momentum < 1:
+            raise ValueError(f"momentum must be a number in [0, 1), got {momentum!r}")
+        if isinstance(start_after, bool) or not isinstance(start_after, int) or start_after < 0:
+            raise ValueError(f"start_after must be an integer >= 0, got {start_after!r}")
+        ratio = min_variance_ratio
+        if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or not 0 < ratio <= 1:
+            raise ValueError(f"min_variance_ratio must be a number in (0, 1], got {ratio!r}")
+        if solver not in RESHAPING_SOLVERS:
+            raise ValueError(f"solver must be one of {list(RESHAPING_SOLVERS)}, got {solver!r}")
+        self.momentum = float(momentum)
+        self.start_after = start_after
+        self.min_variance_ratio = float(ratio)
+        self.solver = solver
+        self._initial_estimate = None if gradient_estimate is None else th.as_tensor(gradient_estimate)
+        self.gradient_estimate = th.empty(0, dtype=th.float64)
+        self.momentum_estimate = th.empty(0, dtype=th.float64)
+        self.relative_variances = th.empty(0, dtype=th.float64)
+        self.n_updates = 0
+
+    def setup(self, n_params: int) -> None:
+        super().setup(n_params)
+        self.momentum_estimate = th.zeros(n_params, dtype=th.float64)
+        self.relative_variances = th.ones(n_params, dtype=th.float64)
+        self.n_updates = 0
+        self.set_gradient_estimate(self._initial_estimate)
+
+    def set_gradient_estimate(self, estimate: Any) -> None:
+        """
+        Fix the gradient estimate the variances are optimised for, or go back to the momentum average.
+
+        The variances change at the next reshaping (the next update after ``start_after``).
+
+        :param estimate: a finite vector of shape ``(n_params,)``, or None for the momentum average
+        """
+        n_params = self._require_setup()
+        if estimate is None:
+            self.gradient_estimate = th.empty(0, dtype=th.float64)
+            return
+        estimate = th.as_tensor(estimate, dtype=th.float64).detach().cpu().clone()
+        if estimate.shape != (n_params,) or not th.isfinite(estimate).all():
+            raise ValueError(f"gradient_estimate must be a finite vector of shape ({n_params},), got {estimate}")
+        self.gradient_estimate = estimate
+
+    @property
+    def sigma(self) -> float:
+        return self.sigma_schedule(self.progress_remaining)
+
+    @property
+    def noise_scale(self) -> float:
+        return self.sigma
+
+    @property
+    def reshaping(self) -> bool:
+        """Whether the next sample is reshaped (``start_after`` updates have been made)."""
+        return self.n_updates >= self.start_after
+
+    def sample(self, n: int, generator: th.Generator) -> th.Tensor:
+        n_params = self._require_setup()
+        std = self.sigma * self.relative_variances.sqrt()
+        return std * th.randn(n, n_params, generator=generator, dtype=th.float64)
+
+    def variances(self) -> th.Tensor:
+        self._require_setup()
+        return self.sigma**2 * self.relative_variances
+
+    def update(self, update: th.Tensor, perturbations: th.Tensor, returns: th.Tensor, baseline: float) -> None:
+        n_params = self._require_setup()
+        step = update.detach().to(device="cpu", dtype=th.float64)
+        self.momentum_estimate = self.momentum * self.momentum_estimate + (1 - self.momentum) * step
+        self.n_updates += 1
+        if self.reshaping:
+            estimate = self.gradient_estimate if len(self.gradient_estimate) else self.momentum_estimate
+            relative = optimal_variances(estimate.numpy(), float(n_params), self.min_variance_ratio, solver=self.solver)
+            self.relative_variances = th.as_tensor(relative, dtype=th.float64)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            **super().state_dict(),
+            "momentum_estimate": self.momentum_estimate.clone(),
+            "relative_variances": self.relative_variances.clone(),
+            "gradient_estimate": self.gradient_estimate.clone(),
+            "n_updates": self.n_updates,
+        }
+
+    def _load_state(self, state_dict: dict[str, Any]) -> None:
+        super()._load_state(state_dict)
+        self.momentum_estimate = state_dict["momentum_estimate"].to(th.float64).clone()
+        self.relative_variances = state_dict["relative_variances"].to(th.float64).clone()
+        self.gradient_estimate = state_dict["gradient_estimate"].to(th.float64).clone()
+        self.n_updates = int(state_dict["n_updates"])
+
+
+NOISE_REGISTRY["reshaped"] = ReshapedGaussianPerturbation

@@ -127,10 +127,17 @@ class VecEnvEvaluator(CandidateEvaluator):
 
 def make_evaluator(env: VecEnv, policy: PerturbablePolicy) -> CandidateEvaluator:
     """
-    The best evaluator for this env and policy: the step API through :class:`VecEnvEvaluator`.
+    The best evaluator for this env and policy: :class:`~sb3_wp.open_loop.OpenLoopEvaluator` when the
+    policy is open-loop and the env can simulate action sequences, otherwise the step API through
+    :class:`VecEnvEvaluator`.
 
     :param env: the training environment
     :param policy: the policy
     :return: an evaluator
     """
+    # Imported here: the open-loop module builds on this one.
+    from sb3_wp.open_loop import OpenLoopEvaluator, supports_open_loop
+
+    if supports_open_loop(env, policy):
+        return OpenLoopEvaluator(env, policy)
     return VecEnvEvaluator(env, policy)

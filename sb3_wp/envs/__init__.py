@@ -2,10 +2,14 @@
 
 import gymnasium
 
+from sb3_wp.envs.cartpole_swingup_v0 import CartPoleSwingUpEnv
+from sb3_wp.envs.flapping_plate_v0 import FlappingPlateEnv
 from sb3_wp.envs.quadratic_bowl_v0 import QuadraticBowlEnv
 
 _ENVS = {
     "sb3_wp/QuadraticBowl-v0": dict(entry_point="sb3_wp.envs.quadratic_bowl_v0:QuadraticBowlEnv"),
+    "sb3_wp/FlappingPlate-v0": dict(entry_point="sb3_wp.envs.flapping_plate_v0:FlappingPlateEnv"),
+    "sb3_wp/CartPoleSwingUp-v0": dict(entry_point="sb3_wp.envs.cartpole_swingup_v0:CartPoleSwingUpEnv", max_episode_steps=200),
 }
 
 
@@ -16,4 +20,4 @@ def register_envs() -> None:
             gymnasium.register(id=env_id, **kwargs)
 
 
-__all__ = ["QuadraticBowlEnv", "register_envs"]
+__all__ = ["CartPoleSwingUpEnv", "FlappingPlateEnv", "QuadraticBowlEnv", "register_envs"]

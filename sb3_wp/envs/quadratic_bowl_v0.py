@@ -27,7 +27,7 @@ class QuadraticBowlEnv(gym.Env):
 
     ## Observation Space
 
-    ``Box(1.0, 1.0, (1,), float32)``: the constant ``[1.0]``, so that a linear policy's weights are ``w``.
+    ``Box(0.0, 1.0, (1,), float32)``, always the constant ``[1.0]``, so that a linear policy's weights are ``w``.
 
     ## Rewards
 
@@ -52,13 +52,14 @@ class QuadraticBowlEnv(gym.Env):
     | `noise_std` | float | 0.0 | standard deviation of additive Gaussian reward noise |
     | `action_bound` | float | 10.0 | actions are clipped to ``[-action_bound, action_bound]`` per coordinate |
     | `matrix_seed` | int | 0 | seed of the random matrix |
+    | `render_mode` | str | None | ``"rgb_array"``: the cost over the first two coordinates around ``[-bound, bound]²``, the last action as a red dot |
 
     ## Version History
 
     * v0: initial version.
     """
 
-    metadata: dict[str, Any] = {"render_modes": []}
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"]}
 
     def __init__(
         self,
@@ -67,6 +68,7 @@ class QuadraticBowlEnv(gym.Env):
         noise_std: float = 0.0,
         action_bound: float = 10.0,
         matrix_seed: int = 0,
+        render_mode: str | None = None,
     ) -> None:
         if isinstance(n_params, bool) or not isinstance(n_params, (int, np.integer)) or n_params < 1:
             raise ValueError(f"n_params must be an integer >= 1, got {n_params!r}")
@@ -74,11 +76,14 @@ class QuadraticBowlEnv(gym.Env):
             raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std!r}")
         if not np.isfinite(action_bound) or action_bound <= 0:
             raise ValueError(f"action_bound must be a positive finite number, got {action_bound!r}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self.render_mode = render_mode
         self.n_params = int(n_params)
         self.matrix = self._make_matrix(matrix, self.n_params, matrix_seed)
         self.noise_std = float(noise_std)
         self.action_bound = float(action_bound)
-        self.observation_space = spaces.Box(1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.observation_space = spaces.Box(0.0, 1.0, shape=(1,), dtype=np.float32)
         self.action_space = spaces.Box(-self.action_bound, self.action_bound, shape=(self.n_params,), dtype=np.float32)
 
     @staticmethod
@@ -99,7 +104,9 @@ class QuadraticBowlEnv(gym.Env):
             raise ValueError("matrix must be symmetric")
         eigenvalues = np.linalg.eigvalsh(array)
         if eigenvalues.min() < -1e-10 * max(1.0, np.abs(eigenvalues).max()):
-            raise ValueError(f"matrix must be positive semi-definite, its smallest eigenvalue is {eigenvalues.min():.3g}")
+            raise ValueError(
+                f"matrix must be positive semi-definite, its smallest eigenvalue is {eigenvalues.min():.3g}"
+            )
         return array
 
     def cost(self, w: np.ndarray) -> float:
@@ -119,5 +126,24 @@ class QuadraticBowlEnv(gym.Env):
         w = np.clip(np.asarray(action, dtype=np.float64).reshape(self.n_params), -self.action_bound, self.action_bound)
         cost = self.cost(w)
         noise = float(self.noise_std * self.np_random.standard_normal()) if self.noise_std > 0 else 0.0
+        self._last_w = w
         observation = np.ones(1, dtype=np.float32)
         return observation, -cost + noise, True, False, {"cost": cost, "noise": noise}
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode != "rgb_array":
+            return None
+        size = 96
+        w = getattr(self, "_last_w", np.zeros(self.n_params))
+        grid = np.linspace(-self.action_bound, self.action_bound, size)
+        points = np.repeat(w[None, None, :], size, axis=0).repeat(size, axis=1)
+        points[:, :, 0] = grid[None, :]
+        if self.n_params > 1:
+            points[:, :, 1] = grid[::-1, None]
+        costs = np.einsum("hwi,ij,hwj->hw", points, self.matrix, points)
+        shade = (255 * (1 - np.sqrt(costs / max(costs.max(), 1e-12)))).astype(np.uint8)
+        image = np.stack([shade] * 3, axis=-1)
+        column = int(np.clip(np.searchsorted(grid, w[0]), 0, size - 1))
+        row = int(np.clip(size - 1 - np.searchsorted(grid, w[1] if self.n_params > 1 else 0.0), 0, size - 1))
+        image[max(row - 1, 0) : row + 2, max(column - 1, 0) : column + 2] = (220, 30, 30)
+        return image

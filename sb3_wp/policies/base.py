@@ -29,7 +29,9 @@ class PerturbablePolicy(BasePolicy):
     #: True when the action depends on time only, not on the state (enables open-loop fast paths).
     open_loop: ClassVar[bool] = False
 
-    def __init__(self, observation_space: spaces.Space, action_space: spaces.Space, squash_output: bool = False) -> None:
+    def __init__(
+        self, observation_space: spaces.Space, action_space: spaces.Space, squash_output: bool = False
+    ) -> None:
         if not isinstance(observation_space, spaces.Box):
             raise ValueError(
                 f"{type(self).__name__} needs a gymnasium.spaces.Box observation_space, got {observation_space}"
@@ -81,10 +83,13 @@ class PerturbablePolicy(BasePolicy):
         :param params: shape ``(K, n_params)``
         :return: one tensor of shape ``(K, *p.shape)`` for each parameter ``p``, in order
         """
+        # Walking self.parameters() costs more than the forward itself on small policies: cache the layout.
+        if "_parameter_layout" not in self.__dict__:
+            self._parameter_layout = [(p.numel(), tuple(p.shape)) for p in self.parameters()]
         views, offset = [], 0
-        for parameter in self.parameters():
-            views.append(params[:, offset : offset + parameter.numel()].view(-1, *parameter.shape))
-            offset += parameter.numel()
+        for numel, shape in self._parameter_layout:
+            views.append(params[:, offset : offset + numel].view(-1, *shape))
+            offset += numel
         return views
 
     @abstractmethod
@@ -118,7 +123,6 @@ class PerturbablePolicy(BasePolicy):
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return self.outputs_to_actions(self.forward(observation))
 
-    @th.no_grad()
     def batched_actions(self, obs: np.ndarray, params: th.Tensor) -> np.ndarray:
         """
         Environment actions of K policies at once: one call per vector-env step.
@@ -127,8 +131,10 @@ class PerturbablePolicy(BasePolicy):
         :param params: parameter vectors, shape ``(K, n_params)``, on the policy's device
         :return: actions ready for ``VecEnv.step``, exactly what :meth:`predict` would return per policy
         """
-        obs_tensor = th.as_tensor(obs, device=self.device, dtype=self.dtype).reshape(len(obs), -1)
-        actions = self.outputs_to_actions(self.forward_batch(obs_tensor, params)).cpu().numpy()
+        with th.inference_mode():
+            obs_tensor = th.from_numpy(np.asarray(obs, dtype=np.float32)).to(params.device, params.dtype)
+            obs_tensor = obs_tensor.reshape(len(obs), -1)
+            actions = self.outputs_to_actions(self.forward_batch(obs_tensor, params)).cpu().numpy()
         if isinstance(self.action_space, spaces.Discrete):
             return actions
         if self.squash_output:

@@ -40,7 +40,7 @@ class LinearPolicy(PerturbablePolicy):
 
     def forward_batch(self, obs: th.Tensor, params: th.Tensor) -> th.Tensor:
         weight, *bias = self.unflatten(params)
-        outputs = th.einsum("koi,ki->ko", weight, obs)
+        outputs = th.bmm(weight, obs.unsqueeze(-1)).squeeze(-1)
         return outputs + bias[0] if bias else outputs
 
     def _get_constructor_parameters(self) -> dict[str, Any]:

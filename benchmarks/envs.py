@@ -1,0 +1,127 @@
+"""Overhead of the cart-pole env over raw MuJoCo, with gymnasium's InvertedPendulum-v5 as the peer, and SubprocVecEnv scaling.
+
+*Env / raw* is the time of one ``env.step`` (the unwrapped env, fixed action) over the time of the
+``mujoco.mj_step(model, data, nstep=frame_skip)`` call that does the same physics on the same model.
+*Subproc 2 / 1* is the env steps per second of a ``SubprocVecEnv`` with two workers over one worker
+(one env per worker, fixed actions, auto-reset included). Runs are interleaved; medians of the repeats.
+
+    python -m benchmarks.envs [--repeats 7] [--steps 20000]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import SubprocVecEnv
+
+from benchmarks.common import interleaved, machine, median, timed, update_doc_section, write_json
+from sb3_wp.envs import CartPoleSwingUpEnv
+
+ENVS = {"sb3_wp/CartPoleSwingUp-v0": CartPoleSwingUpEnv, "InvertedPendulum-v5": None}
+
+
+def make_unwrapped(env_id: str) -> gym.Env:
+    return gym.make(env_id).unwrapped
+
+
+def env_steps(env: gym.Env, n_steps: int) -> tuple[int]:
+    env.reset(seed=0)
+    action = np.zeros(env.action_space.shape, dtype=np.float32)
+    for _ in range(n_steps):
+        # InvertedPendulum terminates once the pole falls; its step cost does not depend on the state.
+        env.step(action)
+    return (n_steps,)
+
+
+def raw_steps(env: gym.Env, n_steps: int) -> tuple[int]:
+    model, data = env.model, env.data
+    mujoco.mj_resetData(model, data)
+    data.ctrl[:] = 0.0
+    for _ in range(n_steps):
+        mujoco.mj_step(model, data, nstep=env.frame_skip)
+    return (n_steps,)
+
+
+def vec_steps(env, n_steps: int) -> tuple[int]:
+    env.reset()
+    actions = np.zeros((env.num_envs, *env.action_space.shape), dtype=np.float32)
+    for _ in range(n_steps // env.num_envs):
+        env.step(actions)
+    return (n_steps // env.num_envs * env.num_envs,)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--steps", type=int, default=20_000, help="control steps per run")
+    args = parser.parse_args(argv)
+
+    envs = {env_id: make_unwrapped(env_id) for env_id in ENVS}
+    runs = {}
+    for env_id, env in envs.items():
+        runs[f"{env_id} env"] = lambda env=env: timed(lambda: env_steps(env, args.steps))[0]
+        runs[f"{env_id} raw"] = lambda env=env: timed(lambda: raw_steps(env, args.steps))[0]
+    vec_envs = {
+        n_workers: make_vec_env("sb3_wp/CartPoleSwingUp-v0", n_envs=n_workers, seed=0, vec_env_cls=SubprocVecEnv)
+        for n_workers in (1, 2)
+    }
+    for n_workers, vec_env in vec_envs.items():
+        runs[f"subproc {n_workers}"] = lambda vec_env=vec_env: timed(lambda: vec_steps(vec_env, args.steps))[0]
+    rates = interleaved(runs, args.repeats)
+    for vec_env in vec_envs.values():
+        vec_env.close()
+
+    overhead = {
+        env_id: median([raw / env for env, raw in zip(rates[f"{env_id} env"], rates[f"{env_id} raw"])])
+        for env_id in envs
+    }
+    scaling = median([two / one for one, two in zip(rates["subproc 1"], rates["subproc 2"])])
+    cartpole = envs["sb3_wp/CartPoleSwingUp-v0"]
+    result = {
+        "steps_per_run": args.steps,
+        "repeats": args.repeats,
+        "frame_skip": {env_id: env.frame_skip for env_id, env in envs.items()},
+        "steps_per_second": rates,
+        "median_steps_per_second": {name: median(values) for name, values in rates.items()},
+        "env_over_raw_time": overhead,
+        "subproc_2_over_1": scaling,
+        "targets": {"env_over_raw_time": 1.5, "subproc_2_over_1": 1.7},
+        "machine": machine(),
+    }
+    write_json("envs", result)
+    medians = result["median_steps_per_second"]
+    met_overhead = "met" if overhead["sb3_wp/CartPoleSwingUp-v0"] <= 1.5 else "MISSED"
+    met_scaling = "met" if scaling >= 1.7 else "MISSED"
+    rows = "\n".join(
+        f"| `{env_id}` | {envs[env_id].frame_skip} | {medians[f'{env_id} env']:,.0f} | {medians[f'{env_id} raw']:,.0f} "
+        f"| {1e6 / medians[f'{env_id} env']:.1f} | {1e6 / medians[f'{env_id} raw']:.1f} | {overhead[env_id]:.2f} |"
+        for env_id in envs
+    )
+    table = f"""
+`python -m benchmarks.envs --repeats {args.repeats} --steps {args.steps}` (median of {args.repeats} interleaved
+repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]}, MuJoCo {result["machine"]["mujoco"]}).
+*raw* is `mujoco.mj_step(model, data, nstep=frame_skip)` on the env's own model: the physics alone
+({cartpole.model.opt.timestep} s RK4 steps for the cart-pole).
+
+| env | frame_skip | env steps/s | raw steps/s | µs per env step | µs per raw step | env / raw time |
+|---|---|---|---|---|---|---|
+{rows}
+
+| measure | value | target | |
+|---|---|---|---|
+| cart-pole env / raw `mj_step` time | {overhead["sb3_wp/CartPoleSwingUp-v0"]:.2f} | ≤ 1.5 | {met_overhead} |
+| `SubprocVecEnv` 2 workers / 1 worker, steps/s | {scaling:.2f} | ≥ 1.7 | {met_scaling} |
+
+`SubprocVecEnv`: {medians["subproc 1"]:,.0f} steps/s with 1 worker, {medians["subproc 2"]:,.0f} with 2.
+"""
+    update_doc_section("Cart-pole env and barycentric policy", table)
+    print(table)
+    return result
+
+
+if __name__ == "__main__":
+    main()

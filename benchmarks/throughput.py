@@ -1,0 +1,136 @@
+"""Env steps per second of WP vs sb3-contrib ARS vs a bare VecEnv loop with fixed actions.
+
+Same env (Pendulum-v1), same linear policy, 4 DummyVecEnv sub-envs, 16 candidates per update for
+both algorithms (8 antithetic pairs), steps counted by a wrapper around every sub-env rather than
+by either library. Runs are interleaved and the median of the repeats is reported.
+
+Two rates are reported. *Env steps/s* counts every step the sub-envs take. *Candidate steps/s*
+counts only the steps of the 16 candidate episodes per update that enter the update: ARS evaluates
+one candidate at a time through ``evaluate_policy``, which steps all sub-envs while only one
+episode counts, so its env steps/s overstates the work it gets done.
+
+    python -m benchmarks.throughput [--repeats 7] [--steps 32000]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import gymnasium as gym
+import numpy as np
+from sb3_contrib import ARS
+from stable_baselines3.common.env_util import make_vec_env
+
+from benchmarks.common import interleaved, machine, median, timed, update_doc_section, write_json
+from sb3_wp import WeightPerturbation
+
+N_ENVS = 4
+
+
+class StepCounter(gym.Wrapper):
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.steps_taken = 0
+
+    def step(self, action):
+        self.steps_taken += 1
+        return super().step(action)
+
+
+def make_env():
+    return make_vec_env("Pendulum-v1", n_envs=N_ENVS, seed=0, wrapper_class=StepCounter)
+
+
+def steps_of(env) -> int:
+    return int(sum(env.get_attr("steps_taken")))
+
+
+EPISODE_STEPS = 200
+CANDIDATES = 16
+
+
+def run_wp(budget: int) -> tuple[int, int]:
+    env = make_env()
+    model = WeightPerturbation(
+        "LinearPolicy", env, n_perturbations=8, antithetic=True, baseline="none", learning_rate=0.01, seed=0
+    )
+    model.learn(budget)
+    return steps_of(env), model._n_updates * CANDIDATES * EPISODE_STEPS
+
+
+def run_ars(budget: int) -> tuple[int, int]:
+    env = make_env()
+    model = ARS("LinearPolicy", env, n_delta=8, policy_kwargs=dict(with_bias=False), seed=0)
+    model.learn(budget)
+    return steps_of(env), model._n_updates * CANDIDATES * EPISODE_STEPS
+
+
+def run_bare(budget: int) -> tuple[int, int]:
+    env = make_env()
+    env.reset()
+    actions = np.zeros((N_ENVS, *env.action_space.shape), dtype=np.float32)
+    for _ in range(budget // N_ENVS):
+        env.step(actions)
+    return steps_of(env), steps_of(env)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--steps", type=int, default=32_000, help="env steps per run (10 updates of 16 x 200)")
+    args = parser.parse_args(argv)
+
+    runners = {"wp": run_wp, "ars": run_ars, "bare_loop": run_bare}
+    rates = interleaved(
+        {name: (lambda run=run: timed(lambda: run(args.steps))) for name, run in runners.items()}, args.repeats
+    )
+    measured = {name: [rate[0] for rate in values] for name, values in rates.items()}
+    useful = {name: [rate[1] for rate in values] for name, values in rates.items()}
+    medians = {name: median(values) for name, values in measured.items()}
+    useful_medians = {name: median(values) for name, values in useful.items()}
+    ratios = {
+        "wp_over_ars": median([w / a for w, a in zip(measured["wp"], measured["ars"])]),
+        "wp_over_bare_loop": median([w / b for w, b in zip(measured["wp"], measured["bare_loop"])]),
+        "candidate_steps_wp_over_ars": median([w / a for w, a in zip(useful["wp"], useful["ars"])]),
+    }
+    result = {
+        "env": "Pendulum-v1",
+        "n_envs": N_ENVS,
+        "candidates_per_update": 16,
+        "steps_per_run": args.steps,
+        "repeats": args.repeats,
+        "steps_per_second": measured,
+        "median_steps_per_second": medians,
+        "candidate_steps_per_second": useful,
+        "median_candidate_steps_per_second": useful_medians,
+        "median_ratios": ratios,
+        "targets": {"wp_over_ars": 1.5, "wp_over_bare_loop": 0.6},
+        "machine": machine(),
+    }
+    write_json("throughput", result)
+    verdict = {key: "met" if ratios[key] >= target else "MISSED" for key, target in result["targets"].items()}
+    table = f"""
+`python -m benchmarks.throughput --repeats {args.repeats} --steps {args.steps}` (Pendulum-v1, linear policy,
+{N_ENVS} DummyVecEnv sub-envs, 16 candidates per update, steps counted by a wrapper; median of
+{args.repeats} interleaved repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]},
+torch {result["machine"]["torch"]}, {result["machine"]["torch_threads"]} torch threads).
+
+| runner | env steps/s (median) | candidate steps/s (median) |
+|---|---|---|
+| WP (`WeightPerturbation`, batched candidates) | {medians["wp"]:,.0f} | {useful_medians["wp"]:,.0f} |
+| ARS (sb3-contrib, candidates one after another) | {medians["ars"]:,.0f} | {useful_medians["ars"]:,.0f} |
+| bare `VecEnv.step` loop, fixed actions | {medians["bare_loop"]:,.0f} | — |
+
+| ratio (median of per-repeat ratios) | value | target | |
+|---|---|---|---|
+| WP / ARS | {ratios["wp_over_ars"]:.2f} | ≥ 1.5 | {verdict["wp_over_ars"]} |
+| WP / bare loop | {ratios["wp_over_bare_loop"]:.2f} | ≥ 0.6 | {verdict["wp_over_bare_loop"]} |
+| WP / ARS, candidate steps/s | {ratios["candidate_steps_wp_over_ars"]:.2f} | | |
+"""
+    update_doc_section("Throughput: WP vs ARS vs a bare VecEnv loop", table)
+    print(table)
+    return result
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,272 @@
+r"""Cart-pole swing-up in MuJoCo: the task of the paper's Fig. 2, with the cart-pole of Tedrake's Underactuated notes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+from gymnasium import spaces, utils
+from gymnasium.envs.mujoco import MujocoEnv
+
+DEFAULT_XML = str(Path(__file__).parent / "assets" / "cartpole_swingup.xml")
+
+DEFAULT_CAMERA_CONFIG: dict[str, Any] = {"distance": 6.5, "elevation": 0.0, "azimuth": 90.0, "lookat": [0.0, 0.0, 0.1]}
+
+#: Warnings MuJoCo raises when the state blows up; it then resets the data to the model's initial state.
+_INSTABILITY_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+
+
+class CartPolePhysics:
+    """
+    Named accessors to the cart-pole's MuJoCo state (the physics side; the task lives in the env).
+
+    :param model: the compiled cart-pole model
+    :param data: its simulation data
+    """
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        self.model = model
+        self.data = data
+
+    def cart_position(self) -> float:
+        """Cart position ``x`` along the track (m)."""
+        return float(self.data.qpos[0])
+
+    def pole_angle(self) -> float:
+        """Pole angle ``θ`` from the downward vertical (rad), wrapped to ``[0, 2π)``: ``π`` is upright."""
+        return float(np.mod(self.data.qpos[1], 2 * np.pi))
+
+    def angle_from_upright(self) -> float:
+        """Signed angle between the pole and the upward vertical (rad), in ``[-π, π)``."""
+        return float(np.mod(self.data.qpos[1], 2 * np.pi) - np.pi)
+
+    def cart_velocity(self) -> float:
+        """Cart velocity ``ẋ`` (m/s)."""
+        return float(self.data.qvel[0])
+
+    def pole_angular_velocity(self) -> float:
+        """Pole angular velocity ``θ̇`` (rad/s)."""
+        return float(self.data.qvel[1])
+
+    def track_limit(self) -> float:
+        """Half-length of the track: the end stops are at ``±track_limit`` (m)."""
+        return float(self.model.jnt_range[0, 1])
+
+    def instability_count(self) -> int:
+        """How often MuJoCo found a bad position, velocity or acceleration since the last reset."""
+        return int(sum(self.data.warning[warning].number for warning in _INSTABILITY_WARNINGS))
+
+
+class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
+    r"""
+    ## Description
+
+    The cart-pole swing-up of Roberts & Tedrake (2008, Fig. 2), with the cart-pole of Tedrake's
+    *Underactuated Robotics* notes: a cart of mass ``m_c = 10 kg`` slides without friction on a
+    track, and a point mass ``m_p = 1 kg`` hangs from it on a massless rod of length ``l = 0.5 m``
+    (``g = 9.81 m/s²``). A horizontal force on the cart must swing the pole up from hanging at rest
+    and balance it upright. The dynamics are the textbook equations of motion, with ``θ = 0`` hanging
+    down and ``f`` the force:
+
+    .. math::
+
+        (m_c + m_p)\ddot x + m_p l \ddot\theta \cos\theta - m_p l \dot\theta^2 \sin\theta = f
+
+        m_p l \ddot x \cos\theta + m_p l^2 \ddot\theta + m_p g l \sin\theta = 0
+
+    MuJoCo integrates them with RK4 at a 0.01 s step; the agent acts at 50 Hz (``frame_skip = 2``).
+    The track ends in stops at ``x = ±2 m`` (a joint limit): the cart cannot leave the track.
+
+    ## Action Space
+
+    ``Box(-1, 1, (1,), float32)``, scaled to the force limit:
+
+    | Num | Action | Control Min | Control Max | Name (in XML) | Joint | Type (Unit) |
+    |-----|--------|-------------|-------------|---------------|-------|-------------|
+    | 0 | force on the cart ÷ `force_limit` | -1 | 1 | force | slider | force (N) = action × `force_limit` |
+
+    ## Observation Space
+
+    ``Box(4,)``, float64:
+
+    | Num | Observation | Min | Max | Name (in XML) | Joint | Type (Unit) |
+    |-----|-------------|-----|-----|---------------|-------|-------------|
+    | 0 | cart position ``x`` | -Inf | Inf | slider | slide | position (m) |
+    | 1 | pole angle ``θ`` from hanging, wrapped to ``[0, 2π)``: ``π`` is upright | 0 | 2π | hinge | hinge | angle (rad) |
+    | 2 | cart velocity ``ẋ`` | -Inf | Inf | slider | slide | velocity (m/s) |
+    | 3 | pole angular velocity ``θ̇`` | -Inf | Inf | hinge | hinge | angular velocity (rad/s) |
+
+    The wrap puts the target in the middle of the range and the discontinuity at hanging down.
+    Agents that prefer a continuous encoding can map ``θ`` to ``(cos θ, sin θ)`` with an observation wrapper.
+
+    ## Rewards
+
+    The paper's cost, weighted actuation plus squared distance from upright, integrated over the
+    control step ``Δt = 0.02 s``; the reward is its negative:
+
+    .. math::
+
+        r = -\big(w_\theta\, \varphi^2 + w_x\, x^2 + w_u\, u^2\big)\,\Delta t
+
+    with ``φ ∈ [-π, π)`` the angle from upright, ``u ∈ [-1, 1]`` the action and the weights
+    ``w_θ`` = `angle_cost_weight`, ``w_x`` = `position_cost_weight`, ``w_u`` = `control_cost_weight`.
+    The return of the full 4 s episode is the integral ``-∫ (w_θ φ² + w_x x² + w_u u²) dt``; hanging
+    still scores ``-4π² ≈ -39.5``. ``info`` holds the three cost terms (``cost_angle``,
+    ``cost_position``, ``cost_control``, each already multiplied by ``Δt``).
+
+    ## Starting State
+
+    Hanging at rest at the centre of the track, ``(x, θ, ẋ, θ̇) = 0``, plus independent uniform noise
+    in ``[-reset_noise_scale, reset_noise_scale]`` on each of the four (none by default).
+
+    ## Episode End
+
+    * Truncation: the registered env ``sb3_wp/CartPoleSwingUp-v0`` lasts 200 steps (4 s) through
+      gymnasium's ``TimeLimit``.
+    * Truncation: if MuJoCo reports an unstable simulation (bad position, velocity or acceleration,
+      after which it resets its state), the episode is truncated and ``info["physics_unstable"]`` is
+      True.
+    * There is no termination: the end stops keep the cart on the track.
+
+    ``info["is_success"]`` is True once the pole has been within `upright_tolerance` of upright at every
+    control step of the last `success_duration` seconds; at the end of an episode it says whether
+    the swing-up succeeded.
+
+    ## Arguments
+
+    | Parameter | Type | Default | Description |
+    |-----------|------|---------|-------------|
+    | `xml_file` | str | bundled `cartpole_swingup.xml` | path to the MJCF model |
+    | `frame_skip` | int | 2 | physics steps per control step (control rate ``1 / (0.01 frame_skip)`` Hz) |
+    | `force_limit` | float | 100.0 | force (N) at action ±1 |
+    | `angle_cost_weight` | float | 1.0 | ``w_θ`` |
+    | `position_cost_weight` | float | 0.1 | ``w_x`` |
+    | `control_cost_weight` | float | 0.01 | ``w_u`` |
+    | `upright_tolerance` | float | 0.2 | largest ``|φ|`` (rad) that counts as upright |
+    | `success_duration` | float | 1.0 | seconds the pole must stay upright for ``is_success`` |
+    | `reset_noise_scale` | float | 0.0 | half-width of the uniform noise on the initial state |
+    | `render_mode`, `width`, ... | | | passed to ``MujocoEnv`` (``"rgb_array"`` needs ``MUJOCO_GL=egl`` or ``osmesa`` without a display) |
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
+
+    def __init__(
+        self,
+        xml_file: str = DEFAULT_XML,
+        frame_skip: int = 2,
+        force_limit: float = 100.0,
+        angle_cost_weight: float = 1.0,
+        position_cost_weight: float = 0.1,
+        control_cost_weight: float = 0.01,
+        upright_tolerance: float = 0.2,
+        success_duration: float = 1.0,
+        reset_noise_scale: float = 0.0,
+        default_camera_config: dict[str, Any] = DEFAULT_CAMERA_CONFIG,
+        **kwargs: Any,
+    ) -> None:
+        if isinstance(frame_skip, bool) or not isinstance(frame_skip, (int, np.integer)) or frame_skip < 1:
+            raise ValueError(f"frame_skip must be an integer >= 1, got {frame_skip!r}")
+        _check_number(force_limit, "force_limit", positive=True)
+        _check_number(angle_cost_weight, "angle_cost_weight")
+        _check_number(position_cost_weight, "position_cost_weight")
+        _check_number(control_cost_weight, "control_cost_weight")
+        _check_number(upright_tolerance, "upright_tolerance", positive=True)
+        _check_number(success_duration, "success_duration", positive=True)
+        _check_number(reset_noise_scale, "reset_noise_scale")
+        utils.EzPickle.__init__(
+            self,
+            xml_file,
+            frame_skip,
+            force_limit,
+            angle_cost_weight,
+            position_cost_weight,
+            control_cost_weight,
+            upright_tolerance,
+            success_duration,
+            reset_noise_scale,
+            default_camera_config,
+            **kwargs,
+        )
+        self.force_limit = float(force_limit)
+        self.angle_cost_weight = float(angle_cost_weight)
+        self.position_cost_weight = float(position_cost_weight)
+        self.control_cost_weight = float(control_cost_weight)
+        self.upright_tolerance = float(upright_tolerance)
+        self.success_duration = float(success_duration)
+        self.reset_noise_scale = float(reset_noise_scale)
+        observation_space = spaces.Box(
+            low=np.array([-np.inf, 0.0, -np.inf, -np.inf]),
+            high=np.array([np.inf, 2 * np.pi, np.inf, np.inf]),
+            dtype=np.float64,
+        )
+        MujocoEnv.__init__(
+            self,
+            xml_file,
+            frame_skip,
+            observation_space=observation_space,
+            default_camera_config=default_camera_config,
+            **kwargs,
+        )
+        self.model.actuator_gear[0, 0] = self.force_limit
+        self.physics = CartPolePhysics(self.model, self.data)
+        self.metadata = {**self.metadata, "render_fps": int(np.round(1.0 / self.dt))}
+        self._success_steps = max(1, int(np.ceil(self.success_duration / self.dt - 1e-9)))
+        self._upright_steps = 0
+
+    def _step_mujoco_simulation(self, ctrl: np.ndarray, n_frames: int) -> None:
+        # MujocoEnv also runs mj_rnePostConstraint for contact-force sensors; this model has none.
+        self.data.ctrl[:] = ctrl
+        mujoco.mj_step(self.model, self.data, nstep=n_frames)
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        control = np.clip(np.asarray(action, dtype=np.float64).reshape(1), -1.0, 1.0)
+        instabilities = self.physics.instability_count()
+        self.do_simulation(control, self.frame_skip)
+        unstable = self.physics.instability_count() > instabilities
+
+        angle_error = self.physics.angle_from_upright()
+        cost_angle = self.angle_cost_weight * angle_error**2 * self.dt
+        cost_position = self.position_cost_weight * self.physics.cart_position() ** 2 * self.dt
+        cost_control = self.control_cost_weight * float(control[0]) ** 2 * self.dt
+        reward = -(cost_angle + cost_position + cost_control)
+
+        self._upright_steps = self._upright_steps + 1 if abs(angle_error) <= self.upright_tolerance else 0
+        info = {
+            "cost_angle": cost_angle,
+            "cost_position": cost_position,
+            "cost_control": cost_control,
+            "is_success": self._upright_steps >= self._success_steps,
+            "physics_unstable": unstable,
+        }
+        if self.render_mode == "human":
+            self.render()
+        # The time limit is gymnasium's TimeLimit (added by `make`); instability truncates here.
+        return self._get_obs(), reward, False, unstable, info
+
+    def reset_model(self) -> np.ndarray:
+        scale = self.reset_noise_scale
+        qpos = self.init_qpos + self.np_random.uniform(low=-scale, high=scale, size=self.model.nq)
+        qvel = self.init_qvel + self.np_random.uniform(low=-scale, high=scale, size=self.model.nv)
+        self.set_state(qpos, qvel)
+        self._upright_steps = 0
+        return self._get_obs()
+
+    def _get_obs(self) -> np.ndarray:
+        physics = self.physics
+        return np.array(
+            [physics.cart_position(), physics.pole_angle(), physics.cart_velocity(), physics.pole_angular_velocity()]
+        )
+
+
+def _check_number(value: Any, name: str, positive: bool = False) -> None:
+    accepted = "a finite number > 0" if positive else "a finite number >= 0"
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} must be {accepted}, got {value!r}")
+    if not np.isfinite(value) or value < 0 or (positive and value == 0):
+        raise ValueError(f"{name} must be {accepted}, got {value!r}")

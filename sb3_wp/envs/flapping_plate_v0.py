@@ -1,0 +1,399 @@
+r"""A heaving plate in water, free to spin: the system of the paper's Fig. 4, driven by MuJoCo's fluid forces."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+from gymnasium import spaces, utils
+from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
+from gymnasium.utils import seeding
+
+ASSET = Path(__file__).parent / "assets" / "flapping_plate.xml"
+
+DEFAULT_CAMERA_CONFIG = {"distance": 0.7, "elevation": -25.0, "azimuth": 90.0, "lookat": np.zeros(3)}
+
+
+class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
+    r"""
+    ## Description
+
+    A thin rigid plate (span 0.3 m, chord 0.08 m, 2 mm aluminium) is heaved up and down in water
+    by a position servo and is free to spin in the horizontal plane about a vertical axis through
+    its centre: the flapping-wing rig of Vandenberghe, Zhang and Childress (2004) that Roberts and
+    Tedrake (2008, Fig. 4) learned to drive efficiently. The task is to choose the heave waveform
+    that turns the plate furthest per joule of heave work.
+
+    **Physics.** All hydrodynamic forces come from MuJoCo's ellipsoid fluid model (water:
+    density 1000 kg/m³, viscosity 1e-3 Pa·s): blunt and slender drag, angular drag, Kutta lift and
+    Magnus lift on each of the plate's four spanwise segments. When the plate already travels
+    along its chord at speed ``U`` and heaves at speed ``V``, each segment meets the water at an angle
+    of attack ``atan(V / U)``; the Kutta lift, perpendicular to the relative flow, then tilts forward
+    and pushes the plate along (the Knoller–Betz effect), in whichever direction it is already
+    going. The state with no spin is therefore an unstable equilibrium of the symmetric plate, as in
+    the real rig; a small initial spin breaks the symmetry. The bearing's Coulomb friction
+    (``frictionloss``) must be overcome by that thrust, which gives a start threshold: below some heave
+    amplitude the plate stops, and the efficiency ``displacement / energy`` has an optimum at a
+    finite amplitude instead of growing without bound as the amplitude shrinks. The plate's weight is
+    carried by the rig (no gravity), so all of the drive's work goes into the water and the moving
+    mass. MuJoCo's implicitfast integrator with a 0.5 ms time step keeps the velocity-dependent
+    fluid forces stable.
+
+    ## Action Space
+
+    ``Box(-1, 1, (1,), float32)``:
+
+    | Num | Action | Min | Max | Unit |
+    |-----|--------|-----|-----|------|
+    | 0 | heave target as a fraction of `amplitude` | -1 | 1 | dimensionless |
+
+    The servo target is ``amplitude × action`` metres, held for one control step (``frame_skip``
+    physics steps of 0.5 ms) and smoothed by the servo's 10 ms first-order filter.
+
+    ## Observation Space
+
+    ``Box(-inf, inf, (3,), float64)``:
+
+    | Num | Observation | Unit |
+    |-----|-------------|------|
+    | 0 | ``sin(2π t / heave_period)``, phase of the heave cycle | dimensionless |
+    | 1 | ``cos(2π t / heave_period)`` | dimensionless |
+    | 2 | spin rate of the plate | rad/s |
+
+    ``t`` counts control steps exactly (``step index × control_dt``), so the phase features of a given
+    step are the same in every episode; entries 0 and 1 are the clock an open-loop controller reads
+    (see :meth:`clock_observations`).
+
+    ## Rewards
+
+    The rig's figure of merit, paid once at the end of the episode (every other step earns 0):
+
+    .. math:: r = \frac{|\theta(t_\text{end}) - \theta(t_\text{w})|}{\int_{t_\text{w}}^{t_\text{end}} \max(F v, 0)\, dt}
+
+    with ``θ`` the spin angle, ``F`` the heave servo's force and ``v`` the heave velocity. Both are
+    measured over a steady window that starts after `warmup_periods` heave periods, ``t_w``, so that
+    coasting on the initial spin earns nothing. Negative power (water pushing the plate back) is not
+    recovered, as with a real motor. The energy integral is a left Riemann sum over the 0.5 ms physics
+    steps. Zero energy input gives reward 0 (not NaN). ``info`` holds ``spin_rate`` (rad/s),
+    ``heave_power`` (W, mean over the step), ``energy`` (J, in the window so far) and
+    ``displacement`` (rad, in the window so far); the last step's ``info`` also holds ``efficiency``
+    (the reward).
+
+    ## Starting State
+
+    Plate and carriage at rest at zero heave, except for a spin rate drawn uniformly from
+    `initial_spin_range` (rad/s) with a random sign: the symmetry breaking of the real rig, seeded
+    through ``reset(seed=...)``.
+
+    ## Episode End
+
+    The episode terminates after `n_periods` heave periods (``n_periods × heave_period / control_dt``
+    steps): the trial's end is part of the task, since the reward is measured over the trial.
+
+    ## Evaluation Noise
+
+    Residual currents in the tank are modelled as a random torque on the spin axis, redrawn every
+    control step from ``N(0, noise_std²)`` (N·m) and applied through MuJoCo's actuator ``disturbance``.
+    ``noise_std=0`` gives the deterministic system.
+
+    ## Arguments
+
+    | Parameter | Type | Default | Description |
+    |-----------|------|---------|-------------|
+    | `amplitude` | float | 0.05 | heave target (m) at ``action = ±1`` |
+    | `heave_period` | float | 1.0 | period (s) of the phase features; a whole number of control steps |
+    | `n_periods` | int | 6 | episode length in heave periods |
+    | `warmup_periods` | int | 2 | periods before the reward window opens, in [0, `n_periods`) |
+    | `initial_spin_range` | tuple | (0.4, 0.6) | range (rad/s) of the initial spin's magnitude |
+    | `noise_std` | float | 1e-3 | standard deviation (N·m) of the disturbance torque |
+    | `frame_skip` | int | 20 | physics steps per control step (control_dt = 10 ms) |
+    | `n_rollout_threads` | int or None | None | threads of :meth:`simulate_actions` (None: all cores) |
+    | `render_mode` | str or None | None | ``"human"``, ``"rgb_array"`` or ``"depth_array"`` |
+    | `width`, `height` | int | 480 | size of rendered frames |
+
+    ## Version History
+
+    * v0: initial version.
+    """
+
+    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"], "render_fps": 100}
+
+    def __init__(
+        self,
+        amplitude: float = 0.05,
+        heave_period: float = 1.0,
+        n_periods: int = 6,
+        warmup_periods: int = 2,
+        initial_spin_range: tuple[float, float] = (0.4, 0.6),
+        noise_std: float = 1e-3,
+        frame_skip: int = 20,
+        n_rollout_threads: int | None = None,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 480,
+    ) -> None:
+        _check_positive_number(amplitude, "amplitude")
+        _check_positive_number(heave_period, "heave_period")
+        _check_positive_int(n_periods, "n_periods")
+        _check_positive_int(frame_skip, "frame_skip")
+        if isinstance(warmup_periods, bool) or not isinstance(warmup_periods, (int, np.integer)):
+            raise ValueError(f"warmup_periods must be an integer in [0, n_periods), got {warmup_periods!r}")
+        if not 0 <= warmup_periods < n_periods:
+            raise ValueError(f"warmup_periods must be in [0, n_periods={n_periods}), got {warmup_periods}")
+        spin_range = np.asarray(initial_spin_range, dtype=np.float64)
+        if spin_range.shape != (2,) or not np.all(np.isfinite(spin_range)) or not 0 <= spin_range[0] <= spin_range[1]:
+            raise ValueError(f"initial_spin_range must be (low, high) with 0 <= low <= high, got {initial_spin_range!r}")
+        if isinstance(noise_std, bool) or not isinstance(noise_std, (int, float)) or not 0 <= noise_std < np.inf:
+            raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std!r}")
+        if n_rollout_threads is not None:
+            _check_positive_int(n_rollout_threads, "n_rollout_threads")
+        utils.EzPickle.__init__(
+            self,
+            amplitude,
+            heave_period,
+            n_periods,
+            warmup_periods,
+            initial_spin_range,
+            noise_std,
+            frame_skip,
+            n_rollout_threads,
+            render_mode,
+            width,
+            height,
+        )
+        observation_space = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float64)
+        MujocoEnv.__init__(
+            self,
+            str(ASSET),
+            frame_skip,
+            observation_space=observation_space,
+            render_mode=render_mode,
+            width=width,
+            height=height,
+            default_camera_config=DEFAULT_CAMERA_CONFIG,
+        )
+        self.metadata["render_fps"] = round(1.0 / self.dt)
+        steps_per_period = heave_period / self.dt
+        if abs(steps_per_period - round(steps_per_period)) > 1e-9:
+            raise ValueError(
+                f"heave_period must be a whole number of control steps of {self.dt} s, got {heave_period!r}"
+            )
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+        self.amplitude = float(amplitude)
+        self.heave_period = float(heave_period)
+        self.steps_per_period = round(steps_per_period)
+        self.episode_steps = n_periods * self.steps_per_period
+        self.warmup_steps = warmup_periods * self.steps_per_period
+        self.initial_spin_range = (float(spin_range[0]), float(spin_range[1]))
+        self.noise_std = float(noise_std)
+        self.n_rollout_threads = (os.cpu_count() or 1) if n_rollout_threads is None else int(n_rollout_threads)
+
+        self._heave_force = self.model.sensor("heave_force").adr[0]
+        self._heave_velocity = self.model.sensor("heave_velocity").adr[0]
+        self._spin_angle = self.model.joint("spin").qposadr[0]
+        self._spin_rate = self.model.joint("spin").dofadr[0]
+        self._rollout: mujoco.rollout.Rollout | None = None
+        self._rollout_data: list[mujoco.MjData] = []
+        self._step_index = 0
+        self._energy = 0.0
+        self._window_start_angle = 0.0
+
+    # Physics: what the rig measures.
+
+    def spin_angle(self) -> float:
+        """:return: the plate's spin angle (rad), unwrapped"""
+        return float(self.data.qpos[self._spin_angle])
+
+    def spin_rate(self) -> float:
+        """:return: the plate's spin rate (rad/s)"""
+        return float(self.data.qvel[self._spin_rate])
+
+    def heave_power(self) -> float:
+        """:return: the heave servo's power ``F v`` (W) at the current state"""
+        return float(self.data.sensordata[self._heave_force] * self.data.sensordata[self._heave_velocity])
+
+    # Task.
+
+    @property
+    def physics_dt(self) -> float:
+        return float(self.model.opt.timestep)
+
+    def _clock(self, step_index: int | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        phase = 2.0 * np.pi * (np.asarray(step_index) % self.steps_per_period) / self.steps_per_period
+        return np.sin(phase), np.cos(phase)
+
+    def _get_obs(self) -> np.ndarray:
+        sin, cos = self._clock(self._step_index)
+        return np.array([sin, cos, self.spin_rate()])
+
+    def clock_observations(self) -> np.ndarray:
+        """
+        The observations an open-loop controller acts on, one per step of an episode.
+
+        :return: shape ``(episode_steps, 3)``: the phase features of steps ``0 .. episode_steps - 1``
+            exactly as :meth:`step` reports them, with the state entry (spin rate) set to 0
+        """
+        sin, cos = self._clock(np.arange(self.episode_steps))
+        return np.stack([sin, cos, np.zeros(self.episode_steps)], axis=1)
+
+    def _initial_spin(self) -> float:
+        low, high = self.initial_spin_range
+        magnitude = self.np_random.uniform(low, high)
+        return float(magnitude if self.np_random.random() < 0.5 else -magnitude)
+
+    def _disturbances(self, n_steps: int) -> np.ndarray:
+        # No draw when the noise is off, so that noise-free episodes leave the generator untouched.
+        if self.noise_std == 0:
+            return np.zeros(n_steps)
+        return self.noise_std * self.np_random.standard_normal(n_steps)
+
+    @staticmethod
+    def efficiency(displacement: float | np.ndarray, energy: float | np.ndarray) -> float | np.ndarray:
+        """
+        :param displacement: rotational displacement (rad) over the reward window
+        :param energy: heave energy input (J) over the window
+        :return: ``|displacement| / energy``, and 0 where no energy went in
+        """
+        displacement, energy = np.asarray(displacement, dtype=np.float64), np.asarray(energy, dtype=np.float64)
+        positive = energy > 0
+        ratio = np.abs(displacement) / np.where(positive, energy, 1.0)
+        result = np.where(positive, ratio, 0.0)
+        return float(result) if result.ndim == 0 else result
+
+    def reset_model(self) -> np.ndarray:
+        qvel = self.init_qvel.copy()
+        qvel[self._spin_rate] = self._initial_spin()
+        self.set_state(self.init_qpos.copy(), qvel)
+        self._step_index = 0
+        self._energy = 0.0
+        self._window_start_angle = self.spin_angle()
+        return self._get_obs()
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        heave_target = self.amplitude * np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -1.0, 1.0)
+        self.data.ctrl[:] = (heave_target, self._disturbances(1)[0])
+        power = np.empty(self.frame_skip)
+        for substep in range(self.frame_skip):
+            mujoco.mj_step(self.model, self.data)
+            # Sensors are evaluated at the start of each physics step, with that step's control.
+            power[substep] = self.heave_power()
+        self._step_index += 1
+        if self._step_index > self.warmup_steps:
+            self._energy += self.physics_dt * float(np.maximum(power, 0.0).sum())
+        if self._step_index == self.warmup_steps:
+            self._window_start_angle = self.spin_angle()
+        displacement = self.spin_angle() - self._window_start_angle if self._step_index > self.warmup_steps else 0.0
+        terminated = self._step_index >= self.episode_steps
+        info = {
+            "spin_rate": self.spin_rate(),
+            "heave_power": float(power.mean()),
+            "energy": self._energy,
+            "displacement": displacement,
+        }
+        reward = 0.0
+        if terminated:
+            reward = self.efficiency(displacement, self._energy)
+            info["efficiency"] = reward
+        if self.render_mode == "human":
+            self.render()
+        return self._get_obs(), reward, terminated, False, info
+
+    # Open-loop simulation in C threads.
+
+    def simulate_actions(
+        self, actions: np.ndarray, seed: int | None = None
+    ) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        """
+        Simulate whole episodes under given action sequences with ``mujoco.rollout`` (C threads).
+
+        Each sequence is scored exactly as :meth:`step` scores an episode, and the episodes draw
+        their random initial spins and disturbances from this env's generator in the order that
+        back-to-back ``reset``/``step`` episodes would: with the same seed, ``simulate_actions`` on
+        K sequences gives the returns of K consecutive step-API episodes. The env's own episode
+        state is left untouched; its random generator advances.
+
+        :param actions: shape ``(K, episode_steps, 1)`` (or ``(K, episode_steps)``), clipped to [-1, 1]
+        :param seed: if given, reseed the generator first, as ``reset(seed=seed)`` does
+        :return: the returns ``(K,)``, the final observations ``(K, 3)`` and the final step's ``info`` per episode
+        """
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.ndim == 2:
+            actions = actions[..., None]
+        if actions.ndim != 3 or actions.shape[1:] != (self.episode_steps, 1):
+            raise ValueError(
+                f"actions must have shape (K, episode_steps={self.episode_steps}, 1), got {actions.shape}"
+            )
+        if seed is not None:
+            self._np_random, self._np_random_seed = seeding.np_random(seed)
+        n_episodes = len(actions)
+        state_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        initial_state = np.empty((n_episodes, mujoco.mj_stateSize(self.model, state_spec)))
+        controls = np.empty((n_episodes, self.episode_steps, self.model.nu))
+        scratch = mujoco.MjData(self.model)
+        controls[:, :, 0] = self.amplitude * np.clip(actions[:, :, 0], -1.0, 1.0)
+        for episode in range(n_episodes):
+            # The order of draws is that of reset() followed by episode_steps calls of step().
+            scratch.qvel[self._spin_rate] = self._initial_spin()
+            mujoco.mj_getState(self.model, scratch, initial_state[episode], state_spec)
+            controls[episode, :, 1] = self._disturbances(self.episode_steps)
+        states, sensordata = self._rollout_pool().rollout(
+            self.model,
+            self._rollout_data,
+            initial_state,
+            np.repeat(controls, self.frame_skip, axis=1),
+            initial_warmstart=np.zeros((n_episodes, self.model.nv)),
+        )
+        return self._score_rollouts(initial_state, states, sensordata)
+
+    def _rollout_pool(self) -> mujoco.rollout.Rollout:
+        if self._rollout is None:
+            self._rollout = mujoco.rollout.Rollout(nthread=self.n_rollout_threads)
+            self._rollout_data = [mujoco.MjData(self.model) for _ in range(max(1, self.n_rollout_threads))]
+        return self._rollout
+
+    def _score_rollouts(
+        self, initial_state: np.ndarray, states: np.ndarray, sensordata: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
+        # Full-physics state layout: time, qpos, qvel, act, ...
+        angle_column, rate_column = 1 + self._spin_angle, 1 + self.model.nq + self._spin_rate
+        window_start = self.warmup_steps * self.frame_skip
+        start_angle = initial_state[:, angle_column] if window_start == 0 else states[:, window_start - 1, angle_column]
+        displacement = states[:, -1, angle_column] - start_angle
+        power = sensordata[:, :, self._heave_force] * sensordata[:, :, self._heave_velocity]
+        energy = self.physics_dt * np.maximum(power[:, window_start:], 0.0).sum(axis=1)
+        returns = np.asarray(self.efficiency(displacement, energy), dtype=np.float64).reshape(-1)
+        spin_rate = states[:, -1, rate_column]
+        sin, cos = self._clock(self.episode_steps)
+        final_observations = np.stack([np.full_like(spin_rate, sin), np.full_like(spin_rate, cos), spin_rate], axis=1)
+        final_power = power[:, -self.frame_skip :].mean(axis=1)
+        infos = [
+            {
+                "spin_rate": float(spin_rate[k]),
+                "heave_power": float(final_power[k]),
+                "energy": float(energy[k]),
+                "displacement": float(displacement[k]),
+                "efficiency": float(returns[k]),
+            }
+            for k in range(len(returns))
+        ]
+        return returns, final_observations, infos
+
+    def close(self) -> None:
+        if self._rollout is not None:
+            self._rollout.close()
+            self._rollout = None
+        super().close()
+
+
+def _check_positive_number(value: Any, name: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not 0 < value < np.inf:
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def _check_positive_int(value: Any, name: str) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ValueError(f"{name} must be an integer >= 1, got {value!r}")

@@ -1,0 +1,196 @@
+"""What every reproduced figure shares: its options, its result and checks, parallel tasks, and writing it out."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import platform
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm.auto import tqdm
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """
+    How to run a figure.
+
+    :param quick: the CI-sized run (≤ 2 minutes on a 2-core machine) instead of the full one
+    :param seeds: independent runs (or Monte Carlo samples per point) overriding the figure's default
+    :param workers: worker processes for the figure's tasks (1: run in this process)
+    """
+
+    quick: bool = False
+    seeds: int | None = None
+    workers: int = 1
+
+    def count(self, full: int, quick: int) -> int:
+        """
+        :param full: the figure's full-run count
+        :param quick: its quick-run count
+        :return: ``seeds`` if given, else the count for this mode
+        """
+        if self.seeds is not None:
+            return self.seeds
+        return quick if self.quick else full
+
+
+@dataclass(frozen=True)
+class Check:
+    """
+    One claim a figure tests, with the numbers behind the verdict.
+
+    :param claim: what should hold, e.g. ``"measured SNR within 3% of 3/(N-1)"``
+    :param passed: whether it held
+    :param detail: the measured numbers
+    """
+
+    claim: str
+    passed: bool
+    detail: str
+
+    def __str__(self) -> str:
+        return f"[{'PASS' if self.passed else 'FAIL'}] {self.claim}: {self.detail}"
+
+
+@dataclass
+class FigureResult:
+    """
+    A reproduced figure: the picture, its numbers and the checks.
+
+    :param figure: the matplotlib figure
+    :param rows: the plotted numbers, one dict per row (written as CSV)
+    :param summary: the headline numbers and the protocol (written as JSON with the checks)
+    :param checks: the claims tested on the numbers
+    """
+
+    figure: Any
+    rows: list[dict[str, Any]]
+    summary: dict[str, Any]
+    checks: list[Check] = field(default_factory=list)
+
+    @property
+    def passed(self) -> bool:
+        return all(check.passed for check in self.checks)
+
+
+def _init_worker() -> None:
+    import torch
+
+    # Each worker is one of the parallel processes already; intra-op threads would only oversubscribe.
+    torch.set_num_threads(1)
+
+
+def run_tasks(function: Callable[..., Any], tasks: Sequence[dict[str, Any]], workers: int, desc: str) -> list[Any]:
+    """
+    Call ``function(**task)`` for every task, in worker processes, with a progress bar.
+
+    Every task carries its own seed, so the results do not depend on ``workers`` or on the order in
+    which tasks finish.
+
+    :param function: a module-level (picklable) function
+    :param tasks: keyword arguments of each call
+    :param workers: worker processes (1: call in this process)
+    :param desc: label of the progress bar
+    :return: the results, in the order of ``tasks``
+    """
+    results: list[Any] = [None] * len(tasks)
+    with tqdm(total=len(tasks), desc=desc, unit="task", dynamic_ncols=True) as progress:
+        if workers == 1:
+            for index, task in enumerate(tasks):
+                results[index] = function(**task)
+                progress.update()
+            return results
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_worker) as pool:
+            futures = {pool.submit(function, **task): index for index, task in enumerate(tasks)}
+            for future in as_completed(futures):
+                results[futures[future]] = future.result()
+                progress.update()
+    return results
+
+
+def chunks(total: int, size: int) -> list[tuple[int, int]]:
+    """
+    Split ``range(total)`` into consecutive ``(start, stop)`` blocks of at most ``size``.
+
+    :param total: number of items
+    :param size: block size
+    :return: the blocks
+    """
+    return [(start, min(start + size, total)) for start in range(0, total, size)]
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {key: _jsonable(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(item) for item in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return str(value)
+    return value
+
+
+def write_result(name: str, result: FigureResult, out: Path, options: RunOptions, wall_time: float) -> list[Path]:
+    """
+    Write ``NAME.png``, ``NAME.csv`` and ``NAME.json`` (protocol, summary, checks, wall time, machine).
+
+    :param name: the figure's name, e.g. ``"fig3"``
+    :param result: the figure
+    :param out: output folder (created if needed)
+    :param options: how it was run
+    :param wall_time: seconds it took
+    :return: the files written
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    png, table, report = out / f"{name}.png", out / f"{name}.csv", out / f"{name}.json"
+    result.figure.savefig(png, dpi=130)
+    with table.open("w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=list(result.rows[0]))
+        writer.writeheader()
+        writer.writerows(_jsonable(row) for row in result.rows)
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    payload = {
+        "figure": name,
+        "options": asdict(options),
+        "wall_time_s": round(wall_time, 2),
+        "machine": machine,
+        "summary": result.summary,
+        "checks": [asdict(check) for check in result.checks],
+    }
+    report.write_text(json.dumps(_jsonable(payload), indent=2) + "\n")
+    return [png, table, report]
+
+
+def new_figure(n_axes: int, width: float = 5.0, height: float = 3.8) -> tuple[Any, Any]:
+    """
+    A figure with ``n_axes`` side-by-side axes, drawn off-screen.
+
+    :param n_axes: number of panels
+    :param width: width per panel, inches
+    :param height: height, inches
+    :return: the figure and its axes (an array when ``n_axes > 1``)
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt.subplots(1, n_axes, figsize=(width * n_axes, height), layout="constrained")
+
+
+def close_figure(figure: Any) -> None:
+    """:param figure: a figure already written, to free its memory"""
+    import matplotlib.pyplot as plt
+
+    plt.close(figure)

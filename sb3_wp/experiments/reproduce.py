@@ -1,0 +1,99 @@
+"""``sb3-wp reproduce FIG``: rerun one of the paper's figures, write its picture, numbers and checks."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+from sb3_wp.experiments.figures import FigureResult, RunOptions, close_figure, write_result
+
+#: figure -> (module:function taking RunOptions, one-line description)
+FIGURES: dict[str, tuple[str, str]] = {
+    "fig1a": ("sb3_wp.experiments.fig1:fig1a", "SNR and cost reduction after 100 updates vs N (quadratic bowl)"),
+    "fig1b": ("sb3_wp.experiments.fig1:fig1b", "SNR (Eq. 16) and first-update gain vs the variance split, N = 2"),
+    "fig3": ("sb3_wp.experiments.fig3:fig3", "SNR vs shell radius under measurement noise, matched Gaussian"),
+    "shell-map": ("sb3_wp.experiments.fig3:shell_map", "SNR(shell) / SNR(Gaussian) over noise x radius, N = 2, 5, 10"),
+}
+
+
+class _Parser(argparse.ArgumentParser):
+    """Argument errors as one line (no usage dump), exit code 2."""
+
+    def error(self, message: str) -> None:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _int_at_least(minimum: int) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def figure_function(name: str) -> Callable[[RunOptions], FigureResult]:
+    """
+    :param name: a key of :data:`FIGURES`
+    :return: the function that makes that figure
+    """
+    module_name, function_name = FIGURES[name][0].split(":")
+    return getattr(importlib.import_module(module_name), function_name)
+
+
+def reproduce(name: str, options: RunOptions, out: Path) -> FigureResult:
+    """
+    Make one figure and write ``NAME.png``, ``NAME.csv``, ``NAME.json`` into ``out``.
+
+    :param name: a key of :data:`FIGURES`
+    :param options: quick or full, seeds, workers
+    :param out: output folder
+    :return: the figure's result
+    """
+    start = time.perf_counter()
+    result = figure_function(name)(options)
+    wall_time = time.perf_counter() - start
+    paths = write_result(name, result, out, options, wall_time)
+    close_figure(result.figure)
+    print(f"{name}: {wall_time:.1f} s, wrote {', '.join(str(path) for path in paths)}")
+    for check in result.checks:
+        print(f"  {check}")
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    """
+    ``sb3-wp reproduce FIG [--quick] [--seeds N] [--out DIR] [--workers K]``.
+
+    :param argv: arguments after ``reproduce``
+    :return: 0 if every check passed, 1 if one failed, 2 for bad arguments
+    """
+    parser = _Parser(
+        prog="sb3-wp reproduce",
+        description="Reproduce a figure of Roberts & Tedrake (NIPS 2008): "
+        + "; ".join(f"{name}: {text}" for name, (_, text) in FIGURES.items()),
+    )
+    parser.add_argument("figure", choices=[*FIGURES, "all"], help="figure to make ('all': every figure in turn)")
+    parser.add_argument("--quick", action="store_true", help="CI-sized run (at most 2 minutes each on 2 cores)")
+    parser.add_argument(
+        "--seeds", type=_int_at_least(2), default=None, help="independent runs, or Monte Carlo samples per point"
+    )
+    parser.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
+    parser.add_argument("--workers", type=_int_at_least(1), default=1, help="worker processes")
+    args = parser.parse_args(argv)
+
+    options = RunOptions(quick=args.quick, seeds=args.seeds, workers=args.workers)
+    names = list(FIGURES) if args.figure == "all" else [args.figure]
+    failed = [name for name in names if not reproduce(name, options, args.out).passed]
+    if failed:
+        print(f"checks failed for: {', '.join(failed)}", file=sys.stderr)
+        return 1
+    return 0

@@ -1,0 +1,145 @@
+"""Barycentric interpolation on a regular state grid (Munos & Moore), the feedback policy of the paper's Fig. 2."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+
+from sb3_wp.policies.base import PerturbablePolicy
+
+
+class BarycentricPolicy(PerturbablePolicy):
+    r"""
+    Action values stored at the vertices of a regular grid over the observation, interpolated
+    barycentrically inside the simplices of the Kuhn (Freudenthal) split of each grid cell.
+
+    A query touches ``d + 1`` vertices (not the ``2^d`` of multilinear interpolation). With ``u`` the
+    query in grid units, ``b = ⌊u⌋`` its cell and ``f = u - b`` the fractional coordinates sorted in
+    decreasing order ``f_{π(1)} ≥ … ≥ f_{π(d)}``, the simplex's vertices are ``v_0 = b`` and
+    ``v_k = v_{k-1} + e_{π(k)}``, with weights
+
+    .. math:: \lambda_0 = 1 - f_{\pi(1)}, \quad \lambda_k = f_{\pi(k)} - f_{\pi(k+1)}, \quad \lambda_d = f_{\pi(d)}
+
+    which are non-negative, sum to 1, and reproduce every affine function of the state exactly.
+    Queries outside the grid are projected onto it (clipped per dimension); periodic dimensions
+    (angles) wrap, so ``high`` and ``low`` are the same point and the grid has ``n_points`` distinct
+    vertices spaced ``(high - low) / n_points`` apart. A bounded dimension has ``n_points`` vertices
+    from ``low`` to ``high`` inclusive.
+
+    The parameters are the raw outputs at the vertices, ``n_vertices × output_dim`` values (vertex
+    index row-major over the dimensions, output last), initialised to zero. Since the output is
+    linear in them, its gradient with respect to the parameters is the interpolation weights.
+
+    Grid for ``sb3_wp/CartPoleSwingUp-v0`` (observation ``x, θ, ẋ, θ̇``), used by
+    :data:`sb3_wp.experiments.swingup.SWINGUP_CONFIG`: ``low = (-2, 0, -4, -10)``,
+    ``high = (2, 2π, 4, 10)``, ``n_points = (5, 8, 5, 9)``, ``periodic = (False, True, False, False)``:
+    the track in 1 m steps, the angle in 45° steps with upright (``π``) and hanging (``0``) on
+    vertices, and ``θ̇`` up to the ≈ 8.9 rad/s the pole has at the bottom when it swings through
+    upright; 1 800 parameters.
+
+    Paper: R. Munos and A. Moore, "Barycentric Interpolators for Continuous Space & Time Reinforcement
+    Learning", NIPS 1998.
+
+    :param observation_space: observation space (``Box``), flattened to ``d`` dimensions
+    :param action_space: action space (``Box`` or ``Discrete``)
+    :param low: lower grid bound per dimension (default: the observation space's, which must be finite)
+    :param high: upper grid bound per dimension (default: the observation space's, which must be finite)
+    :param n_points: vertices per dimension, one number for all or one per dimension; at least 2
+        for a bounded dimension, at least 3 for a periodic one
+    :param periodic: which dimensions wrap around (default: none)
+    :param squash_output: squash ``Box`` actions with tanh and rescale them to the bounds
+    """
+
+    def __init__(
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        low: list[float] | None = None,
+        high: list[float] | None = None,
+        n_points: int | list[int] = 5,
+        periodic: list[bool] | None = None,
+        squash_output: bool = False,
+    ) -> None:
+        super().__init__(observation_space, action_space, squash_output=squash_output)
+        dims = self.obs_dim
+        low_array = self._bound(low, observation_space.low, "low", dims)
+        high_array = self._bound(high, observation_space.high, "high", dims)
+        if not np.all(high_array > low_array):
+            raise ValueError(f"high must exceed low in every dimension, got low={low_array}, high={high_array}")
+        points = np.full(dims, n_points) if np.ndim(n_points) == 0 else np.asarray(n_points)
+        periodic_array = np.zeros(dims, dtype=bool) if periodic is None else np.asarray(periodic)
+        if points.shape != (dims,) or not all(isinstance(n, (int, np.integer)) for n in points.tolist()):
+            raise ValueError(f"n_points must be an integer or a list of {dims} integers, got {n_points!r}")
+        if periodic_array.shape != (dims,) or periodic_array.dtype != bool:
+            raise ValueError(f"periodic must be None or a list of {dims} bools, got {periodic!r}")
+        smallest = np.where(periodic_array, 3, 2)
+        if np.any(points < smallest):
+            raise ValueError(f"n_points must be >= 2 per bounded dimension and >= 3 per periodic one, got {n_points!r}")
+        self.low = low_array.tolist()
+        self.high = high_array.tolist()
+        self.n_points = [int(n) for n in points]
+        self.periodic = [bool(p) for p in periodic_array]
+        self.n_vertices = int(np.prod(self.n_points))
+        # Cells per dimension: a periodic dimension's last cell closes the loop back to vertex 0.
+        cells = points - np.where(periodic_array, 0, 1)
+        self.register_buffer("_low", th.as_tensor(low_array), persistent=False)
+        self.register_buffer("_cells_per_unit", th.as_tensor(cells / (high_array - low_array)), persistent=False)
+        self.register_buffer("_n_points", th.as_tensor(points, dtype=th.int64), persistent=False)
+        self.register_buffer("_periodic", th.as_tensor(periodic_array), persistent=False)
+        strides = np.cumprod([1, *self.n_points[:0:-1]])[::-1].copy()
+        self.register_buffer("_strides", th.as_tensor(strides, dtype=th.int64), persistent=False)
+        self.vertex_values = th.nn.Parameter(th.zeros(self.n_vertices, self.output_dim))
+
+    @staticmethod
+    def _bound(value: list[float] | None, space_bound: np.ndarray, name: str, dims: int) -> np.ndarray:
+        array = np.asarray(space_bound, dtype=np.float64).reshape(-1) if value is None else np.asarray(value, float)
+        if array.shape != (dims,):
+            raise ValueError(f"{name} must be a list of {dims} numbers, got {value!r}")
+        if not np.all(np.isfinite(array)):
+            source = "the observation space's bounds are not" if value is None else "it is not"
+            raise ValueError(f"{name} must be finite ({source}): pass {dims} finite numbers, got {array.tolist()}")
+        return array
+
+    def vertices_and_weights(self, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        """
+        The simplex of each query: flat vertex indices and barycentric weights.
+
+        :param obs: states, shape ``(B, d)``
+        :return: vertex indices ``(B, d + 1)`` (int64) and weights ``(B, d + 1)`` (non-negative, summing to 1)
+        """
+        grid = (obs.to(th.float64) - self._low) * self._cells_per_unit
+        last = (self._n_points - 1).to(th.float64)
+        # Bounded dimensions: project onto the grid, and keep the top face in the last cell so f ∈ [0, 1].
+        bounded = th.clamp(grid, th.zeros_like(last), last)
+        base_bounded = th.minimum(th.floor(bounded), last - 1)
+        wrapped = th.remainder(grid, self._n_points.to(th.float64))
+        base_wrapped = th.floor(wrapped)
+        # remainder can round up to n exactly for tiny negative inputs; that point is vertex 0.
+        base_wrapped = th.where(base_wrapped >= self._n_points, base_wrapped - self._n_points, base_wrapped)
+        base = th.where(self._periodic, base_wrapped, base_bounded)
+        fraction = th.where(self._periodic, wrapped - th.floor(wrapped), bounded - base_bounded).clamp(0.0, 1.0)
+
+        sorted_fraction, order = th.sort(fraction, dim=1, descending=True, stable=True)
+        ones = th.ones_like(sorted_fraction[:, :1])
+        zeros = th.zeros_like(ones)
+        weights = th.cat([ones, sorted_fraction], dim=1) - th.cat([sorted_fraction, zeros], dim=1)
+        # Vertex k adds one grid step along each of the k largest fractional coordinates.
+        steps = th.zeros(obs.shape[0], obs.shape[1] + 1, obs.shape[1], dtype=th.int64, device=obs.device)
+        steps[:, 1:].scatter_(2, order.unsqueeze(2), 1)
+        coordinates = base.to(th.int64).unsqueeze(1) + steps.cumsum(dim=1)
+        coordinates = th.where(self._periodic, th.remainder(coordinates, self._n_points), coordinates)
+        return coordinates @ self._strides, weights
+
+    def forward_batch(self, obs: th.Tensor, params: th.Tensor) -> th.Tensor:
+        vertices, weights = self.vertices_and_weights(obs)
+        (values,) = self.unflatten(params)
+        touched = th.gather(values, 1, vertices.unsqueeze(2).expand(-1, -1, self.output_dim))
+        return th.einsum("kv,kvo->ko", weights.to(values.dtype), touched)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        data = super()._get_constructor_parameters()
+        data.update(low=self.low, high=self.high, n_points=self.n_points, periodic=self.periodic)
+        return data

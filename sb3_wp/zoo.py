@@ -1,0 +1,354 @@
+"""rl_zoo3 integration: ``sb3-wp train``, ``sb3-wp enjoy`` and ``sb3-wp plot``.
+
+rl_zoo3 has no algorithm plugin mechanism, so :func:`register` writes :class:`~sb3_wp.WeightPerturbation`
+into its tables under the name ``wp`` (``ALGOS``, ``HYPERPARAMS_SAMPLER``, ``HYPERPARAMS_CONVERTER``) and
+then hands over to rl_zoo3's own ``train()`` and ``enjoy()``: every rl_zoo3 flag keeps working. Only some
+defaults differ from rl_zoo3's: ``--algo wp``, ``-conf`` the packaged ``zoo_configs/<algo>.yml`` (when
+there is one for the algorithm; otherwise rl_zoo3's own file), ``--gym-packages sb3_wp``, and for
+``enjoy`` the log folder ``-f logs`` that ``train`` writes to.
+
+Zoo configs are evaluated as Python (rl_zoo3 ``eval``\\ s ``policy_kwargs`` and ``-params`` values; here
+``noise_kwargs`` strings too) and saved models are pickles: use only files you trust.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import inspect
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import numpy as np
+import optuna
+import rl_zoo3.train
+import yaml
+from huggingface_sb3 import EnvironmentName
+from rl_zoo3 import ALGOS
+from rl_zoo3.exp_manager import ExperimentManager
+from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.monitor import LoadMonitorResultsError, load_results
+from stable_baselines3.common.results_plotter import X_TIMESTEPS, X_WALLTIME, ts2xy, window_func
+
+from sb3_wp.algorithm import BASELINES, WeightPerturbation
+from sb3_wp.distributions import NOISE_REGISTRY
+
+ALGO = "wp"
+CONFIG_DIR = Path(__file__).with_name("zoo_configs")
+DEFAULT_LOG_FOLDER = "logs"
+
+#: Errors that mean the configuration (YAML, ``-params``, flags) is wrong, not the code.
+CONFIG_ERRORS = (
+    ValueError,
+    TypeError,
+    KeyError,
+    AssertionError,
+    SyntaxError,
+    NameError,
+    AttributeError,
+    ImportError,
+    OSError,
+    yaml.YAMLError,
+)
+
+#: Keys rl_zoo3 passes to every algorithm itself; a config that also sets them is rejected by Python.
+_ZOO_SUPPLIED_KWARGS = {"self", "env", "tensorboard_log", "seed", "verbose", "device"}
+
+
+class ConfigError(Exception):
+    """A bad command line or configuration, reported as one line without a traceback."""
+
+
+def convert_wp_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
+    """
+    Turn Optuna's sampled values into ``WeightPerturbation`` keyword arguments.
+
+    :param sampled_params: ``learning_rate``, ``noise``, ``sigma``, ``n_perturbations_pow``, ``baseline``
+    :return: constructor keyword arguments
+    """
+    hyperparams = dict(sampled_params)
+    hyperparams["n_perturbations"] = 2 ** hyperparams.pop("n_perturbations_pow")
+    # The shell reads ``sigma`` as the matched Gaussian's, radius = E|z| (SPEC §2), so one scale
+    # compares all distributions at the same sampling size.
+    hyperparams["noise_kwargs"] = {"sigma": hyperparams.pop("sigma")}
+    return hyperparams
+
+
+def sample_wp_params(
+    trial: optuna.Trial, n_actions: int, n_envs: int, additional_args: dict[str, Any]
+) -> dict[str, Any]:
+    """
+    Optuna sampler for weight perturbation, in rl_zoo3's sampler signature.
+
+    :param trial: the Optuna trial
+    :param n_actions: size of the action space (unused: WP perturbs parameters, not actions)
+    :param n_envs: number of envs (unused)
+    :param additional_args: rl_zoo3's extra arguments (unused)
+    :return: constructor keyword arguments
+    """
+    return convert_wp_params(
+        {
+            "learning_rate": trial.suggest_float("learning_rate", 1e-5, 10.0, log=True),
+            "noise": trial.suggest_categorical("noise", sorted(NOISE_REGISTRY)),
+            "sigma": trial.suggest_float("sigma", 1e-3, 1.0, log=True),
+            "n_perturbations_pow": trial.suggest_int("n_perturbations_pow", 0, 5),
+            "baseline": trial.suggest_categorical("baseline", list(BASELINES)),
+        }
+    )
+
+
+class ZooExperimentManager(ExperimentManager):
+    """
+    rl_zoo3's experiment manager, with two additions: ``noise_kwargs`` may be a Python string in
+    YAML, like ``policy_kwargs``; and keys the algorithm does not take are rejected by name.
+    Any error while reading the config and building the envs, callbacks and model is a :class:`ConfigError`.
+    """
+
+    def setup_experiment(self) -> tuple[Any, dict[str, Any]] | None:
+        try:
+            return super().setup_experiment()
+        except CONFIG_ERRORS as error:
+            raise ConfigError(f"{self.algo} on {self.env_name.gym_id} ({self.config}): {_describe(error)}") from error
+
+    def _preprocess_hyperparams(
+        self, hyperparams: dict[str, Any]
+    ) -> tuple[dict[str, Any], Callable | None, list[BaseCallback], Callable | None]:
+        hyperparams, env_wrapper, callbacks, vec_env_wrapper = super()._preprocess_hyperparams(hyperparams)
+        if isinstance(hyperparams.get("noise_kwargs"), str):
+            hyperparams["noise_kwargs"] = eval(hyperparams["noise_kwargs"])
+        _check_keys(ALGOS[self.algo], hyperparams)
+        return hyperparams, env_wrapper, callbacks, vec_env_wrapper
+
+
+def _check_keys(algorithm: type, hyperparams: dict[str, Any]) -> None:
+    parameters = inspect.signature(algorithm.__init__).parameters
+    if any(parameter.kind is inspect.Parameter.VAR_KEYWORD for parameter in parameters.values()):
+        return
+    accepted = set(parameters) - _ZOO_SUPPLIED_KWARGS
+    unknown = sorted(set(hyperparams) - accepted)
+    if unknown:
+        raise ValueError(f"unknown config key(s) {unknown} for {algorithm.__name__}; accepted: {sorted(accepted)}")
+
+
+def register() -> None:
+    """Make ``wp`` known to rl_zoo3's training, tuning and enjoy code (idempotent)."""
+    ALGOS[ALGO] = WeightPerturbation
+    HYPERPARAMS_SAMPLER[ALGO] = sample_wp_params
+    HYPERPARAMS_CONVERTER[ALGO] = convert_wp_params
+    rl_zoo3.train.ExperimentManager = ZooExperimentManager
+
+
+def default_config(algo: str) -> Path:
+    """
+    :param algo: rl_zoo3 algorithm name
+    :return: the packaged zoo config of that algorithm (it may not exist)
+    """
+    return CONFIG_DIR / f"{algo}.yml"
+
+
+def _describe(error: BaseException) -> str:
+    message = " ".join(str(error).split())
+    if isinstance(error, ValueError | ConfigError) and message:
+        return message
+    return f"{type(error).__name__}: {message}" if message else type(error).__name__
+
+
+def _known_args(argv: list[str]) -> argparse.Namespace:
+    """The few flags the defaults depend on, read the way rl_zoo3's parsers read them."""
+    parser = argparse.ArgumentParser(add_help=False)
+    parser.add_argument("--algo", default=None)
+    parser.add_argument("--env", default=None)
+    parser.add_argument("-conf", "--conf-file", default=None)
+    parser.add_argument("-f", "--log-folder", "--folder", default=None)
+    parser.add_argument("--gym-packages", nargs="+", default=None)
+    return parser.parse_known_args(argv)[0]
+
+
+def _check_algo_and_env(known: argparse.Namespace) -> None:
+    if known.algo not in ALGOS:
+        raise ConfigError(f"unknown algorithm {known.algo!r}; choose from {', '.join(sorted(ALGOS))}")
+    if known.env is not None and EnvironmentName(known.env).gym_id not in gymnasium.registry:
+        close = difflib.get_close_matches(known.env, list(gymnasium.registry), n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else ""
+        raise ConfigError(f"unknown env id {known.env!r}{hint}")
+
+
+def _with_defaults(argv: list[str], known: argparse.Namespace, log_folder: bool) -> list[str]:
+    argv = list(argv)
+    if known.algo is None:
+        known.algo = ALGO
+        argv += ["--algo", ALGO]
+    if known.gym_packages is None:
+        argv += ["--gym-packages", "sb3_wp"]
+    else:
+        for package in known.gym_packages:
+            try:
+                __import__(package)
+            except ImportError as error:
+                raise ConfigError(f"--gym-packages: cannot import {package!r}: {error}") from error
+    if log_folder and known.log_folder is None:
+        argv += ["-f", DEFAULT_LOG_FOLDER]
+    return argv
+
+
+@contextmanager
+def _argv(prog: str, argv: list[str]) -> Iterator[None]:
+    saved = sys.argv
+    sys.argv = [prog, *argv]
+    try:
+        yield
+    finally:
+        sys.argv = saved
+
+
+def _report(prog: str, error: BaseException) -> int:
+    print(f"{prog}: error: {_describe(error)}", file=sys.stderr)
+    return 2
+
+
+def train(argv: list[str]) -> int:
+    """
+    ``sb3-wp train [rl_zoo3 train flags]``: rl_zoo3's ``train`` with ``wp`` registered.
+
+    :param argv: rl_zoo3 train arguments
+    :return: exit code
+    """
+    prog = "sb3-wp train"
+    register()
+    if "-h" in argv or "--help" in argv:
+        with _argv(prog, argv):
+            return _exit_code(rl_zoo3.train.train)
+    known = _known_args(argv)
+    try:
+        argv = _with_defaults(argv, known, log_folder=False)
+        _check_algo_and_env(known)
+        if known.conf_file is None and default_config(known.algo).is_file():
+            argv += ["-conf", str(default_config(known.algo))]
+        with _argv(prog, argv):
+            return _exit_code(rl_zoo3.train.train)
+    except ConfigError as error:
+        return _report(prog, error)
+
+
+def enjoy(argv: list[str]) -> int:
+    """
+    ``sb3-wp enjoy [rl_zoo3 enjoy flags]``: rl_zoo3's ``enjoy`` with ``wp`` registered.
+
+    :param argv: rl_zoo3 enjoy arguments
+    :return: exit code
+    """
+    prog = "sb3-wp enjoy"
+    register()
+    # Imported here: rl_zoo3.enjoy pulls in the Hugging Face hub client, which train does not need.
+    import rl_zoo3.enjoy
+
+    if "-h" in argv or "--help" in argv:
+        with _argv(prog, argv):
+            return _exit_code(rl_zoo3.enjoy.enjoy)
+    known = _known_args(argv)
+    try:
+        argv = _with_defaults(argv, known, log_folder=True)
+        _check_algo_and_env(known)
+        with _argv(prog, argv):
+            return _exit_code(rl_zoo3.enjoy.enjoy)
+    except ConfigError as error:
+        return _report(prog, error)
+    except (AssertionError, ValueError, OSError) as error:
+        # rl_zoo3 reports a missing experiment folder or model file this way.
+        return _report(prog, error)
+
+
+def _exit_code(entry: Callable[[], None]) -> int:
+    try:
+        entry()
+    except SystemExit as exit_:
+        return exit_.code if isinstance(exit_.code, int) else 1
+    return 0
+
+
+def plot(argv: list[str]) -> int:
+    """
+    ``sb3-wp plot``: learning curves of runs saved by ``sb3-wp train``, as a PNG.
+
+    :param argv: command-line arguments (see ``sb3-wp plot --help``)
+    :return: exit code
+    """
+    parser = argparse.ArgumentParser(
+        prog="sb3-wp plot", description="Plot learning curves of runs saved by `sb3-wp train` into a PNG."
+    )
+    parser.add_argument("--env", required=True, help="environment id")
+    parser.add_argument("--algo", nargs="+", default=None, help="algorithms to include (default: all found)")
+    parser.add_argument("-f", "--log-folder", default=DEFAULT_LOG_FOLDER, help="log folder given to `train -f`")
+    parser.add_argument(
+        "-y",
+        "--y-axis",
+        choices=["train", "eval"],
+        default="train",
+        help="training episode returns (monitor files) or evaluation returns (evaluations.npz, from --eval-freq)",
+    )
+    parser.add_argument("-x", "--x-axis", choices=["steps", "time"], default="steps", help="env steps or wall-clock")
+    parser.add_argument("-w", "--episode-window", type=int, default=10, help="rolling window of training episodes")
+    parser.add_argument("-o", "--out", default=None, help="output PNG (default: LOG_FOLDER/<env>_<y>.png)")
+    args = parser.parse_args(argv)
+    try:
+        curves = learning_curves(args.log_folder, args.env, args.algo, args.y_axis, args.x_axis, args.episode_window)
+    except ConfigError as error:
+        return _report(parser.prog, error)
+    from sb3_wp.plotting import plot_scalars
+
+    env_name = EnvironmentName(args.env)
+    out = Path(args.out or Path(args.log_folder) / f"{env_name}_{args.y_axis}.png")
+    x_label = "env steps" if args.x_axis == "steps" else "wall-clock (hours)"
+    y_label = "training episode return" if args.y_axis == "train" else "evaluation return (mean over episodes)"
+    plot_scalars(curves, out, xlabel=x_label, ylabel=y_label, title=args.env)
+    print(f"wrote {out}")
+    return 0
+
+
+def learning_curves(
+    log_folder: str | Path, env_id: str, algos: list[str] | None, y_axis: str, x_axis: str, window: int
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """
+    Read the learning curves of every ``sb3-wp train`` run of an env under a log folder.
+
+    :param log_folder: the folder given to ``train -f``
+    :param env_id: environment id
+    :param algos: algorithms to include (None: every algorithm folder)
+    :param y_axis: ``"train"`` (monitor files, rolling mean over ``window`` episodes) or ``"eval"``
+        (``evaluations.npz``, mean over evaluation episodes)
+    :param x_axis: ``"steps"`` or ``"time"`` (hours since the run's start; training curves only)
+    :param window: rolling window of training episodes
+    :return: ``"algo/run"`` -> (x, y)
+    """
+    if y_axis == "eval" and x_axis == "time":
+        raise ConfigError("evaluations.npz holds no times: use -x steps with -y eval")
+    root = Path(log_folder)
+    env_name = EnvironmentName(env_id)
+    if algos:
+        algo_dirs = [root / algo for algo in algos]
+    else:
+        algo_dirs = sorted(path for path in root.iterdir() if path.is_dir()) if root.is_dir() else []
+    curves = {}
+    for algo_dir in algo_dirs:
+        for run in sorted(path for path in algo_dir.glob(f"{env_name}_*") if path.is_dir()):
+            label = f"{algo_dir.name}/{run.name}"
+            if y_axis == "eval":
+                if (run / "evaluations.npz").is_file():
+                    data = np.load(run / "evaluations.npz")
+                    curves[label] = (data["timesteps"], data["results"].mean(axis=1))
+                continue
+            try:
+                frame = load_results(str(run))
+            except LoadMonitorResultsError:
+                continue
+            x, y = ts2xy(frame, X_TIMESTEPS if x_axis == "steps" else X_WALLTIME)
+            if len(x) >= window:
+                curves[label] = window_func(x, y, window, np.mean)
+    if not curves:
+        raise ConfigError(f"no {y_axis} curves for {env_id} under {root} (algorithms: {algos or 'all'})")
+    return curves

@@ -1,0 +1,214 @@
+import itertools
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sb3_wp import WeightPerturbation
+from sb3_wp.experiments.swingup import SWINGUP_CONFIG
+from sb3_wp.policies import BarycentricPolicy
+
+ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+
+
+def make_policy(low, high, n_points, periodic=None, output_dim=1):
+    observation_space = spaces.Box(-np.inf, np.inf, shape=(len(low),), dtype=np.float32)
+    action_space = spaces.Box(-1.0, 1.0, shape=(output_dim,), dtype=np.float32)
+    return BarycentricPolicy(observation_space, action_space, low=low, high=high, n_points=n_points, periodic=periodic)
+
+
+def reference_weights(policy, state):
+    """
+    Slow reference: find the Kuhn simplex holding the query by trying all d! simplices of its cell and
+    solving for barycentric coordinates with a linear solve; returns {flat vertex index: weight}.
+    """
+    low, high = np.array(policy.low), np.array(policy.high)
+    n_points, periodic = np.array(policy.n_points), np.array(policy.periodic)
+    dims = len(low)
+    spacing = np.where(periodic, (high - low) / n_points, (high - low) / (n_points - 1))
+    coordinate = np.empty(dims)
+    cell = np.empty(dims, dtype=int)
+    for i in range(dims):
+        if periodic[i]:
+            u = ((state[i] - low[i]) % (high[i] - low[i])) / spacing[i]
+            cell[i] = min(int(np.floor(u)), n_points[i] - 1)
+        else:
+            u = (min(max(state[i], low[i]), high[i]) - low[i]) / spacing[i]
+            cell[i] = min(int(np.floor(u)), n_points[i] - 2)
+        coordinate[i] = u - cell[i]
+    for permutation in itertools.permutations(range(dims)):
+        corners = [np.zeros(dims)]
+        for axis in permutation:
+            corners.append(corners[-1] + np.eye(dims)[axis])
+        system = np.vstack([np.array(corners).T, np.ones(dims + 1)])
+        weights = np.linalg.solve(system, np.append(coordinate, 1.0))
+        if np.all(weights >= -1e-9):
+            result = {}
+            for corner, weight in zip(corners, weights):
+                index = cell + corner.astype(int)
+                index = np.where(periodic, index % n_points, index)
+                flat = int(np.ravel_multi_index(tuple(index), tuple(n_points)))
+                result[flat] = result.get(flat, 0.0) + weight
+            return result
+    raise AssertionError("no simplex of the cell contains the query")
+
+
+grids = st.integers(1, 4).flatmap(
+    lambda dims: st.tuples(
+        st.lists(st.floats(-5, 5), min_size=dims, max_size=dims),
+        st.lists(st.floats(0.5, 5), min_size=dims, max_size=dims),
+        st.lists(st.integers(2, 5), min_size=dims, max_size=dims),
+        st.integers(0, 2**31 - 1),
+    )
+)
+
+
+def vertex_coordinates(policy):
+    axes = [np.linspace(lo, hi, n) for lo, hi, n in zip(policy.low, policy.high, policy.n_points)]
+    return np.array(list(itertools.product(*axes)))
+
+
+@settings(max_examples=40, deadline=None)
+@given(grids)
+def test_reproduces_affine_functions_inside_and_projected_outside(grid):
+    low, width, n_points, seed = grid
+    high = [lo + w for lo, w in zip(low, width)]
+    policy = make_policy(low, high, n_points, output_dim=2)
+    rng = np.random.default_rng(seed)
+    slope, intercept = rng.normal(size=(len(low), 2)), rng.normal(size=2)
+    values = vertex_coordinates(policy) @ slope + intercept
+    params = th.as_tensor(values.reshape(1, -1)).expand(64, -1)
+    inside = rng.uniform(low, high, size=(64, len(low)))
+    outputs = policy.forward_batch(th.as_tensor(inside), params).numpy()
+    np.testing.assert_allclose(outputs, inside @ slope + intercept, atol=1e-9)
+    outside = inside + rng.choice([-1.0, 0.0, 1.0], size=inside.shape) * 3 * np.array(width)
+    outputs = policy.forward_batch(th.as_tensor(outside), params).numpy()
+    np.testing.assert_allclose(outputs, np.clip(outside, low, high) @ slope + intercept, atol=1e-9)
+
+
+def cartpole_policy():
+    kwargs = SWINGUP_CONFIG["policy_kwargs"]
+    return make_policy(kwargs["low"], kwargs["high"], kwargs["n_points"], kwargs["periodic"])
+
+
+def random_states(rng, n):
+    # Spread beyond the grid in every dimension, angles over several turns.
+    return rng.uniform([-3, -10, -6, -15], [3, 10, 6, 15], size=(n, 4))
+
+
+def test_weights_form_one_simplex():
+    policy = cartpole_policy()
+    states = random_states(np.random.default_rng(0), 2_000)
+    vertices, weights = policy.vertices_and_weights(th.as_tensor(states))
+    assert vertices.shape == weights.shape == (2_000, 5)
+    assert th.all(weights >= 0)
+    np.testing.assert_allclose(weights.sum(dim=1).numpy(), 1.0, atol=1e-12)
+    assert th.all((vertices >= 0) & (vertices < policy.n_vertices))
+    for row_vertices, row_weights in zip(vertices, weights):
+        assert len(set(row_vertices[row_weights > 0].tolist())) == int((row_weights > 0).sum())
+
+
+def test_agrees_with_slow_reference():
+    policy = cartpole_policy()
+    rng = np.random.default_rng(1)
+    states = random_states(rng, 200)
+    params = th.as_tensor(rng.normal(size=(200, policy.n_params)))
+    outputs = policy.forward_batch(th.as_tensor(states), params).numpy()[:, 0]
+    for state, row, output in zip(states, params.numpy(), outputs):
+        expected = sum(weight * row[vertex] for vertex, weight in reference_weights(policy, state).items())
+        assert output == pytest.approx(expected, abs=1e-9)
+
+
+def test_gradient_with_respect_to_parameters_is_the_weights():
+    policy = cartpole_policy()
+    rng = np.random.default_rng(2)
+    states = random_states(rng, 16)
+    params = th.as_tensor(rng.normal(size=(16, policy.n_params)), dtype=th.float64).requires_grad_(True)
+    policy.forward_batch(th.as_tensor(states), params).sum().backward()
+    for state, gradient in zip(states, params.grad.numpy()):
+        expected = np.zeros(policy.n_params)
+        for vertex, weight in reference_weights(policy, state).items():
+            expected[vertex] = weight
+        np.testing.assert_allclose(gradient, expected, atol=1e-12)
+
+
+def test_angle_wraps_continuously():
+    policy = cartpole_policy()
+    rng = np.random.default_rng(3)
+    params = th.as_tensor(rng.normal(size=(1, policy.n_params))).expand(100, -1)
+    states = random_states(rng, 100)
+    below, above, turned = states.copy(), states.copy(), states.copy()
+    below[:, 1], above[:, 1] = 2 * np.pi - 1e-9, 1e-9
+    turned[:, 1] += 2 * np.pi * rng.integers(-3, 4, size=100)
+    out = {name: policy.forward_batch(th.as_tensor(s), params).numpy() for name, s in
+           [("states", states), ("below", below), ("above", above), ("turned", turned)]}
+    # Across the seam the output moves by at most (largest jump between neighbouring vertices) × distance.
+    np.testing.assert_allclose(out["below"], out["above"], atol=1e-6)
+    np.testing.assert_allclose(out["turned"], out["states"], atol=1e-9)
+
+
+def test_batched_forward_matches_each_policy_alone():
+    policy = cartpole_policy()
+    rng = np.random.default_rng(4)
+    for n_candidates in (1, 8, 64):
+        params = th.as_tensor(rng.normal(size=(n_candidates, policy.n_params)), dtype=th.float32)
+        states = th.as_tensor(random_states(rng, n_candidates), dtype=th.float32)
+        batched = policy.forward_batch(states, params)
+        for state, row, output in zip(states, params, batched):
+            policy.set_flat_parameters(row)
+            assert th.equal(policy(state.unsqueeze(0))[0], output)
+
+
+def test_parameters_start_at_zero_and_count_vertices_times_outputs():
+    policy = make_policy([0, 0, 0], [1, 1, 1], [3, 4, 5], output_dim=2)
+    assert policy.n_params == 3 * 4 * 5 * 2
+    assert th.all(policy.flat_parameters() == 0)
+
+
+def test_periodic_grid_has_no_duplicate_seam_vertex():
+    policy = make_policy([0.0], [2 * np.pi], [4], periodic=[True])
+    params = th.tensor([[0.0, 1.0, 2.0, 3.0]], dtype=th.float64).expand(3, -1)
+    states = th.tensor([[0.0], [np.pi / 2], [7 * np.pi / 4]], dtype=th.float64)
+    # Vertices at 0, π/2, π, 3π/2; 7π/4 is halfway between vertex 3 and vertex 0 (= 2π).
+    np.testing.assert_allclose(policy.forward_batch(states, params).numpy()[:, 0], [0.0, 1.0, 1.5])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        (dict(), "low"),
+        (dict(low=[0.0], high=[1.0, 2.0]), "low"),
+        (dict(low=[0.0, 0.0], high=[1.0, np.inf]), "high"),
+        (dict(low=[0.0, 1.0], high=[1.0, 1.0]), "high must exceed low"),
+        (dict(low=[0.0, 0.0], high=[1.0, 1.0], n_points=1), "n_points"),
+        (dict(low=[0.0, 0.0], high=[1.0, 1.0], n_points=[2, 2.5]), "n_points"),
+        (dict(low=[0.0, 0.0], high=[1.0, 1.0], n_points=[2, 2], periodic=[False, True]), "n_points"),
+        (dict(low=[0.0, 0.0], high=[1.0, 1.0], periodic=[1, 0]), "periodic"),
+    ],
+)
+def test_bad_grid_raises(kwargs, name):
+    observation_space = spaces.Box(-np.inf, np.inf, shape=(2,), dtype=np.float32)
+    with pytest.raises(ValueError, match=name):
+        BarycentricPolicy(observation_space, ACTION_SPACE, **kwargs)
+
+
+def test_default_bounds_come_from_a_finite_observation_space():
+    policy = BarycentricPolicy(spaces.Box(-1.0, 2.0, shape=(2,)), ACTION_SPACE, n_points=3)
+    assert policy.low == [-1.0, -1.0] and policy.high == [2.0, 2.0]
+
+
+def test_wp_alias_and_save_load(tmp_path):
+    model = WeightPerturbation(
+        "BarycentricPolicy", "sb3_wp/CartPoleSwingUp-v0", policy_kwargs=SWINGUP_CONFIG["policy_kwargs"], seed=0
+    )
+    assert model.policy.n_params == 5 * 8 * 5 * 9
+    model.policy.set_flat_parameters(th.arange(model.policy.n_params, dtype=th.float32) / 1000)
+    model.save(tmp_path / "model.zip")
+    loaded = WeightPerturbation.load(tmp_path / "model.zip")
+    assert loaded.policy.n_points == [5, 8, 5, 9] and loaded.policy.periodic == [False, True, False, False]
+    assert th.equal(loaded.policy.flat_parameters(), model.policy.flat_parameters())
+    obs = np.array([[0.3, 3.0, -0.5, 1.0]])
+    np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])

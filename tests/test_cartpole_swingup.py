@@ -1,0 +1,270 @@
+import os
+import pickle
+import subprocess
+import sys
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gymnasium_check_env
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from sb3_wp.envs import CartPoleSwingUpEnv
+from sb3_wp.experiments.swingup import SWINGUP_CONFIG, make_model, train_swingup
+
+ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
+CART_MASS, POLE_MASS, LENGTH, GRAVITY = 10.0, 1.0, 0.5, 9.81
+# MuJoCo needs a positive rotational inertia for the point mass; the model gives it 1e-6 kg m² (4e-6 of m l²).
+POLE_INERTIA = 1e-6
+
+
+def textbook_accelerations(theta: float, theta_dot: float, force: float) -> np.ndarray:
+    """Solve Tedrake's cart-pole equations of motion for (ẍ, θ̈)."""
+    mass_matrix = np.array(
+        [[CART_MASS + POLE_MASS, POLE_MASS * LENGTH * np.cos(theta)], [POLE_MASS * LENGTH * np.cos(theta), POLE_MASS * LENGTH**2]]
+    )
+    rhs = np.array([force + POLE_MASS * LENGTH * theta_dot**2 * np.sin(theta), -POLE_MASS * GRAVITY * LENGTH * np.sin(theta)])
+    return np.linalg.solve(mass_matrix, rhs)
+
+
+def textbook_energy(theta: float, x_dot: float, theta_dot: float) -> float:
+    kinetic = 0.5 * (CART_MASS + POLE_MASS) * x_dot**2 + POLE_MASS * LENGTH * x_dot * theta_dot * np.cos(theta)
+    kinetic += 0.5 * (POLE_MASS * LENGTH**2 + POLE_INERTIA) * theta_dot**2
+    return kinetic - POLE_MASS * GRAVITY * LENGTH * np.cos(theta)
+
+
+@pytest.fixture
+def env():
+    environment = CartPoleSwingUpEnv()
+    yield environment
+    environment.close()
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    x=st.floats(-1.5, 1.5),
+    theta=st.floats(-10.0, 10.0),
+    x_dot=st.floats(-5.0, 5.0),
+    theta_dot=st.floats(-15.0, 15.0),
+    action=st.floats(-1.0, 1.0),
+)
+def test_accelerations_match_textbook_equations(x, theta, x_dot, theta_dot, action):
+    environment = CartPoleSwingUpEnv()
+    model, data = environment.model, environment.data
+    data.qpos[:] = x, theta
+    data.qvel[:] = x_dot, theta_dot
+    data.ctrl[:] = action
+    mujoco.mj_forward(model, data)
+    expected = textbook_accelerations(theta, theta_dot, 100.0 * action)
+    # The textbook point mass leaves out POLE_INERTIA, a relative 4e-6.
+    np.testing.assert_allclose(data.qacc, expected, rtol=1e-4, atol=1e-4)
+
+
+def test_energy_is_conserved_without_force(env):
+    env.reset(seed=0)
+    theta, theta_dot = 2.5, -1.0
+    # Zero total momentum, so that the cart oscillates in place instead of drifting into an end stop.
+    x_dot = -POLE_MASS * LENGTH * theta_dot * np.cos(theta) / (CART_MASS + POLE_MASS)
+    env.set_state(np.array([0.0, theta]), np.array([x_dot, theta_dot]))
+    start = textbook_energy(theta, x_dot, theta_dot)
+    energies = []
+    for _ in range(500):  # 10 s
+        env.step(np.zeros(1))
+        energies.append(textbook_energy(env.data.qpos[1], *env.data.qvel))
+        assert abs(env.data.qpos[0]) < 1.0, "the cart must stay clear of the end stops for energy to be conserved"
+    # The swing exchanges ~5 J between kinetic and potential energy; RK4 keeps the total to ~1e-7 J.
+    assert np.max(np.abs(np.array(energies) - start)) < 1e-5
+
+
+def test_force_limit_scales_the_action():
+    environment = CartPoleSwingUpEnv(force_limit=40.0)
+    environment.reset(seed=0)
+    environment.step(np.array([-0.5], dtype=np.float32))
+    assert environment.data.qfrc_actuator[0] == pytest.approx(-20.0)
+    environment.step(np.array([3.0], dtype=np.float32))
+    assert environment.data.qfrc_actuator[0] == pytest.approx(40.0), "actions beyond ±1 are clipped"
+
+
+def test_reward_is_the_documented_cost(env):
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        action = rng.uniform(-1, 1, size=1).astype(np.float32)
+        obs, reward, terminated, truncated, info = env.step(action)
+        x, theta = obs[0], obs[1]
+        angle_from_upright = (theta - np.pi + np.pi) % (2 * np.pi) - np.pi
+        expected = -(angle_from_upright**2 + 0.1 * x**2 + 0.01 * float(action[0]) ** 2) * 0.02
+        assert reward == pytest.approx(expected, rel=1e-6, abs=1e-12)
+        assert info["cost_angle"] + info["cost_position"] + info["cost_control"] == pytest.approx(-reward)
+        assert not terminated and not truncated
+
+
+def test_hanging_still_for_an_episode_scores_minus_four_pi_squared():
+    env = gym.make(ENV_ID)
+    env.reset(seed=0)
+    total, steps, truncated = 0.0, 0, False
+    while not truncated:
+        _, reward, _, truncated, _ = env.step(np.zeros(1, dtype=np.float32))
+        total += reward
+        steps += 1
+    assert steps == 200
+    assert total == pytest.approx(-4 * np.pi**2, rel=1e-9)
+
+
+def test_is_success_after_one_second_upright(env):
+    env.reset(seed=0)
+    env.set_state(np.array([0.0, np.pi]), np.zeros(2))
+    flags = [env.step(np.zeros(1))[4]["is_success"] for _ in range(60)]
+    # 1 s at 50 Hz: the 50th upright control step is the first success.
+    assert flags == [False] * 49 + [True] * 11
+    env.set_state(np.array([0.0, np.pi + 0.5]), np.zeros(2))
+    assert not env.step(np.zeros(1))[4]["is_success"]
+
+
+def test_observation_wraps_the_angle(env):
+    env.reset(seed=0)
+    env.set_state(np.array([0.5, -0.25]), np.array([1.0, 2.0]))
+    np.testing.assert_allclose(env._get_obs(), [0.5, 2 * np.pi - 0.25, 1.0, 2.0])
+    env.set_state(np.array([0.5, 7 * np.pi]), np.zeros(2))
+    assert env._get_obs()[1] == pytest.approx(np.pi)
+
+
+def test_end_stops_keep_the_cart_on_the_track(env):
+    env.reset(seed=0)
+    positions = [env.step(np.ones(1))[0][0] for _ in range(200)]
+    # MuJoCo's limit is a soft constraint (time constant 2 physics steps): a full-force hit overshoots by cm.
+    assert max(positions) < 2.1
+    assert max(positions) > 1.9
+
+
+def test_checkers_pass(env):
+    sb3_check_env(env)
+    gymnasium_check_env(env, skip_render_check=True)
+
+
+def test_registered_env_has_the_four_second_horizon():
+    env = gym.make(ENV_ID)
+    assert env.spec.max_episode_steps == 200
+    assert env.unwrapped.dt == pytest.approx(0.02)
+    assert env.action_space == gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+
+def rollout(environment, seed, n_steps=100):
+    obs, _ = environment.reset(seed=seed)
+    actions = np.random.default_rng(seed).uniform(-1, 1, size=(n_steps, 1)).astype(np.float32)
+    trajectory = [obs]
+    for action in actions:
+        obs, reward, *_ = environment.step(action)
+        trajectory.append(np.append(obs, reward))
+    return np.concatenate(trajectory)
+
+
+def test_same_seed_same_trajectory_and_random_starts():
+    first = rollout(CartPoleSwingUpEnv(reset_noise_scale=0.1), seed=3)
+    second = rollout(CartPoleSwingUpEnv(reset_noise_scale=0.1), seed=3)
+    np.testing.assert_array_equal(first, second)
+    starts = np.array([CartPoleSwingUpEnv(reset_noise_scale=0.1).reset(seed=seed)[0] for seed in range(20)])
+    assert np.all(np.abs(starts[:, [0, 2, 3]]) <= 0.1)
+    assert np.all((starts[:, 1] <= 0.1) | (starts[:, 1] >= 2 * np.pi - 0.1))
+    assert len(np.unique(starts[:, 0])) == 20
+    np.testing.assert_array_equal(CartPoleSwingUpEnv().reset(seed=5)[0], np.zeros(4))
+
+
+def test_pickle_round_trip():
+    environment = CartPoleSwingUpEnv(force_limit=60.0, reset_noise_scale=0.05, upright_tolerance=0.3)
+    clone = pickle.loads(pickle.dumps(environment))
+    assert clone.force_limit == 60.0 and clone.upright_tolerance == 0.3
+    np.testing.assert_array_equal(rollout(environment, seed=1), rollout(clone, seed=1))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        (dict(force_limit=0.0), "force_limit"),
+        (dict(force_limit=float("nan")), "force_limit"),
+        (dict(angle_cost_weight=-1.0), "angle_cost_weight"),
+        (dict(control_cost_weight="0.1"), "control_cost_weight"),
+        (dict(upright_tolerance=0), "upright_tolerance"),
+        (dict(success_duration=-1.0), "success_duration"),
+        (dict(reset_noise_scale=-0.1), "reset_noise_scale"),
+        (dict(frame_skip=0), "frame_skip"),
+    ],
+)
+def test_bad_arguments_raise(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        CartPoleSwingUpEnv(**kwargs)
+
+
+@pytest.mark.parametrize("kind", ["random", "extreme"])
+def test_hundred_thousand_steps_stay_finite(env, kind):
+    env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    if kind == "random":
+        actions = rng.uniform(-1, 1, size=(100_000, 1))
+    else:
+        # Full force, switching sign at random: the hardest the actuator can pump energy and hit the stops.
+        actions = np.repeat(rng.choice([-1.0, 1.0], size=(2_000, 1)), 50, axis=0)
+    observations = np.empty((len(actions), 4))
+    rewards = np.empty(len(actions))
+    for index, action in enumerate(actions):
+        observations[index], rewards[index], _, truncated, _ = env.step(action)
+        assert not truncated
+    assert np.all(np.isfinite(observations)) and np.all(np.isfinite(rewards))
+    assert np.all(np.abs(observations[:, 0]) < 2.1)
+
+
+def test_instability_truncates_and_is_flagged():
+    env = gym.make(ENV_ID)
+    env.reset(seed=0)
+    obs, reward, terminated, truncated, info = env.step(np.zeros(1, dtype=np.float32))
+    assert not truncated and not info["physics_unstable"]
+    # Beyond MuJoCo's largest allowed velocity (1e10): it warns and resets its state.
+    env.unwrapped.data.qvel[:] = 1e12
+    obs, reward, terminated, truncated, info = env.step(np.zeros(1, dtype=np.float32))
+    assert truncated and info["physics_unstable"] and not terminated
+    assert np.all(np.isfinite(obs)) and np.isfinite(reward)
+    env.reset(seed=0)
+    assert not env.step(np.zeros(1, dtype=np.float32))[4]["physics_unstable"]
+
+
+RENDER_SCRIPT = """
+import numpy as np, gymnasium as gym, sb3_wp
+env = gym.make("sb3_wp/CartPoleSwingUp-v0", render_mode="rgb_array", width=160, height=120)
+env.reset(seed=0)
+frame = env.render()
+assert frame.shape == (120, 160, 3) and frame.dtype == np.uint8, (frame.shape, frame.dtype)
+assert frame.std() > 1.0, "blank frame"
+env.close()
+print("ok")
+"""
+
+
+def test_rgb_array_rendering():
+    backends = [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else ["egl", "osmesa"]
+    errors = []
+    for backend in backends:
+        result = subprocess.run(
+            [sys.executable, "-c", RENDER_SCRIPT],
+            env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        if result.returncode == 0 and result.stdout.strip().endswith("ok"):
+            return
+        errors.append(f"{backend}: {result.stderr.strip().splitlines()[-1:] or result.returncode}")
+    pytest.skip(f"no OpenGL backend renders here ({'; '.join(map(str, errors))})")
+
+
+def test_swingup_config_trains_deterministically_and_improves():
+    config = {**SWINGUP_CONFIG, "n_envs": 17}
+    first = make_model(seed=4, config=config).learn(3 * 17 * 200)
+    second = make_model(seed=4, config=config).learn(3 * 17 * 200)
+    assert first.num_timesteps == 3 * 17 * 200
+    np.testing.assert_array_equal(first.policy.flat_parameters().numpy(), second.policy.flat_parameters().numpy())
+    # From the zero policy (hanging still: -4π² ≈ -39.5), 30 updates already pump the pole far up.
+    result = train_swingup(seed=0, timesteps=30 * 17 * 200)
+    assert result.mean_return > -25.0

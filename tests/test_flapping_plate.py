@@ -1,0 +1,190 @@
+import pickle
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env as gym_check_env
+from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+from sb3_wp.envs import FlappingPlateEnv
+from sb3_wp.experiments.plate import amplitude_sweep
+
+ENV_ID = "sb3_wp/FlappingPlate-v0"
+
+
+def sine(env: FlappingPlateEnv, amplitude: float) -> np.ndarray:
+    """Sinusoidal heave at ``amplitude`` (fraction of the env's amplitude), one action per step."""
+    return amplitude * env.clock_observations()[:, :1]
+
+
+def run_episode(env: FlappingPlateEnv, actions: np.ndarray, seed: int | None = None):
+    """The step API over one episode: total reward, spin rates, infos."""
+    env.reset(seed=seed)
+    total, rates, infos = 0.0, [], []
+    for action in actions:
+        _, reward, terminated, truncated, info = env.step(action)
+        total += reward
+        rates.append(info["spin_rate"])
+        infos.append(info)
+    assert terminated and not truncated
+    return total, np.array(rates), infos
+
+
+def test_registered_and_checked():
+    env = gym.make(ENV_ID)
+    assert isinstance(env.unwrapped, FlappingPlateEnv)
+    gym_check_env(env.unwrapped, skip_render_check=True)
+    sb3_check_env(FlappingPlateEnv(), warn=True)
+
+
+def test_sine_above_threshold_turns_steadily_and_earns_a_positive_reward():
+    env = FlappingPlateEnv(noise_std=0.0)
+    reward, rates, infos = run_episode(env, sine(env, 1.0), seed=0)
+    assert reward > 0
+    assert reward == pytest.approx(infos[-1]["displacement"] / infos[-1]["energy"] * np.sign(infos[-1]["displacement"]))
+    period = env.steps_per_period
+    last, before = rates[-period:].mean(), rates[-2 * period : -period].mean()
+    assert np.all(np.sign(rates[-2 * period :]) == np.sign(last))
+    assert abs(last) > 0.5
+    assert last == pytest.approx(before, rel=0.02)
+
+
+def test_no_heave_earns_zero_not_nan():
+    env = FlappingPlateEnv(noise_std=0.0)
+    reward, _, infos = run_episode(env, np.zeros((env.episode_steps, 1)), seed=0)
+    assert reward == 0.0
+    assert infos[-1]["energy"] == 0.0
+    assert FlappingPlateEnv.efficiency(0.0, 0.0) == 0.0
+
+
+def test_below_threshold_earns_about_zero():
+    env = FlappingPlateEnv(noise_std=0.0)
+    below, rates, _ = run_episode(env, sine(env, 0.3), seed=0)
+    above, _, _ = run_episode(env, sine(env, 1.0), seed=0)
+    assert abs(rates[-1]) < 1e-3
+    assert below < 1e-3 * above
+
+
+def test_reward_independent_of_spin_direction():
+    env = FlappingPlateEnv(noise_std=0.0, initial_spin_range=(0.5, 0.5))
+    results = {}
+    for seed in range(20):
+        reward, rates, _ = run_episode(env, sine(env, 0.8), seed=seed)
+        results.setdefault(np.sign(rates[-1]), reward)
+    assert set(results) == {-1.0, 1.0}
+    assert results[1.0] > 0
+    assert results[1.0] == pytest.approx(results[-1.0], rel=1e-9)
+
+
+def test_symmetric_state_is_an_equilibrium():
+    env = FlappingPlateEnv(noise_std=0.0, initial_spin_range=(0.0, 0.0))
+    reward, rates, _ = run_episode(env, sine(env, 1.0), seed=0)
+    assert reward == 0.0
+    assert np.all(rates == 0.0)
+
+
+def test_thrust_comes_from_the_fluid_model():
+    env = FlappingPlateEnv(noise_std=0.0)
+    env.model.opt.density = 0.0
+    env.model.opt.viscosity = 0.0
+    reward, rates, _ = run_episode(env, sine(env, 1.0), seed=0)
+    assert reward == 0.0
+    assert rates[-1] == 0.0
+
+
+def test_square_wave_turns_the_plate_for_more_energy_than_a_sine():
+    env = FlappingPlateEnv(noise_std=0.0)
+    square = np.sign(env.clock_observations()[:, :1])
+    (square_reward, sine_reward), _, infos = env.simulate_actions(np.stack([square, sine(env, 1.0)]), seed=0)
+    assert 0 < square_reward < sine_reward
+    assert infos[0]["energy"] > infos[1]["energy"]
+
+
+def test_efficiency_has_an_interior_optimum_over_amplitude():
+    sweep = amplitude_sweep(np.linspace(0.2, 1.0, 17))
+    best = int(np.argmax(sweep["efficiency"]))
+    assert 0 < best < 16
+    assert sweep["efficiency"][best] > sweep["efficiency"][0]
+    assert sweep["efficiency"][best] > 1.5 * sweep["efficiency"][-1]
+    assert np.all(np.diff(sweep["energy"]) > 0)
+
+
+def test_determinism_and_initial_state_randomisation():
+    actions = sine(FlappingPlateEnv(), 0.7)[:120]
+
+    def trajectory(seed):
+        env = FlappingPlateEnv()
+        obs, _ = env.reset(seed=seed)
+        observations = [obs]
+        for action in actions:
+            observations.append(env.step(action)[0])
+        return np.array(observations)
+
+    first, again, other = trajectory(3), trajectory(3), trajectory(4)
+    assert np.array_equal(first, again)
+    assert not np.array_equal(first, other)
+    spins = []
+    for seed in range(40):
+        obs, _ = FlappingPlateEnv(initial_spin_range=(0.4, 0.6)).reset(seed=seed)
+        spins.append(obs[2])
+    spins = np.array(spins)
+    assert np.all((np.abs(spins) >= 0.4) & (np.abs(spins) <= 0.6))
+    assert (spins > 0).any() and (spins < 0).any()
+
+
+def test_evaluation_noise_is_on_by_default():
+    env = FlappingPlateEnv()
+    assert env.noise_std > 0
+    actions = np.repeat(sine(env, 1.0)[None], 4, axis=0)
+    noisy, _, _ = env.simulate_actions(actions, seed=0)
+    assert np.unique(noisy).size == 4
+    quiet, _, _ = FlappingPlateEnv(noise_std=0.0).simulate_actions(actions, seed=0)
+    assert np.unique(quiet).size == 1
+
+
+def test_pickle():
+    env = FlappingPlateEnv(amplitude=0.04, noise_std=2e-3)
+    clone = pickle.loads(pickle.dumps(env))
+    assert clone.amplitude == 0.04 and clone.noise_std == 2e-3
+    for e in (env, clone):
+        e.reset(seed=5)
+    action = np.array([0.5], dtype=np.float32)
+    for _ in range(10):
+        assert np.array_equal(env.step(action)[0], clone.step(action)[0])
+
+
+def test_rgb_array():
+    env = FlappingPlateEnv(render_mode="rgb_array", width=64, height=48)
+    env.reset(seed=0)
+    try:
+        frame = env.render()
+    except Exception as error:  # no OpenGL context on this machine
+        pytest.skip(f"no OpenGL rendering: {error}")
+    finally:
+        env.close()
+    assert frame.shape == (48, 64, 3)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(amplitude=0.0), "amplitude"),
+        (dict(heave_period=-1.0), "heave_period"),
+        (dict(heave_period=0.015), "heave_period"),
+        (dict(n_periods=0), "n_periods"),
+        (dict(warmup_periods=6), "warmup_periods"),
+        (dict(initial_spin_range=(0.6, 0.4)), "initial_spin_range"),
+        (dict(noise_std=-1.0), "noise_std"),
+        (dict(frame_skip=0), "frame_skip"),
+        (dict(n_rollout_threads=0), "n_rollout_threads"),
+    ],
+)
+def test_bad_input(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        FlappingPlateEnv(**kwargs)
+
+
+def test_simulate_actions_rejects_wrong_shapes():
+    env = FlappingPlateEnv()
+    with pytest.raises(ValueError, match="actions"):
+        env.simulate_actions(np.zeros((2, env.episode_steps - 1, 1)))

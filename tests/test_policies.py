@@ -1,0 +1,120 @@
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from sb3_wp.policies import LinearPolicy, MlpPolicy
+
+OBS = spaces.Box(-5.0, 5.0, shape=(3,), dtype=np.float32)
+BOX = spaces.Box(np.array([-1.0, -2.0]), np.array([1.0, 0.5]), dtype=np.float32)
+DISCRETE = spaces.Discrete(4)
+
+
+def naive_linear(obs, params, n_out, bias):
+    """Reference: unpack W (and b) by hand for each candidate."""
+    outputs = []
+    for o, p in zip(obs, params):
+        weight = p[: n_out * len(o)].reshape(n_out, len(o))
+        out = weight @ o
+        if bias:
+            out = out + p[n_out * len(o) :]
+        outputs.append(out)
+    return np.array(outputs)
+
+
+def naive_mlp(obs, params, sizes, activation=np.tanh):
+    outputs = []
+    for o, p in zip(obs, params):
+        hidden, offset = o, 0
+        for layer, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+            weight = p[offset : offset + n_in * n_out].reshape(n_out, n_in)
+            offset += n_in * n_out
+            bias = p[offset : offset + n_out]
+            offset += n_out
+            hidden = weight @ hidden + bias
+            if layer < len(sizes) - 2:
+                hidden = activation(hidden)
+        outputs.append(hidden)
+    return np.array(outputs)
+
+
+@settings(max_examples=25, deadline=None)
+@given(k=st.integers(1, 9), bias=st.booleans(), seed=st.integers(0, 2**31 - 1))
+def test_linear_forward_batch_matches_naive(k, bias, seed):
+    policy = LinearPolicy(OBS, BOX, bias=bias)
+    generator = np.random.default_rng(seed)
+    obs = generator.normal(size=(k, 3))
+    params = generator.normal(size=(k, policy.n_params))
+    out = policy.forward_batch(th.as_tensor(obs, dtype=th.float32), th.as_tensor(params, dtype=th.float32))
+    np.testing.assert_allclose(out.detach().numpy(), naive_linear(obs, params, 2, bias), rtol=1e-4, atol=1e-5)
+
+
+@settings(max_examples=25, deadline=None)
+@given(k=st.integers(1, 9), seed=st.integers(0, 2**31 - 1))
+def test_mlp_forward_batch_matches_naive(k, seed):
+    policy = MlpPolicy(OBS, BOX, net_arch=[5, 4])
+    generator = np.random.default_rng(seed)
+    obs = generator.normal(size=(k, 3))
+    params = generator.normal(size=(k, policy.n_params))
+    out = policy.forward_batch(th.as_tensor(obs, dtype=th.float32), th.as_tensor(params, dtype=th.float32))
+    np.testing.assert_allclose(out.detach().numpy(), naive_mlp(obs, params, [3, 5, 4, 2]), rtol=1e-4, atol=1e-4)
+
+
+def test_linear_without_bias_parameter_vector_is_the_weight_matrix():
+    policy = LinearPolicy(spaces.Box(0.0, 1.0, (1,)), spaces.Box(-10, 10, (4,)))
+    assert policy.n_params == 4
+    assert np.all(policy.parameters_to_vector() == 0)
+    w = np.array([0.5, -1.0, 2.0, 3.0])
+    policy.load_from_vector(w)
+    action, _ = policy.predict(np.ones(1, dtype=np.float32))
+    np.testing.assert_allclose(action, w)
+
+
+@pytest.mark.parametrize("policy_class", [LinearPolicy, MlpPolicy])
+@pytest.mark.parametrize("squash_output", [False, True])
+def test_batched_actions_equal_predict_per_candidate(policy_class, squash_output):
+    policy = policy_class(OBS, BOX, squash_output=squash_output)
+    generator = th.Generator().manual_seed(0)
+    params = 3 * th.randn(6, policy.n_params, generator=generator)
+    obs = np.random.default_rng(0).uniform(-5, 5, size=(6, 3)).astype(np.float32)
+    batched = policy.batched_actions(obs, params)
+    for index in range(6):
+        policy.set_flat_parameters(params[index])
+        np.testing.assert_allclose(batched[index], policy.predict(obs[index])[0], rtol=1e-5, atol=1e-6)
+    assert np.all(batched >= BOX.low - 1e-6) and np.all(batched <= BOX.high + 1e-6)
+
+
+def test_box_actions_are_clipped_to_bounds():
+    policy = LinearPolicy(OBS, BOX)
+    policy.set_flat_parameters(th.full((policy.n_params,), 100.0))
+    actions = policy.batched_actions(np.ones((2, 3), dtype=np.float32), policy.flat_parameters().expand(2, -1))
+    np.testing.assert_array_equal(actions, np.stack([BOX.high, BOX.high]))
+
+
+def test_discrete_actions_are_argmax():
+    policy = MlpPolicy(OBS, DISCRETE, net_arch=[4])
+    params = th.randn(5, policy.n_params, generator=th.Generator().manual_seed(1))
+    obs = np.random.default_rng(1).normal(size=(5, 3)).astype(np.float32)
+    expected = naive_mlp(obs.astype(np.float64), params.double().numpy(), [3, 4, 4]).argmax(axis=1)
+    np.testing.assert_array_equal(policy.batched_actions(obs, params), expected)
+
+
+def test_flat_parameters_round_trip_and_shape_check():
+    policy = MlpPolicy(OBS, BOX, net_arch=[3])
+    vector = th.arange(policy.n_params, dtype=th.float32)
+    policy.set_flat_parameters(vector)
+    np.testing.assert_array_equal(policy.flat_parameters(), vector)
+    np.testing.assert_array_equal(policy.parameters_to_vector(), vector.numpy())
+    with pytest.raises(ValueError, match="parameter vector must have shape"):
+        policy.set_flat_parameters(th.zeros(policy.n_params + 1))
+
+
+def test_bad_policy_arguments():
+    with pytest.raises(ValueError, match="net_arch must be a list of positive integers"):
+        MlpPolicy(OBS, BOX, net_arch=[0])
+    with pytest.raises(ValueError, match="squash_output=True needs a Box"):
+        LinearPolicy(OBS, DISCRETE, squash_output=True)
+    with pytest.raises(ValueError, match="finite action bounds"):
+        LinearPolicy(OBS, spaces.Box(-np.inf, np.inf, (2,)), squash_output=True)

@@ -1,0 +1,146 @@
+import math
+
+import numpy as np
+import pytest
+import torch as th
+from gymnasium import spaces
+
+from sb3_wp import WeightPerturbation
+from sb3_wp.policies import SplinePolicy, smoothed_square_wave
+
+OBS = spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float64)
+ACT = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+
+
+def naive_spline(knots: list[float], phase: float) -> float:
+    """Periodic Catmull-Rom cubic Hermite spline through ``knots`` (one period), written out by hand."""
+    n = len(knots)
+    u = phase * n
+    i = int(math.floor(u)) % n
+    s = u - math.floor(u)
+    p0, p1, p2, p3 = knots[(i - 1) % n], knots[i], knots[(i + 1) % n], knots[(i + 2) % n]
+    m1, m2 = (p2 - p0) / 2, (p3 - p1) / 2
+    return (
+        (2 * s**3 - 3 * s**2 + 1) * p1 + (s**3 - 2 * s**2 + s) * m1 + (-2 * s**3 + 3 * s**2) * p2 + (s**3 - s**2) * m2
+    )
+
+
+def paper_knots(free: list[float]) -> list[float]:
+    """p1..p12 of the paper's mapping: p1 = p7 = 0, p(k+6) = -p(k)."""
+    return [0.0, *free, 0.0, *[-x for x in free]]
+
+
+def waveform(policy: SplinePolicy, params: np.ndarray, phases: np.ndarray) -> np.ndarray:
+    params = th.as_tensor(np.asarray(params, dtype=np.float64)).reshape(1, -1).expand(len(phases), -1)
+    return policy.waveform(th.as_tensor(phases, dtype=th.float64), params).numpy()
+
+
+def make_policy(**kwargs) -> SplinePolicy:
+    return SplinePolicy(OBS, ACT, **kwargs).double()
+
+
+def test_paper_mapping_has_five_parameters():
+    policy = make_policy()
+    assert policy.n_params == 5
+    assert SplinePolicy.open_loop is True
+    assert make_policy(n_knots=25).n_params == 11
+    assert make_policy(antisymmetric=False).n_params == 12
+
+
+def test_passes_through_its_knots():
+    free = [0.3, -0.7, 1.1, 0.2, -0.4]
+    values = waveform(make_policy(), free, np.arange(13) / 12)
+    knots = paper_knots(free)
+    np.testing.assert_allclose(values, [*knots, knots[0]], atol=1e-12)
+
+
+def test_matches_a_naive_hermite_spline_for_every_candidate_of_a_batch():
+    policy = make_policy()
+    rng = np.random.default_rng(0)
+    params = rng.normal(size=(50, 5))
+    phases = rng.uniform(0, 1, size=50)
+    batched = policy.waveform(th.as_tensor(phases), th.as_tensor(params)).numpy()
+    naive = [naive_spline(paper_knots(list(p)), phase) for p, phase in zip(params, phases, strict=True)]
+    np.testing.assert_allclose(batched, naive, atol=1e-12)
+
+
+def test_is_c1_and_periodic():
+    policy = make_policy()
+    free = [0.3, -0.7, 1.1, 0.2, -0.4]
+    knots = paper_knots(free)
+    eps = 1e-6
+    for i in range(13):
+        left, at, right = waveform(policy, free, np.array([(i / 12 - eps) % 1, i / 12 % 1, (i / 12 + eps) % 1]))
+        assert abs(left - at) < 1e-5 and abs(right - at) < 1e-5
+        # Both one-sided slopes equal the Catmull-Rom tangent (per unit phase: 12 intervals).
+        tangent = (knots[(i + 1) % 12] - knots[(i - 1) % 12]) / 2 * 12
+        assert (at - left) / eps == pytest.approx(tangent, abs=1e-3)
+        assert (right - at) / eps == pytest.approx(tangent, abs=1e-3)
+    phases = np.linspace(0, 1, 37)
+    np.testing.assert_allclose(waveform(policy, free, phases), waveform(policy, free, (phases + 1) % 1), atol=1e-12)
+
+
+def test_half_period_antisymmetry():
+    policy = make_policy()
+    free = np.random.default_rng(1).normal(size=5)
+    phases = np.random.default_rng(2).uniform(0, 0.5, size=200)
+    np.testing.assert_allclose(waveform(policy, free, phases + 0.5), -waveform(policy, free, phases), atol=1e-12)
+
+
+def test_reproduces_a_sampled_sine_to_interpolation_accuracy():
+    phases = np.linspace(0, 1, 2001)
+    errors = []
+    for n_knots in (13, 25):
+        policy = make_policy(n_knots=n_knots)
+        half = (n_knots - 1) // 2
+        free = np.sin(2 * np.pi * np.arange(1, half) / (n_knots - 1))
+        errors.append(np.abs(waveform(policy, free, phases) - np.sin(2 * np.pi * phases)).max())
+    assert errors[0] < 0.01
+    # Catmull-Rom is third-order accurate: halving the knot spacing divides the error by about 8.
+    assert 6 < errors[0] / errors[1] < 10
+
+
+def test_reads_the_phase_from_the_observation():
+    policy = SplinePolicy(OBS, ACT, phase_indices=(2, 0))
+    free = th.tensor([[0.3, -0.7, 1.1, 0.2, -0.4]])
+    phase = 0.37
+    obs = th.tensor([[math.cos(2 * math.pi * phase), 5.0, math.sin(2 * math.pi * phase)]])
+    expected = naive_spline(paper_knots(free[0].tolist()), phase)
+    assert policy.forward_batch(obs, free).item() == pytest.approx(expected, abs=1e-5)
+
+
+def test_smoothed_square_wave_start():
+    free = smoothed_square_wave()
+    assert free == [0.9] * 5
+    policy = make_policy(initial_parameters=free)
+    values = waveform(policy, policy.flat_parameters().numpy(), np.linspace(0, 1, 1001))
+    assert np.abs(values).max() <= 1.0
+    assert values[100:400].min() > 0.85
+    general = smoothed_square_wave(n_knots=9, antisymmetric=False, level=1.0)
+    assert general == [0.0, 1.0, 1.0, 1.0, 0.0, -1.0, -1.0, -1.0]
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(n_knots=12), "n_knots"),
+        (dict(n_knots=3), "n_knots"),
+        (dict(antisymmetric=False, n_knots=2), "n_knots"),
+        (dict(phase_indices=(0, 3)), "phase_indices"),
+        (dict(phase_indices=(0,)), "phase_indices"),
+        (dict(initial_parameters=[0.1, 0.2]), "initial_parameters"),
+        (dict(initial_parameters=[0.1, 0.2, float("nan"), 0.1, 0.1]), "initial_parameters"),
+    ],
+)
+def test_bad_input(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SplinePolicy(OBS, ACT, **kwargs)
+
+
+def test_needs_a_one_dimensional_box_action():
+    with pytest.raises(ValueError, match="one-dimensional Box"):
+        SplinePolicy(OBS, spaces.Box(-1, 1, shape=(2,)))
+
+
+def test_is_a_wp_policy_alias():
+    assert WeightPerturbation.policy_aliases["SplinePolicy"] is SplinePolicy

@@ -1,0 +1,198 @@
+"""`sb3-wp train / enjoy / plot` on rl_zoo3 itself, from zoo configs written into a temp dir."""
+
+import argparse
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from sb3_wp import WeightPerturbation
+from sb3_wp.distributions import ShellPerturbation
+from sb3_wp.zoo import CONFIG_DIR, ZooExperimentManager, enjoy, plot, register, train
+
+PENDULUM_STEPS = 200  # Pendulum-v1's episode length, fixed by its TimeLimit
+PENDULUM_CONFIG = {
+    "n_envs": 1,
+    "n_timesteps": 10_000,
+    "policy": "LinearPolicy",
+    "learning_rate": "lin_0.001",
+    "noise": "shell",
+    "noise_kwargs": "dict(sigma=0.05)",
+    "n_perturbations": 2,
+}
+
+
+def write_config(folder: Path, entries: dict) -> Path:
+    path = folder / "wp.yml"
+    path.write_text(yaml.safe_dump(entries))
+    return path
+
+
+@pytest.fixture(scope="module")
+def pendulum_run(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("zoo")
+    config = write_config(folder, {"Pendulum-v1": PENDULUM_CONFIG})
+    requested = 1_000
+    code = train(
+        ["--env", "Pendulum-v1", "-conf", str(config), "-f", str(folder / "logs"), "-tb", str(folder / "tb"),
+         "-n", str(requested), "--seed", "3", "--eval-freq", "600", "--eval-episodes", "1", "--verbose", "0"]
+    )  # fmt: skip
+    assert code == 0
+    return folder, requested
+
+
+def test_train_saves_model_where_rl_zoo3_puts_it(pendulum_run):
+    folder, requested = pendulum_run
+    model_path = folder / "logs" / "wp" / "Pendulum-v1_1" / "Pendulum-v1.zip"
+    assert model_path.is_file()
+    model = WeightPerturbation.load(model_path)
+    # Training stops at the first update boundary at or after the request; one update here is the
+    # unperturbed rollout plus n_perturbations candidates, one episode each.
+    steps_per_update = (PENDULUM_CONFIG["n_perturbations"] + 1) * PENDULUM_STEPS
+    assert requested <= model.num_timesteps < requested + steps_per_update
+    # The noise and its kwargs came from the YAML, the kwargs as a Python string.
+    assert isinstance(model.distribution, ShellPerturbation)
+    assert model.noise_kwargs == {"sigma": 0.05}
+    # rl_zoo3 saved the config next to the model, for enjoy and for reproducing the run.
+    assert (model_path.parent / "Pendulum-v1" / "config.yml").is_file()
+
+
+def test_tensorboard_run_is_named_after_the_algorithm(pendulum_run):
+    folder, _ = pendulum_run
+    runs = sorted(path.name for path in (folder / "tb" / "Pendulum-v1").iterdir())
+    assert runs == ["WeightPerturbation_1"]
+
+
+def test_enjoy_runs_the_saved_model(pendulum_run, capsys):
+    folder, _ = pendulum_run
+    code = enjoy(["--env", "Pendulum-v1", "-f", str(folder / "logs"), "--no-render", "-n", str(2 * PENDULUM_STEPS)])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "2 Episodes" in out
+    assert "Mean reward" in out
+
+
+def test_plot_writes_learning_curves(pendulum_run):
+    folder, _ = pendulum_run
+    for y_axis in ("train", "eval"):
+        out = folder / f"curve_{y_axis}.png"
+        code = plot(["--env", "Pendulum-v1", "-f", str(folder / "logs"), "-y", y_axis, "-w", "2", "-o", str(out)])
+        assert code == 0
+        assert out.stat().st_size > 0
+
+
+def test_snr_callback_logs_snr_scalars(tmp_path):
+    pytest.importorskip("sb3_wp.callbacks", reason="sb3_wp.callbacks.SNRCallback not available")
+    config = write_config(
+        tmp_path,
+        {
+            "sb3_wp/QuadraticBowl-v0": {
+                "n_envs": 2,
+                "n_timesteps": 200,
+                "policy": "LinearPolicy",
+                "env_kwargs": "dict(n_params=4)",
+                "learning_rate": 1.0,
+                "noise": "gaussian",
+                "noise_kwargs": "dict(sigma=0.1)",
+                "n_perturbations": 4,
+                "callback": "sb3_wp.callbacks.SNRCallback",
+            }
+        },
+    )
+    code = train(
+        ["--env", "sb3_wp/QuadraticBowl-v0", "-conf", str(config), "-f", str(tmp_path / "logs"),
+         "-tb", str(tmp_path / "tb"), "--seed", "0", "--eval-freq", "-1", "--verbose", "0"]
+    )  # fmt: skip
+    assert code == 0
+    accumulator = EventAccumulator(str(tmp_path / "tb" / "sb3_wp-QuadraticBowl-v0" / "WeightPerturbation_1"))
+    accumulator.Reload()
+    assert any(tag.startswith("snr/") for tag in accumulator.Tags()["scalars"])
+
+
+def test_optimize_runs_trials_with_the_wp_sampler(tmp_path):
+    config = write_config(tmp_path, {"Pendulum-v1": PENDULUM_CONFIG})
+    code = train(
+        ["--env", "Pendulum-v1", "-conf", str(config), "-f", str(tmp_path / "logs"), "-optimize",
+         "--n-trials", "2", "-n", "1200", "--n-evaluations", "1", "--eval-episodes", "1", "--seed", "0",
+         "--no-optim-plots", "--verbose", "0"]
+    )  # fmt: skip
+    assert code == 0
+    (report,) = (tmp_path / "logs" / "wp").glob("report_Pendulum-v1_2-trials-1200-*.csv")
+    with open(report) as file:
+        trials = list(csv.DictReader(file))
+    assert len(trials) == 2
+    for trial in trials:
+        assert trial["params_noise"] in ("gaussian", "shell", "reshaped")
+        assert trial["params_baseline"] in ("value", "moving_average", "none")
+        assert float(trial["params_learning_rate"]) > 0
+        assert float(trial["params_sigma"]) > 0
+        assert int(trial["params_n_perturbations_pow"]) >= 0
+
+
+BAD_CONFIGS = [
+    (["--algo", "nope"], {}, "unknown algorithm 'nope'"),
+    (["--env", "NoSuchEnv-v0"], {}, "unknown env id 'NoSuchEnv-v0'"),
+    ([], {"n_perturbation": 4}, "unknown config key(s) ['n_perturbation']"),
+    ([], {"noise": "cauchy"}, "noise must be one of"),
+    ([], {"noise_kwargs": "dict(sigma=-1.0)"}, "sigma must be a positive finite number, got -1.0"),
+    ([], {"noise_kwargs": {"sigmaa": 0.1}}, "noise_kwargs ['sigmaa'] not accepted"),
+    ([], {"noise_kwargs": "dict(sigma=)"}, "SyntaxError"),
+    ([], {"policy": "NoSuchPolicy"}, "NoSuchPolicy"),
+    (["-params", "baseline:'mean'"], {}, "baseline must be one of"),
+    (["--env", "InvertedPendulum-v5"], {}, "Hyperparameters not found for wp-InvertedPendulum-v5"),
+]
+
+
+@pytest.mark.parametrize("extra_args, config_change, message", BAD_CONFIGS)
+def test_bad_config_gives_one_line_error(tmp_path, capsys, extra_args, config_change, message):
+    config = write_config(tmp_path, {"Pendulum-v1": {**PENDULUM_CONFIG, **config_change}})
+    argv = ["--env", "Pendulum-v1", "-conf", str(config), "-f", str(tmp_path / "logs"), "--verbose", "0", *extra_args]
+    code = train(argv)
+    assert code != 0
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(errors) == 1
+    assert errors[0].startswith("sb3-wp train: error: ")
+    assert message in errors[0]
+
+
+def test_console_script_bad_noise_exits_non_zero_without_traceback(tmp_path):
+    config = write_config(tmp_path, {"Pendulum-v1": {**PENDULUM_CONFIG, "noise": "cauchy"}})
+    result = subprocess.run(
+        [Path(sys.executable).with_name("sb3-wp"), "train", "--env", "Pendulum-v1", "-conf", str(config),
+         "-f", str(tmp_path / "logs"), "--verbose", "0"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode != 0
+    assert "Traceback" not in result.stderr
+    assert "noise must be one of" in result.stderr.strip().splitlines()[-1]
+
+
+def test_enjoy_without_a_model_gives_one_line_error(tmp_path, capsys):
+    code = enjoy(["--env", "Pendulum-v1", "-f", str(tmp_path / "logs"), "--no-render"])
+    assert code != 0
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(errors) == 1
+    assert "not found" in errors[0]
+
+
+def packaged_entries():
+    for path in sorted(CONFIG_DIR.glob("*.yml")):
+        for env_id in yaml.safe_load(path.read_text()):
+            yield pytest.param(path.stem, env_id, id=f"{path.stem}-{env_id}")
+
+
+@pytest.mark.parametrize("algo, env_id", list(packaged_entries()))
+def test_packaged_config_builds_a_model(tmp_path, algo, env_id):
+    register()
+    args = argparse.Namespace(algo=algo, env=env_id)
+    manager = ZooExperimentManager(
+        args, algo, env_id, str(tmp_path / "logs"), eval_freq=-1, config=str(CONFIG_DIR / f"{algo}.yml"), verbose=0
+    )
+    model, hyperparams = manager.setup_experiment()
+    assert "n_timesteps" in hyperparams
+    assert model.get_env() is not None
+    model.get_env().close()
