@@ -1,4 +1,4 @@
-"""Overhead of the cart-pole env over raw MuJoCo, with gymnasium's InvertedPendulum-v5 as the peer, and SubprocVecEnv scaling.
+"""Cart-pole env overhead over raw MuJoCo (InvertedPendulum-v5 as the peer) and SubprocVecEnv scaling.
 
 *Env / raw* is the time of one ``env.step`` (the unwrapped env, fixed action) over the time of the
 ``mujoco.mj_step(model, data, nstep=frame_skip)`` call that does the same physics on the same model.
@@ -11,6 +11,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 
 import gymnasium as gym
 import mujoco
@@ -18,10 +19,20 @@ import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
-from benchmarks.common import interleaved, machine, median, timed, update_doc_section, write_json
-from sb3_wp.envs import CartPoleSwingUpEnv
+import sb3_wp  # noqa: F401  (registers the env)
+from benchmarks.common import RESULTS, interleaved, machine, median, timed, update_doc_section, write_json
 
-ENVS = {"sb3_wp/CartPoleSwingUp-v0": CartPoleSwingUpEnv, "InvertedPendulum-v5": None}
+ENVS = ("sb3_wp/CartPoleSwingUp-v0", "InvertedPendulum-v5")
+SECTION = "Cart-pole env and barycentric policy"
+#: The benchmarks whose tables share the section, in order; each stores its table in its JSON.
+SECTION_PARTS = ("envs", "barycentric")
+
+
+def update_section() -> None:
+    """Rewrite the docs section from the tables stored in the JSON results that exist."""
+    parts = [RESULTS / f"{name}.json" for name in SECTION_PARTS]
+    tables = [json.loads(path.read_text())["markdown"] for path in parts if path.exists()]
+    update_doc_section(SECTION, "\n".join(tables))
 
 
 def make_unwrapped(env_id: str) -> gym.Env:
@@ -92,7 +103,6 @@ def main(argv: list[str] | None = None) -> dict:
         "targets": {"env_over_raw_time": 1.5, "subproc_2_over_1": 1.7},
         "machine": machine(),
     }
-    write_json("envs", result)
     medians = result["median_steps_per_second"]
     met_overhead = "met" if overhead["sb3_wp/CartPoleSwingUp-v0"] <= 1.5 else "MISSED"
     met_scaling = "met" if scaling >= 1.7 else "MISSED"
@@ -102,6 +112,8 @@ def main(argv: list[str] | None = None) -> dict:
         for env_id in envs
     )
     table = f"""
+### Env step overhead and SubprocVecEnv scaling
+
 `python -m benchmarks.envs --repeats {args.repeats} --steps {args.steps}` (median of {args.repeats} interleaved
 repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]}, MuJoCo {result["machine"]["mujoco"]}).
 *raw* is `mujoco.mj_step(model, data, nstep=frame_skip)` on the env's own model: the physics alone
@@ -118,7 +130,9 @@ repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]}, MuJoCo {r
 
 `SubprocVecEnv`: {medians["subproc 1"]:,.0f} steps/s with 1 worker, {medians["subproc 2"]:,.0f} with 2.
 """
-    update_doc_section("Cart-pole env and barycentric policy", table)
+    result["markdown"] = table.strip() + "\n"
+    write_json("envs", result)
+    update_section()
     print(table)
     return result
 

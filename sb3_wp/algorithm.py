@@ -299,7 +299,7 @@ class WeightPerturbation(BaseAlgorithm):
         self: SelfWeightPerturbation,
         total_timesteps: int,
         callback: MaybeCallback = None,
-        log_interval: int = 1,
+        log_interval: int | None = 1,
         tb_log_name: str = "WeightPerturbation",
         reset_num_timesteps: bool = True,
         progress_bar: bool = False,
@@ -309,13 +309,14 @@ class WeightPerturbation(BaseAlgorithm):
 
         :param total_timesteps: env steps to train for (candidate and baseline rollouts included)
         :param callback: callback(s) called after every vector step, and around every update
-        :param log_interval: dump the logs every this many updates
+        :param log_interval: dump the logs every this many updates (None: never, as rl_zoo3's ``--log-interval -2``)
         :param tb_log_name: the name of the run for TensorBoard logging
         :param reset_num_timesteps: whether or not to reset the current timestep number (used in logging)
         :param progress_bar: display a progress bar using tqdm and rich
         :return: the trained model
         """
-        _check_positive_int(log_interval, "log_interval")
+        if log_interval is not None:
+            _check_positive_int(log_interval, "log_interval")
         total_timesteps, callback = self._setup_learn(
             total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar
         )
@@ -325,7 +326,7 @@ class WeightPerturbation(BaseAlgorithm):
                 self._update_current_progress_remaining(self.num_timesteps, total_timesteps)
                 if not self._update(callback):
                     break
-                if self._n_updates % log_interval == 0:
+                if log_interval is not None and self._n_updates % log_interval == 0:
                     self.dump_logs()
         finally:
             callback.on_training_end()

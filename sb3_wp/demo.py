@@ -1,54 +1,62 @@
-"""``sb3-wp demo``: train weight perturbation on the quadratic bowl, log to TensorBoard and plot the learning curve."""
+"""``sb3-wp demo``: WP learns the cart-pole swing-up, with TensorBoard logs, a learning curve and a GIF."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
 
-import numpy as np
-from stable_baselines3.common.env_util import make_vec_env
-
-from sb3_wp.algorithm import WeightPerturbation
+from sb3_wp.experiments.swingup import SWINGUP_CONFIG, LearningCurveCallback, record_gif, train_swingup
 from sb3_wp.plotting import plot_scalars, read_scalars
 
-N_PARAMS = 10
-DEMO_CONFIG = dict(learning_rate=10.0, noise="gaussian", noise_kwargs=dict(sigma=0.1), n_perturbations=8)
+HANGING_RETURN = -39.48
 
 
 def main(argv: list[str] | None = None) -> int:
     """
-    Train WP on ``sb3_wp/QuadraticBowl-v0`` (N = 10, from ``w = 1``) and write a learning-curve PNG.
+    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v0`` from the zero policy, then
+    evaluate it, plot its learning curve and render a GIF of one episode.
 
     :param argv: command-line arguments (``--out``, ``--timesteps``, ``--seed``)
     :return: exit code
     """
     parser = argparse.ArgumentParser(prog="sb3-wp demo", description=main.__doc__)
     parser.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder")
-    parser.add_argument("--timesteps", type=int, default=4_000, help="training budget in env steps")
+    parser.add_argument(
+        "--timesteps", type=int, default=SWINGUP_CONFIG["n_timesteps"], help="training budget in env steps"
+    )
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
+    if args.timesteps < 1:
+        parser.error(f"--timesteps must be >= 1, got {args.timesteps}")
 
-    env = make_vec_env("sb3_wp/QuadraticBowl-v0", n_envs=4, seed=args.seed, env_kwargs=dict(n_params=N_PARAMS))
-    model = WeightPerturbation("LinearPolicy", env, seed=args.seed, tensorboard_log=str(args.out / "tb"), **DEMO_CONFIG)
-    model.policy.load_from_vector(np.ones(N_PARAMS))
-    bowl = env.envs[0].unwrapped
-    start_cost = bowl.cost(model.policy.parameters_to_vector())
-    model.learn(args.timesteps, progress_bar=True)
-    final_cost = bowl.cost(model.policy.parameters_to_vector())
-
+    curve = LearningCurveCallback(eval_freq=50_000)
+    result = train_swingup(
+        seed=args.seed,
+        timesteps=args.timesteps,
+        callback=curve,
+        tensorboard_log=str(args.out / "tb"),
+        progress_bar=True,
+    )
+    model = result.model
     run_dir = Path(model.logger.dir)
     model.save(args.out / "model.zip")
-    steps, values = read_scalars(run_dir, "train/baseline")
+    steps, returns = read_scalars(run_dir, "train/baseline")
     figure = plot_scalars(
-        {"WP (Gaussian, σ = 0.1)": (steps, -values)},
+        {"return of the current weights w": (steps, returns)},
         args.out / "learning_curve.png",
         xlabel="env steps",
-        ylabel="cost J(w) = wᵀw",
-        title=f"Weight perturbation on the quadratic bowl, N = {N_PARAMS}",
-        log_y=True,
+        ylabel="episode return (−∫ cost dt)",
+        title="WP, barycentric policy, cart-pole swing-up",
     )
-    print(f"cost J(w): {start_cost:.3f} at w = 1 -> {final_cost:.5f} after {model.num_timesteps} env steps")
+    print(
+        f"final policy: return {result.mean_return:.2f} (hanging still: {HANGING_RETURN}), "
+        f"swung up and balanced: {'yes' if result.success_rate > 0 else 'no'}, after {result.timesteps} env steps"
+    )
     print(f"TensorBoard run: {run_dir}  (tensorboard --logdir {args.out / 'tb'})")
     print(f"learning curve:  {figure}")
     print(f"model:           {args.out / 'model.zip'}")
+    try:
+        print(f"animation:       {record_gif(model, args.out / 'swingup.gif')}")
+    except RuntimeError as error:
+        print(f"animation:       skipped, {error}")
     return 0

@@ -351,6 +351,8 @@ class ReshapedGaussianPerturbation(PerturbationDistribution):
         self.relative_variances = th.ones(n_params, dtype=th.float64)
         self.n_updates = 0
         self.set_gradient_estimate(self._initial_estimate)
+        if self.reshaping:
+            self._reshape()
 
     def set_gradient_estimate(self, estimate: Any) -> None:
         """
@@ -392,14 +394,20 @@ class ReshapedGaussianPerturbation(PerturbationDistribution):
         return self.sigma**2 * self.relative_variances
 
     def update(self, update: th.Tensor, perturbations: th.Tensor, returns: th.Tensor, baseline: float) -> None:
-        n_params = self._require_setup()
+        self._require_setup()
         step = update.detach().to(device="cpu", dtype=th.float64)
         self.momentum_estimate = self.momentum * self.momentum_estimate + (1 - self.momentum) * step
         self.n_updates += 1
         if self.reshaping:
-            estimate = self.gradient_estimate if len(self.gradient_estimate) else self.momentum_estimate
-            relative = optimal_variances(estimate.numpy(), float(n_params), self.min_variance_ratio, solver=self.solver)
-            self.relative_variances = th.as_tensor(relative, dtype=th.float64)
+            self._reshape()
+
+    def _reshape(self) -> None:
+        estimate = self.gradient_estimate if len(self.gradient_estimate) else self.momentum_estimate
+        # Eq. 16 is scale-free: solving with trace N and floor min_variance_ratio gives x / σ₀² directly.
+        relative = optimal_variances(
+            estimate.numpy(), float(self._require_setup()), self.min_variance_ratio, solver=self.solver
+        )
+        self.relative_variances = th.as_tensor(relative, dtype=th.float64)
 
     def state_dict(self) -> dict[str, Any]:
         return {

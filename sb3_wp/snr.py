@@ -247,8 +247,8 @@ def anisotropic_snr(variances: Any, grad: Any, noise_var: Any = 0.0, n_perturbat
 
 
 def shell_moments(
-    n_params: int, radius: float, grad_norm: float, noise_var: float = 0.0, n_perturbations: int = 1
-) -> tuple[float, float]:
+    n_params: int, radius: Any, grad_norm: Any, noise_var: Any = 0.0, n_perturbations: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
     r"""
     Expected squared parallel and perpendicular norms of the update under ``z = r u``, ``u`` uniform on the sphere.
 
@@ -262,26 +262,21 @@ def shell_moments(
     and the mean update ``m = (r²/N) g`` for averaging.
 
     :param n_params: dimension ``N`` (>= 2)
-    :param radius: sampling radius ``r``
+    :param radius: sampling radius ``r`` (arrays broadcast)
     :param grad_norm: ``|g|``
     :param noise_var: ``s² = (J(w) - b)² + σ_v²``
     :param n_perturbations: perturbations averaged per update ``n``
-    :return: ``(E|Δw_∥|², E|Δw_⊥|²)``
+    :return: ``(E|Δw_∥|², E|Δw_⊥|²)``, of the broadcast shape
     """
     n = _check_n_params(n_params)
-    r2 = float(_check_positive(radius, "radius")) ** 2
-    g2 = float(_check_nonnegative(grad_norm, "grad_norm")) ** 2
-    s2 = float(_check_nonnegative(noise_var, "noise_var"))
+    r2 = _check_positive(radius, "radius") ** 2
+    g2 = _check_nonnegative(grad_norm, "grad_norm") ** 2
+    s2 = _check_nonnegative(noise_var, "noise_var")
     n_perturbations = _check_n_perturbations(n_perturbations)
     mean_sq = (r2 / n) ** 2 * g2
-    parallel, perpendicular = _averaged_moments(
-        np.float64(3 * r2**2 * g2 / (n * (n + 2)) + s2 * r2 / n),
-        np.float64(r2**2 * g2 / n + s2 * r2),
-        np.float64(mean_sq),
-        np.float64(mean_sq),
-        n_perturbations,
+    return _averaged_moments(
+        3 * r2**2 * g2 / (n * (n + 2)) + s2 * r2 / n, r2**2 * g2 / n + s2 * r2, mean_sq, mean_sq, n_perturbations
     )
-    return float(parallel), float(perpendicular)
 
 
 def shell_snr(
@@ -306,7 +301,7 @@ def shell_snr(
     :return: the SNR (``nan`` if both ``|g|`` and ``s²`` are zero)
     """
     parallel, perpendicular = shell_moments(n_params, radius, grad_norm, noise_var, n_perturbations)
-    return parallel / perpendicular if perpendicular > 0 else math.nan
+    return float(parallel / perpendicular) if perpendicular > 0 else math.nan
 
 
 def _split_updates(updates: Any, grad: Any) -> tuple[np.ndarray, np.ndarray]:

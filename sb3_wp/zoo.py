@@ -3,12 +3,12 @@
 rl_zoo3 has no algorithm plugin mechanism, so :func:`register` writes :class:`~sb3_wp.WeightPerturbation`
 into its tables under the name ``wp`` (``ALGOS``, ``HYPERPARAMS_SAMPLER``, ``HYPERPARAMS_CONVERTER``) and
 then hands over to rl_zoo3's own ``train()`` and ``enjoy()``: every rl_zoo3 flag keeps working. Only some
-defaults differ from rl_zoo3's: ``--algo wp``, ``-conf`` the packaged ``zoo_configs/<algo>.yml`` (when
-there is one for the algorithm; otherwise rl_zoo3's own file), ``--gym-packages sb3_wp``, and for
-``enjoy`` the log folder ``-f logs`` that ``train`` writes to.
+defaults differ from rl_zoo3's: ``--algo wp``; ``-conf`` the packaged ``zoo_configs/<algo>.yml`` when
+it has an entry for the env (always for ``wp``), otherwise rl_zoo3's own file; ``--gym-packages sb3_wp``;
+and for ``enjoy`` the log folder ``-f logs`` that ``train`` writes to.
 
-Zoo configs are evaluated as Python (rl_zoo3 ``eval``\\ s ``policy_kwargs`` and ``-params`` values; here
-``noise_kwargs`` strings too) and saved models are pickles: use only files you trust.
+Zoo configs are evaluated as Python (rl_zoo3 evaluates ``policy_kwargs`` strings and ``-params`` values;
+here ``noise_kwargs`` strings too) and saved models are pickles: use only files you trust.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 import optuna
+import rl_zoo3.exp_manager
 import rl_zoo3.train
 import yaml
 from huggingface_sb3 import EnvironmentName
@@ -32,8 +33,6 @@ from rl_zoo3 import ALGOS
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from stable_baselines3.common.callbacks import BaseCallback
-from stable_baselines3.common.monitor import LoadMonitorResultsError, load_results
-from stable_baselines3.common.results_plotter import X_TIMESTEPS, X_WALLTIME, ts2xy, window_func
 
 from sb3_wp.algorithm import BASELINES, WeightPerturbation
 from sb3_wp.distributions import NOISE_REGISTRY
@@ -56,7 +55,7 @@ CONFIG_ERRORS = (
     yaml.YAMLError,
 )
 
-#: Keys rl_zoo3 passes to every algorithm itself; a config that also sets them is rejected by Python.
+#: Keys rl_zoo3 passes to every algorithm itself, so a config may not set them.
 _ZOO_SUPPLIED_KWARGS = {"self", "env", "tensorboard_log", "seed", "verbose", "device"}
 
 
@@ -104,8 +103,9 @@ def sample_wp_params(
 
 class ZooExperimentManager(ExperimentManager):
     """
-    rl_zoo3's experiment manager, with two additions: ``noise_kwargs`` may be a Python string in
-    YAML, like ``policy_kwargs``; and keys the algorithm does not take are rejected by name.
+    rl_zoo3's experiment manager, with three changes: ``noise_kwargs`` may be a Python string in
+    YAML, like ``policy_kwargs``; keys the algorithm does not take are rejected by name; and the
+    evaluation env gets the config's ``env_kwargs`` unless ``--eval-env-kwargs`` says otherwise.
     Any error while reading the config and building the envs, callbacks and model is a :class:`ConfigError`.
     """
 
@@ -119,8 +119,13 @@ class ZooExperimentManager(ExperimentManager):
         self, hyperparams: dict[str, Any]
     ) -> tuple[dict[str, Any], Callable | None, list[BaseCallback], Callable | None]:
         hyperparams, env_wrapper, callbacks, vec_env_wrapper = super()._preprocess_hyperparams(hyperparams)
+        if self._eval_env_kwargs_args is None:
+            # rl_zoo3 chose the evaluation env's kwargs before reading the config's env_kwargs; without
+            # this, an env configured in YAML (e.g. the bowl's n_params) is evaluated with its defaults.
+            self.eval_env_kwargs = self.env_kwargs
         if isinstance(hyperparams.get("noise_kwargs"), str):
-            hyperparams["noise_kwargs"] = eval(hyperparams["noise_kwargs"])
+            # Evaluated as rl_zoo3 evaluates policy_kwargs: with its module's names (np, th, nn) in scope.
+            hyperparams["noise_kwargs"] = eval(hyperparams["noise_kwargs"], dict(vars(rl_zoo3.exp_manager)))
         _check_keys(ALGOS[self.algo], hyperparams)
         return hyperparams, env_wrapper, callbacks, vec_env_wrapper
 
@@ -136,19 +141,41 @@ def _check_keys(algorithm: type, hyperparams: dict[str, Any]) -> None:
 
 
 def register() -> None:
-    """Make ``wp`` known to rl_zoo3's training, tuning and enjoy code (idempotent)."""
+    """
+    Make ``wp`` known to rl_zoo3's training, tuning and enjoy code, and have ``rl_zoo3.train.train()``
+    build its experiments with :class:`ZooExperimentManager` (idempotent).
+    """
     ALGOS[ALGO] = WeightPerturbation
     HYPERPARAMS_SAMPLER[ALGO] = sample_wp_params
     HYPERPARAMS_CONVERTER[ALGO] = convert_wp_params
     rl_zoo3.train.ExperimentManager = ZooExperimentManager
 
 
-def default_config(algo: str) -> Path:
+def zoo_config(algo: str, env_id: str | None) -> Path:
     """
+    The config ``sb3-wp train`` reads when no ``-conf`` is given.
+
     :param algo: rl_zoo3 algorithm name
-    :return: the packaged zoo config of that algorithm (it may not exist)
+    :param env_id: environment id
+    :return: the packaged ``zoo_configs/<algo>.yml`` if it has an entry for the env (always for ``wp``),
+        otherwise rl_zoo3's own file for the algorithm
     """
-    return CONFIG_DIR / f"{algo}.yml"
+    packaged = CONFIG_DIR / f"{algo}.yml"
+    own = Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml"
+    if packaged.is_file() and (algo == ALGO or not own.is_file() or env_id in config_entries(packaged)):
+        return packaged
+    return own
+
+
+def config_entries(path: Path) -> dict[str, Any]:
+    """
+    :param path: a zoo config file (YAML)
+    :return: its entries, env id -> hyperparameters
+    """
+    try:
+        return yaml.safe_load(path.read_text()) or {}
+    except (OSError, yaml.YAMLError) as error:
+        raise ConfigError(f"cannot read {path}: {_describe(error)}") from error
 
 
 def _describe(error: BaseException) -> str:
@@ -227,8 +254,8 @@ def train(argv: list[str]) -> int:
     try:
         argv = _with_defaults(argv, known, log_folder=False)
         _check_algo_and_env(known)
-        if known.conf_file is None and default_config(known.algo).is_file():
-            argv += ["-conf", str(default_config(known.algo))]
+        if known.conf_file is None:
+            argv += ["-conf", str(zoo_config(known.algo, known.env))]
         with _argv(prog, argv):
             return _exit_code(rl_zoo3.train.train)
     except ConfigError as error:
@@ -333,22 +360,33 @@ def learning_curves(
         algo_dirs = [root / algo for algo in algos]
     else:
         algo_dirs = sorted(path for path in root.iterdir() if path.is_dir()) if root.is_dir() else []
+    read = _eval_curve if y_axis == "eval" else _train_curve
     curves = {}
     for algo_dir in algo_dirs:
         for run in sorted(path for path in algo_dir.glob(f"{env_name}_*") if path.is_dir()):
-            label = f"{algo_dir.name}/{run.name}"
-            if y_axis == "eval":
-                if (run / "evaluations.npz").is_file():
-                    data = np.load(run / "evaluations.npz")
-                    curves[label] = (data["timesteps"], data["results"].mean(axis=1))
-                continue
-            try:
-                frame = load_results(str(run))
-            except LoadMonitorResultsError:
-                continue
-            x, y = ts2xy(frame, X_TIMESTEPS if x_axis == "steps" else X_WALLTIME)
-            if len(x) >= window:
-                curves[label] = window_func(x, y, window, np.mean)
+            curve = read(run, x_axis, window)
+            if curve is not None:
+                curves[f"{algo_dir.name}/{run.name}"] = curve
     if not curves:
         raise ConfigError(f"no {y_axis} curves for {env_id} under {root} (algorithms: {algos or 'all'})")
     return curves
+
+
+def _eval_curve(run: Path, x_axis: str, window: int) -> tuple[np.ndarray, np.ndarray] | None:
+    if not (run / "evaluations.npz").is_file():
+        return None
+    data = np.load(run / "evaluations.npz")
+    return data["timesteps"], data["results"].mean(axis=1)
+
+
+def _train_curve(run: Path, x_axis: str, window: int) -> tuple[np.ndarray, np.ndarray] | None:
+    # Imported here: SB3's monitor reader needs pandas, which training does not.
+    from stable_baselines3.common.monitor import LoadMonitorResultsError, load_results
+    from stable_baselines3.common.results_plotter import X_TIMESTEPS, X_WALLTIME, ts2xy, window_func
+
+    try:
+        frame = load_results(str(run))
+    except LoadMonitorResultsError:
+        return None
+    x, y = ts2xy(frame, X_TIMESTEPS if x_axis == "steps" else X_WALLTIME)
+    return window_func(x, y, window, np.mean) if len(x) >= window else None

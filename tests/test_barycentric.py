@@ -143,8 +143,10 @@ def test_angle_wraps_continuously():
     below, above, turned = states.copy(), states.copy(), states.copy()
     below[:, 1], above[:, 1] = 2 * np.pi - 1e-9, 1e-9
     turned[:, 1] += 2 * np.pi * rng.integers(-3, 4, size=100)
-    out = {name: policy.forward_batch(th.as_tensor(s), params).numpy() for name, s in
-           [("states", states), ("below", below), ("above", above), ("turned", turned)]}
+    out = {
+        name: policy.forward_batch(th.as_tensor(s), params).numpy()
+        for name, s in [("states", states), ("below", below), ("above", above), ("turned", turned)]
+    }
     # Across the seam the output moves by at most (largest jump between neighbouring vertices) × distance.
     np.testing.assert_allclose(out["below"], out["above"], atol=1e-6)
     np.testing.assert_allclose(out["turned"], out["states"], atol=1e-9)

@@ -24,9 +24,14 @@ POLE_INERTIA = 1e-6
 def textbook_accelerations(theta: float, theta_dot: float, force: float) -> np.ndarray:
     """Solve Tedrake's cart-pole equations of motion for (ẍ, θ̈)."""
     mass_matrix = np.array(
-        [[CART_MASS + POLE_MASS, POLE_MASS * LENGTH * np.cos(theta)], [POLE_MASS * LENGTH * np.cos(theta), POLE_MASS * LENGTH**2]]
+        [
+            [CART_MASS + POLE_MASS, POLE_MASS * LENGTH * np.cos(theta)],
+            [POLE_MASS * LENGTH * np.cos(theta), POLE_MASS * LENGTH**2],
+        ]
     )
-    rhs = np.array([force + POLE_MASS * LENGTH * theta_dot**2 * np.sin(theta), -POLE_MASS * GRAVITY * LENGTH * np.sin(theta)])
+    rhs = np.array(
+        [force + POLE_MASS * LENGTH * theta_dot**2 * np.sin(theta), -POLE_MASS * GRAVITY * LENGTH * np.sin(theta)]
+    )
     return np.linalg.solve(mass_matrix, rhs)
 
 

@@ -1,12 +1,15 @@
 import pickle
+import re
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from sb3_wp.envs import FlappingPlateEnv
+from sb3_wp.envs.flapping_plate_v0 import ASSET
 from sb3_wp.experiments.plate import amplitude_sweep
 
 ENV_ID = "sb3_wp/FlappingPlate-v0"
@@ -89,7 +92,36 @@ def test_thrust_comes_from_the_fluid_model():
     env.model.opt.viscosity = 0.0
     reward, rates, _ = run_episode(env, sine(env, 1.0), seed=0)
     assert reward == 0.0
-    assert rates[-1] == 0.0
+    assert abs(rates[-1]) < 1e-9
+
+
+def test_a_single_plate_geom_gets_no_propulsion():
+    # The fluid model uses each geom's centre velocity: one geom on the spin axis sees no forward flow.
+    xml = ASSET.read_text()
+    segments = re.findall(r'<geom class="segment" pos="[^"]*"/>', xml)
+    assert len(segments) == 4
+    single = xml.replace(segments[0], '<geom class="segment" size="0.15 0.04 0.001"/>')
+    for segment in segments[1:]:
+        single = single.replace(segment, "")
+    rates = {}
+    for name, text in (("segments", xml), ("single", single)):
+        model = mujoco.MjModel.from_xml_string(text)
+        data = mujoco.MjData(model)
+        data.qvel[model.joint("spin").dofadr[0]] = 0.5
+        for step in range(8000):
+            data.ctrl[0] = 0.05 * np.sin(2 * np.pi * step / 2000)
+            mujoco.mj_step(model, data)
+        rates[name] = data.qvel[model.joint("spin").dofadr[0]]
+    assert abs(rates["segments"]) > 1.0
+    assert abs(rates["single"]) < 1e-9
+
+
+def test_without_bearing_friction_efficiency_grows_as_amplitude_shrinks():
+    env = FlappingPlateEnv(noise_std=0.0)
+    env.model.dof_frictionloss[:] = 0.0
+    amplitudes = np.array([0.1, 0.2, 0.4, 0.7, 1.0])
+    efficiency, _, _ = env.simulate_actions(amplitudes[:, None, None] * sine(env, 1.0)[None], seed=0)
+    assert np.all(np.diff(efficiency) < 0)
 
 
 def test_square_wave_turns_the_plate_for_more_energy_than_a_sine():
@@ -139,7 +171,9 @@ def test_evaluation_noise_is_on_by_default():
     noisy, _, _ = env.simulate_actions(actions, seed=0)
     assert np.unique(noisy).size == 4
     quiet, _, _ = FlappingPlateEnv(noise_std=0.0).simulate_actions(actions, seed=0)
-    assert np.unique(quiet).size == 1
+    # Without noise only the initial spin's magnitude differs, and the steady state forgets it.
+    np.testing.assert_allclose(quiet, quiet[0], rtol=1e-6)
+    assert np.ptp(noisy) > 100 * np.ptp(quiet)
 
 
 def test_pickle():

@@ -16,7 +16,7 @@ def naive_spline(knots: list[float], phase: float) -> float:
     """Periodic Catmull-Rom cubic Hermite spline through ``knots`` (one period), written out by hand."""
     n = len(knots)
     u = phase * n
-    i = int(math.floor(u)) % n
+    i = math.floor(u) % n
     s = u - math.floor(u)
     p0, p1, p2, p3 = knots[(i - 1) % n], knots[i], knots[(i + 1) % n], knots[(i + 2) % n]
     m1, m2 = (p2 - p0) / 2, (p3 - p1) / 2
@@ -144,3 +144,16 @@ def test_needs_a_one_dimensional_box_action():
 
 def test_is_a_wp_policy_alias():
     assert WeightPerturbation.policy_aliases["SplinePolicy"] is SplinePolicy
+
+
+def test_save_and_load_keep_the_knots(tmp_path):
+    model = WeightPerturbation(
+        "SplinePolicy", "sb3_wp/FlappingPlate-v0", policy_kwargs=dict(initial_parameters=smoothed_square_wave()), seed=0
+    )
+    model.policy.set_flat_parameters(th.tensor([0.1, 0.2, 0.3, 0.4, 0.5]))
+    model.save(tmp_path / "spline")
+    loaded = WeightPerturbation.load(tmp_path / "spline")
+    assert isinstance(loaded.policy, SplinePolicy)
+    th.testing.assert_close(loaded.policy.flat_parameters(), th.tensor([0.1, 0.2, 0.3, 0.4, 0.5]))
+    obs = np.array([0.5, math.sqrt(3) / 2, 0.0])
+    assert loaded.predict(obs)[0] == pytest.approx(model.predict(obs)[0])

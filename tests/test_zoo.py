@@ -2,17 +2,20 @@
 
 import argparse
 import csv
+import importlib
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+import rl_zoo3
 import yaml
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from sb3_wp import WeightPerturbation
 from sb3_wp.distributions import ShellPerturbation
-from sb3_wp.zoo import CONFIG_DIR, ZooExperimentManager, enjoy, plot, register, train
+from sb3_wp.zoo import CONFIG_DIR, ZooExperimentManager, enjoy, plot, register, train, zoo_config
 
 PENDULUM_STEPS = 200  # Pendulum-v1's episode length, fixed by its TimeLimit
 PENDULUM_CONFIG = {
@@ -86,7 +89,6 @@ def test_plot_writes_learning_curves(pendulum_run):
 
 
 def test_snr_callback_logs_snr_scalars(tmp_path):
-    pytest.importorskip("sb3_wp.callbacks", reason="sb3_wp.callbacks.SNRCallback not available")
     config = write_config(
         tmp_path,
         {
@@ -94,12 +96,12 @@ def test_snr_callback_logs_snr_scalars(tmp_path):
                 "n_envs": 2,
                 "n_timesteps": 200,
                 "policy": "LinearPolicy",
-                "env_kwargs": "dict(n_params=4)",
+                "env_kwargs": {"n_params": 4},
                 "learning_rate": 1.0,
                 "noise": "gaussian",
                 "noise_kwargs": "dict(sigma=0.1)",
                 "n_perturbations": 4,
-                "callback": "sb3_wp.callbacks.SNRCallback",
+                "callback": [{"sb3_wp.callbacks.SNRCallback": {"window": 2}}],
             }
         },
     )
@@ -196,3 +198,26 @@ def test_packaged_config_builds_a_model(tmp_path, algo, env_id):
     assert "n_timesteps" in hyperparams
     assert model.get_env() is not None
     model.get_env().close()
+
+
+@pytest.mark.parametrize(
+    "module_name, config_name",
+    [("sb3_wp.experiments.swingup", "SWINGUP_CONFIG"), ("sb3_wp.experiments.plate", "PLATE_CONFIG")],
+)
+def test_wp_entries_match_the_experiments_configs(module_name, config_name):
+    module = importlib.import_module(module_name)
+    entry = yaml.safe_load((CONFIG_DIR / "wp.yml").read_text())[module.ENV_ID]
+    # rl_zoo3 evaluates these strings, with numpy in scope.
+    entry = {key: eval(value, {"np": np}) if key.endswith("_kwargs") else value for key, value in entry.items()}
+    expected = getattr(module, config_name)
+    assert sorted(entry) == sorted(expected)
+    for key, value in expected.items():
+        assert entry[key] == (pytest.approx(value) if not isinstance(value, dict) else value), key
+
+
+def test_default_config_is_ours_where_we_have_an_entry_else_rl_zoo3s():
+    rl_zoo3_dir = Path(rl_zoo3.__file__).parent / "hyperparams"
+    assert zoo_config("wp", "CartPole-v1") == CONFIG_DIR / "wp.yml"
+    assert zoo_config("ppo", "sb3_wp/CartPoleSwingUp-v0") == CONFIG_DIR / "ppo.yml"
+    assert zoo_config("ppo", "CartPole-v1") == rl_zoo3_dir / "ppo.yml"
+    assert zoo_config("sac", "sb3_wp/CartPoleSwingUp-v0") == rl_zoo3_dir / "sac.yml"

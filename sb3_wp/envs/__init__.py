@@ -9,7 +9,9 @@ from sb3_wp.envs.quadratic_bowl_v0 import QuadraticBowlEnv
 _ENVS = {
     "sb3_wp/QuadraticBowl-v0": dict(entry_point="sb3_wp.envs.quadratic_bowl_v0:QuadraticBowlEnv"),
     "sb3_wp/FlappingPlate-v0": dict(entry_point="sb3_wp.envs.flapping_plate_v0:FlappingPlateEnv"),
-    "sb3_wp/CartPoleSwingUp-v0": dict(entry_point="sb3_wp.envs.cartpole_swingup_v0:CartPoleSwingUpEnv", max_episode_steps=200),
+    "sb3_wp/CartPoleSwingUp-v0": dict(
+        entry_point="sb3_wp.envs.cartpole_swingup_v0:CartPoleSwingUpEnv", max_episode_steps=200
+    ),
 }
 
 

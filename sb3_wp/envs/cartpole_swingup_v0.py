@@ -1,9 +1,9 @@
-r"""Cart-pole swing-up in MuJoCo: the task of the paper's Fig. 2, with the cart-pole of Tedrake's Underactuated notes."""
+r"""Cart-pole swing-up in MuJoCo: the paper's Fig. 2, on the cart-pole of Tedrake's Underactuated notes."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import mujoco
 import numpy as np
@@ -12,10 +12,17 @@ from gymnasium.envs.mujoco import MujocoEnv
 
 DEFAULT_XML = str(Path(__file__).parent / "assets" / "cartpole_swingup.xml")
 
-DEFAULT_CAMERA_CONFIG: dict[str, Any] = {"distance": 6.5, "elevation": 0.0, "azimuth": 90.0, "lookat": [0.0, 0.0, 0.1]}
+DEFAULT_CAMERA_CONFIG: dict[str, Any] = {"distance": 4.8, "elevation": 0.0, "azimuth": 90.0, "lookat": [0.0, 0.0, 0.1]}
 
 #: Warnings MuJoCo raises when the state blows up; it then resets the data to the model's initial state.
-_INSTABILITY_WARNINGS = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+_INSTABILITY_WARNINGS = tuple(
+    int(warning)
+    for warning in (
+        mujoco.mjtWarning.mjWARN_BADQPOS,
+        mujoco.mjtWarning.mjWARN_BADQVEL,
+        mujoco.mjtWarning.mjWARN_BADQACC,
+    )
+)
 
 
 class CartPolePhysics:
@@ -36,11 +43,11 @@ class CartPolePhysics:
 
     def pole_angle(self) -> float:
         """Pole angle ``θ`` from the downward vertical (rad), wrapped to ``[0, 2π)``: ``π`` is upright."""
-        return float(np.mod(self.data.qpos[1], 2 * np.pi))
+        return float(self.data.qpos[1] % (2 * np.pi))
 
     def angle_from_upright(self) -> float:
         """Signed angle between the pole and the upward vertical (rad), in ``[-π, π)``."""
-        return float(np.mod(self.data.qpos[1], 2 * np.pi) - np.pi)
+        return float(self.data.qpos[1] % (2 * np.pi) - np.pi)
 
     def cart_velocity(self) -> float:
         """Cart velocity ``ẋ`` (m/s)."""
@@ -56,7 +63,8 @@ class CartPolePhysics:
 
     def instability_count(self) -> int:
         """How often MuJoCo found a bad position, velocity or acceleration since the last reset."""
-        return int(sum(self.data.warning[warning].number for warning in _INSTABILITY_WARNINGS))
+        counts = self.data.warning.number
+        return int(sum(counts[warning] for warning in _INSTABILITY_WARNINGS))
 
 
 class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
@@ -94,7 +102,7 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
     | Num | Observation | Min | Max | Name (in XML) | Joint | Type (Unit) |
     |-----|-------------|-----|-----|---------------|-------|-------------|
     | 0 | cart position ``x`` | -Inf | Inf | slider | slide | position (m) |
-    | 1 | pole angle ``θ`` from hanging, wrapped to ``[0, 2π)``: ``π`` is upright | 0 | 2π | hinge | hinge | angle (rad) |
+    | 1 | pole angle ``θ`` from hanging, in ``[0, 2π)``: ``π`` is upright | 0 | 2π | hinge | hinge | angle (rad) |
     | 2 | cart velocity ``ẋ`` | -Inf | Inf | slider | slide | velocity (m/s) |
     | 3 | pole angular velocity ``θ̇`` | -Inf | Inf | hinge | hinge | angular velocity (rad/s) |
 
@@ -147,14 +155,14 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
     | `upright_tolerance` | float | 0.2 | largest ``|φ|`` (rad) that counts as upright |
     | `success_duration` | float | 1.0 | seconds the pole must stay upright for ``is_success`` |
     | `reset_noise_scale` | float | 0.0 | half-width of the uniform noise on the initial state |
-    | `render_mode`, `width`, ... | | | passed to ``MujocoEnv`` (``"rgb_array"`` needs ``MUJOCO_GL=egl`` or ``osmesa`` without a display) |
+    | `render_mode`, ... | | | passed to ``MujocoEnv``; with no display, ``"rgb_array"`` needs ``MUJOCO_GL=egl`` |
 
     ## Version History
 
     * v0: initial version.
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
 
     def __init__(
         self,
@@ -219,21 +227,24 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         self._success_steps = max(1, int(np.ceil(self.success_duration / self.dt - 1e-9)))
         self._upright_steps = 0
 
-    def _step_mujoco_simulation(self, ctrl: np.ndarray, n_frames: int) -> None:
+    def _step_mujoco_simulation(self, ctrl: np.ndarray | float, n_frames: int) -> None:
         # MujocoEnv also runs mj_rnePostConstraint for contact-force sensors; this model has none.
         self.data.ctrl[:] = ctrl
         mujoco.mj_step(self.model, self.data, nstep=n_frames)
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        control = np.clip(np.asarray(action, dtype=np.float64).reshape(1), -1.0, 1.0)
+        if np.shape(action) != (1,):
+            raise ValueError(f"action must have shape (1,), got {np.shape(action)}")
+        control = min(max(float(action[0]), -1.0), 1.0)
         instabilities = self.physics.instability_count()
-        self.do_simulation(control, self.frame_skip)
+        self._step_mujoco_simulation(control, self.frame_skip)
         unstable = self.physics.instability_count() > instabilities
 
+        dt = self.dt
         angle_error = self.physics.angle_from_upright()
-        cost_angle = self.angle_cost_weight * angle_error**2 * self.dt
-        cost_position = self.position_cost_weight * self.physics.cart_position() ** 2 * self.dt
-        cost_control = self.control_cost_weight * float(control[0]) ** 2 * self.dt
+        cost_angle = self.angle_cost_weight * angle_error**2 * dt
+        cost_position = self.position_cost_weight * self.physics.cart_position() ** 2 * dt
+        cost_control = self.control_cost_weight * control**2 * dt
         reward = -(cost_angle + cost_position + cost_control)
 
         self._upright_steps = self._upright_steps + 1 if abs(angle_error) <= self.upright_tolerance else 0
@@ -258,10 +269,9 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         return self._get_obs()
 
     def _get_obs(self) -> np.ndarray:
-        physics = self.physics
-        return np.array(
-            [physics.cart_position(), physics.pole_angle(), physics.cart_velocity(), physics.pole_angular_velocity()]
-        )
+        observation = np.concatenate([self.data.qpos, self.data.qvel])
+        observation[1] = self.physics.pole_angle()
+        return observation
 
 
 def _check_number(value: Any, name: str, positive: bool = False) -> None:

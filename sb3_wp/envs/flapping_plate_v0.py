@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import mujoco
 import mujoco.rollout
@@ -120,7 +120,10 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
     * v0: initial version.
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"], "render_fps": 100}
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"],
+        "render_fps": 100,
+    }
 
     def __init__(
         self,
@@ -146,7 +149,9 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
             raise ValueError(f"warmup_periods must be in [0, n_periods={n_periods}), got {warmup_periods}")
         spin_range = np.asarray(initial_spin_range, dtype=np.float64)
         if spin_range.shape != (2,) or not np.all(np.isfinite(spin_range)) or not 0 <= spin_range[0] <= spin_range[1]:
-            raise ValueError(f"initial_spin_range must be (low, high) with 0 <= low <= high, got {initial_spin_range!r}")
+            raise ValueError(
+                f"initial_spin_range must be (low, high) with 0 <= low <= high, got {initial_spin_range!r}"
+            )
         if isinstance(noise_std, bool) or not isinstance(noise_std, (int, float)) or not 0 <= noise_std < np.inf:
             raise ValueError(f"noise_std must be a finite number >= 0, got {noise_std!r}")
         if n_rollout_threads is not None:
@@ -188,6 +193,8 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         self.steps_per_period = round(steps_per_period)
         self.episode_steps = n_periods * self.steps_per_period
         self.warmup_steps = warmup_periods * self.steps_per_period
+        phase = 2.0 * np.pi * np.arange(self.steps_per_period) / self.steps_per_period
+        self._clock_table = np.stack([np.sin(phase), np.cos(phase)], axis=1)
         self.initial_spin_range = (float(spin_range[0]), float(spin_range[1]))
         self.noise_std = float(noise_std)
         self.n_rollout_threads = (os.cpu_count() or 1) if n_rollout_threads is None else int(n_rollout_threads)
@@ -222,13 +229,13 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
     def physics_dt(self) -> float:
         return float(self.model.opt.timestep)
 
-    def _clock(self, step_index: int | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        phase = 2.0 * np.pi * (np.asarray(step_index) % self.steps_per_period) / self.steps_per_period
-        return np.sin(phase), np.cos(phase)
+    def _clock(self, step_index: int | np.ndarray) -> np.ndarray:
+        # One table for every caller: numpy's vectorised sin and cos may differ from the scalar ones
+        # in the last bit, and the open-loop path must see exactly the phases step() reports.
+        return self._clock_table[np.asarray(step_index) % self.steps_per_period]
 
     def _get_obs(self) -> np.ndarray:
-        sin, cos = self._clock(self._step_index)
-        return np.array([sin, cos, self.spin_rate()])
+        return np.array([*self._clock(self._step_index), self.spin_rate()])
 
     def clock_observations(self) -> np.ndarray:
         """
@@ -237,8 +244,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         :return: shape ``(episode_steps, 3)``: the phase features of steps ``0 .. episode_steps - 1``
             exactly as :meth:`step` reports them, with the state entry (spin rate) set to 0
         """
-        sin, cos = self._clock(np.arange(self.episode_steps))
-        return np.stack([sin, cos, np.zeros(self.episode_steps)], axis=1)
+        return np.concatenate([self._clock(np.arange(self.episode_steps)), np.zeros((self.episode_steps, 1))], axis=1)
 
     def _initial_spin(self) -> float:
         low, high = self.initial_spin_range
@@ -324,9 +330,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         if actions.ndim == 2:
             actions = actions[..., None]
         if actions.ndim != 3 or actions.shape[1:] != (self.episode_steps, 1):
-            raise ValueError(
-                f"actions must have shape (K, episode_steps={self.episode_steps}, 1), got {actions.shape}"
-            )
+            raise ValueError(f"actions must have shape (K, episode_steps={self.episode_steps}, 1), got {actions.shape}")
         if seed is not None:
             self._np_random, self._np_random_seed = seeding.np_random(seed)
         n_episodes = len(actions)
@@ -367,8 +371,8 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         energy = self.physics_dt * np.maximum(power[:, window_start:], 0.0).sum(axis=1)
         returns = np.asarray(self.efficiency(displacement, energy), dtype=np.float64).reshape(-1)
         spin_rate = states[:, -1, rate_column]
-        sin, cos = self._clock(self.episode_steps)
-        final_observations = np.stack([np.full_like(spin_rate, sin), np.full_like(spin_rate, cos), spin_rate], axis=1)
+        clock = np.broadcast_to(self._clock(self.episode_steps), (len(spin_rate), 2))
+        final_observations = np.concatenate([clock, spin_rate[:, None]], axis=1)
         final_power = power[:, -self.frame_skip :].mean(axis=1)
         infos = [
             {

@@ -25,33 +25,30 @@ FIG1A = dict(dims=list(range(2, 11)), sigma=0.01, learning_rate=100.0, n_updates
 #: way to the optimum (η σ₁² g₁ ≤ 0.2 w₁), whatever the split of the variance.
 FIG1B = dict(matrix=[5.0, 1.0], initial_weights=[1.0, 1.0], total_variance=0.1, learning_rate=0.2)
 RUNS_PER_TASK = 500
-CURVES = ("WP, A = I", "WP, random A")
+#: the WP curves of Fig. 1a: the env's ``matrix`` argument -> label
+CURVES = {"identity": "WP, A = I", "random": "WP, random A"}
 
 
 def _seed(*key: int) -> int:
     return int(np.random.SeedSequence(list(key)).generate_state(1)[0])
 
 
-def fig1a_task(n_params: int, curve: int, start: int, stop: int, runs_per_matrix: int) -> dict[str, np.ndarray]:
+def fig1a_task(n_params: int, matrix: str, start: int, stop: int, runs_per_matrix: int) -> dict[str, np.ndarray]:
     """
     WP runs ``start..stop-1`` of one Fig. 1a curve.
 
     :param n_params: dimension ``N``
-    :param curve: index into :data:`CURVES` (0: ``A = I``, 1: random ``A``; run ``r`` uses matrix
-        ``r // runs_per_matrix``)
+    :param matrix: ``"identity"`` or ``"random"`` (run ``r`` uses the env's random matrix with
+        ``matrix_seed = r // runs_per_matrix``)
     :param start: first run
     :param stop: one past the last run
     :param runs_per_matrix: runs sharing one random matrix
     :return: per-run cost reduction in decades, ``log10(J(w₀) / J(w₁₀₀))``, and the SNR of the runs' updates
     """
-    runs = range(start, stop)
-    if curve == 0:
-        bowl = BowlBatch.from_env_matrices(n_params, "identity", [0] * len(runs))
-    else:
-        bowl = BowlBatch.from_env_matrices(n_params, "random", [run // runs_per_matrix for run in runs])
+    bowl = BowlBatch.from_env_matrices(n_params, matrix, [run // runs_per_matrix for run in range(start, stop)])
     distribution = GaussianPerturbation(FIG1A["sigma"])
     distribution.setup(n_params)
-    generator = th.Generator().manual_seed(_seed(n_params, curve, start))
+    generator = th.Generator().manual_seed(_seed(n_params, list(CURVES).index(matrix), start))
     costs, updates, gradients = run_wp(
         bowl, th.ones(n_params), distribution, FIG1A["learning_rate"], FIG1A["n_updates"], generator
     )
@@ -80,9 +77,9 @@ def fig1a(options: RunOptions) -> FigureResult:
     runs_per_matrix = n_runs // n_matrices
     n_runs = n_matrices * runs_per_matrix
     tasks = [
-        dict(n_params=n, curve=curve, start=start, stop=stop, runs_per_matrix=runs_per_matrix)
+        dict(n_params=n, matrix=matrix, start=start, stop=stop, runs_per_matrix=runs_per_matrix)
         for n in FIG1A["dims"]
-        for curve in range(len(CURVES))
+        for matrix in CURVES
         for start, stop in chunks(n_runs, RUNS_PER_TASK)
     ]
     outputs = run_tasks(fig1a_task, tasks, options.workers, desc="fig1a")
@@ -90,24 +87,23 @@ def fig1a(options: RunOptions) -> FigureResult:
     step_size = FIG1A["learning_rate"] * FIG1A["sigma"] ** 2
     rows, tolerance = [], 0.08 if options.quick else 0.03
     for n in FIG1A["dims"]:
-        descent = run_gradient_descent(BowlBatch(th.eye(n).unsqueeze(0)), th.ones(n), step_size, FIG1A["n_updates"])
-        row = dict(
-            n_params=n, snr_theory=snr.gaussian_snr(n), gd_decades=float(th.log10(descent[0, 0] / descent[0, -1]))
-        )
-        for curve in range(len(CURVES)):
+        row = dict(n_params=n, snr_theory=snr.gaussian_snr(n))
+        # Gradient descent on the same random matrices separates their spectrum's effect from the SNR's.
+        for key, n_bowls in (("identity", 1), ("random", n_matrices)):
+            bowl = BowlBatch.from_env_matrices(n, key, list(range(n_bowls)))
+            descent = run_gradient_descent(bowl, th.ones(n), step_size, FIG1A["n_updates"])
+            row[f"gd_{key}_decades"] = float(th.log10(descent[:, 0] / descent[:, -1]).mean())
+        for key in CURVES:
             parts = [
-                out
-                for task, out in zip(tasks, outputs, strict=True)
-                if task["n_params"] == n and task["curve"] == curve
+                out for task, out in zip(tasks, outputs, strict=True) if task["n_params"] == n and task["matrix"] == key
             ]
             decades = np.concatenate([part["decades"] for part in parts])
-            key = "identity" if curve == 0 else "random"
             row[f"{key}_snr"], row[f"{key}_snr_stderr"] = _pool(parts)
             row[f"{key}_decades_mean"], row[f"{key}_decades_std"] = float(decades.mean()), float(decades.std(ddof=1))
         rows.append(row)
 
     checks = []
-    for key, label in zip(("identity", "random"), CURVES, strict=True):
+    for key, label in CURVES.items():
         errors = [abs(row[f"{key}_snr"] / row["snr_theory"] - 1) for row in rows]
         checks.append(
             Check(
@@ -128,8 +124,9 @@ def fig1a(options: RunOptions) -> FigureResult:
     figure, (snr_axes, cost_axes) = new_figure(2)
     dims = np.array(FIG1A["dims"])
     snr_axes.plot(dims, [row["snr_theory"] for row in rows], "k-", label="Eq. 11: 3/(N-1)")
-    cost_axes.plot(dims, [row["gd_decades"] for row in rows], "k--", label="true gradient descent, A = I")
-    for key, label, marker in zip(("identity", "random"), CURVES, ("o", "s"), strict=True):
+    cost_axes.plot(dims, [row["gd_identity_decades"] for row in rows], "k--", label="true gradient descent, A = I")
+    cost_axes.plot(dims, [row["gd_random_decades"] for row in rows], "k:", label="gradient descent, random A (ours)")
+    for (key, label), marker in zip(CURVES.items(), ("o", "s"), strict=True):
         snr_axes.errorbar(
             dims,
             [r[f"{key}_snr"] for r in rows],

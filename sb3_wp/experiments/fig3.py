@@ -54,7 +54,7 @@ def radius_point(n_params: int, noise_var: float, radius: float, n_samples: int)
             seed=SEED,
         )
         point[f"{name}_snr"], point[f"{name}_stderr"] = float(estimate), estimate.stderr
-    point["shell_snr_exact"] = snr.shell_snr(n_params, radius, float(np.linalg.norm(gradient)), radius**4 + noise_var)
+    point["shell_exact_snr"] = snr.shell_snr(n_params, radius, float(np.linalg.norm(gradient)), radius**4 + noise_var)
     return point
 
 
@@ -69,7 +69,7 @@ def _sweep(dims: list[int], noise_vars: list[float], radii: np.ndarray, n_sample
 
 
 def _exactness_check(rows: list[dict[str, float]], tolerance: float) -> Check:
-    errors = np.array([abs(row["shell_snr"] / row["shell_snr_exact"] - 1) for row in rows])
+    errors = np.array([abs(row["shell_snr"] / row["shell_exact_snr"] - 1) for row in rows])
     return Check(
         f"Monte Carlo shell SNR within {tolerance:.0%} of the exact shell_snr (s² = r⁴ + σ_v²)",
         bool(errors.max() <= tolerance),
@@ -89,7 +89,7 @@ def fig3(options: RunOptions) -> FigureResult:
     rows = _sweep([2], FIG3_NOISE_VARS, radii, n_samples, options, "fig3")
     curves = {
         (name, v): np.array([row[f"{name}_snr"] for row in rows if row["noise_var"] == v])
-        for name in ("shell", "gaussian", "shell_snr_exact")
+        for name in ("shell", "gaussian", "shell_exact")
         for v in FIG3_NOISE_VARS
     }
     tolerance = 0.1 if options.quick else 0.03
@@ -101,15 +101,13 @@ def fig3(options: RunOptions) -> FigureResult:
             gaussian=float(curves["gaussian", v].max()),
             shell_radius=peaks[v],
             gaussian_radius=float(radii[np.argmax(curves["gaussian", v])]),
-            exact_shell_radius=float(radii[np.argmax(curves["shell_snr_exact", v])]),
+            exact_shell_radius=float(radii[np.argmax(curves["shell_exact", v])]),
         )
         for v in FIG3_NOISE_VARS
     }
     peak_list = [peaks[v] for v in FIG3_NOISE_VARS]
     no_noise, loudest = FIG3_NOISE_VARS[0], FIG3_NOISE_VARS[-1]
-    limits = {
-        (name, v): float(curves[name, v][0]) for name in ("shell", "gaussian") for v in (no_noise, loudest)
-    }
+    limits = {(name, v): float(curves[name, v][0]) for name in ("shell", "gaussian") for v in (no_noise, loudest)}
     limit_errors = {
         key: abs(value / (snr.gaussian_snr(2) if key[1] == no_noise else snr.random_walk_snr(2)) - 1)
         for key, value in limits.items()
@@ -118,12 +116,14 @@ def fig3(options: RunOptions) -> FigureResult:
         Check(
             "radius of the peak shell SNR grows with the noise",
             bool(np.all(np.diff(peak_list) >= 0) and peak_list[-1] > peak_list[0]),
-            "peak radius " + ", ".join(f"{r:.2f} (σ_v² = {v})" for v, r in zip(FIG3_NOISE_VARS, peak_list, strict=True)),
+            "peak radius "
+            + ", ".join(f"{r:.2f} (σ_v² = {v})" for v, r in zip(FIG3_NOISE_VARS, peak_list, strict=True)),
         ),
         Check(
             f"small-radius limits within {tolerance:.0%}: 3 without noise, 1 (random walk) with σ_v² = {loudest}",
             max(limit_errors.values()) <= tolerance,
-            f"at r = {radii[0]}: " + ", ".join(f"{name} σ_v² = {v}: {value:.3f}" for (name, v), value in limits.items()),
+            f"at r = {radii[0]}: "
+            + ", ".join(f"{name} σ_v² = {v}: {value:.3f}" for (name, v), value in limits.items()),
         ),
         _exactness_check(rows, tolerance),
     ]
@@ -153,10 +153,10 @@ def shell_map(options: RunOptions) -> FigureResult:
     """
     Beyond the paper: ``SNR(shell) / SNR(Gaussian with E|z| = r)`` over noise variance × radius, N = 2, 5, 10.
 
-    :param options: ``seeds`` = Monte Carlo samples per point (full 200 000; quick 5 000)
+    :param options: ``seeds`` = Monte Carlo samples per point (full 100 000; quick 5 000)
     :return: the figure
     """
-    n_samples = options.count(full=200_000, quick=5_000)
+    n_samples = options.count(full=100_000, quick=5_000)
     noise_vars = np.linspace(0.0, 2.0, 5 if options.quick else 16)
     radii = np.linspace(0.05, 3.0, 6 if options.quick else 24)
     rows = _sweep(SHELL_MAP_DIMS, list(noise_vars), radii, n_samples, options, "shell-map")
@@ -164,8 +164,10 @@ def shell_map(options: RunOptions) -> FigureResult:
         row["ratio"] = row["shell_snr"] / row["gaussian_snr"]
     tolerance = 0.1 if options.quick else 0.03
 
-    ratios = {n: np.array([row["ratio"] for row in rows if row["n_params"] == n]).reshape(len(noise_vars), -1)
-              for n in SHELL_MAP_DIMS}  # fmt: skip
+    ratios = {
+        n: np.array([row["ratio"] for row in rows if row["n_params"] == n]).reshape(len(noise_vars), -1)
+        for n in SHELL_MAP_DIMS
+    }
     corner = {n: float(ratios[n][0, 0]) for n in SHELL_MAP_DIMS}
     checks = [
         _exactness_check(rows, tolerance),

@@ -16,6 +16,8 @@ from typing import Any
 import numpy as np
 from tqdm.auto import tqdm
 
+from sb3_wp.experiments.stats import mean_std
+
 
 @dataclass(frozen=True)
 class RunOptions:
@@ -50,14 +52,18 @@ class Check:
     :param claim: what should hold, e.g. ``"measured SNR within 3% of 3/(N-1)"``
     :param passed: whether it held
     :param detail: the measured numbers
+    :param required: whether a failure fails the figure; False for a claim the run is too small to
+        resolve (a paper claim in a quick run with a handful of seeds), which is then only reported
     """
 
     claim: str
     passed: bool
     detail: str
+    required: bool = True
 
     def __str__(self) -> str:
-        return f"[{'PASS' if self.passed else 'FAIL'}] {self.claim}: {self.detail}"
+        verdict = "PASS" if self.passed else "FAIL"
+        return f"[{verdict if self.required else verdict.lower() + ', not required'}] {self.claim}: {self.detail}"
 
 
 @dataclass
@@ -78,7 +84,7 @@ class FigureResult:
 
     @property
     def passed(self) -> bool:
-        return all(check.passed for check in self.checks)
+        return all(check.passed for check in self.checks if check.required)
 
 
 def _init_worker() -> None:
@@ -194,3 +200,18 @@ def close_figure(figure: Any) -> None:
     import matplotlib.pyplot as plt
 
     plt.close(figure)
+
+
+def plot_band(axes: Any, x: np.ndarray, curves: np.ndarray, label: str, color: str) -> None:
+    """
+    Mean curve with a shaded ``mean ± 1 std`` band across runs.
+
+    :param axes: matplotlib axes
+    :param x: abscissa, shape ``(n_points,)``
+    :param curves: one curve per run, shape ``(n_runs, n_points)``
+    :param label: legend label
+    :param color: matplotlib color
+    """
+    mean, std = mean_std(curves)
+    axes.plot(x, mean, color=color, label=f"{label} (mean ± std, {len(curves)} runs)")
+    axes.fill_between(x, mean - std, mean + std, color=color, alpha=0.25, linewidth=0)

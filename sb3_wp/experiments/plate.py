@@ -1,4 +1,4 @@
-"""Weight perturbation with a spline policy on the flapping plate (paper Fig. 4): the configuration, training, the amplitude sweep."""
+"""WP with a spline policy on the flapping plate (paper Fig. 4): the configuration, training, the amplitude sweep."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ PLATE_CONFIG: dict[str, Any] = {
     "n_envs": 1,
     "n_timesteps": 60_000,
     "policy": "SplinePolicy",
-    "learning_rate": 0.02 / SIGMA**2,
+    "learning_rate": 0.005 / SIGMA**2,
     "noise": "gaussian",
     "noise_kwargs": {"sigma": SIGMA},
     "n_perturbations": 4,
@@ -131,11 +131,33 @@ def amplitude_sweep(
     }
 
 
-def learning_curves(noises: tuple[str, ...], seeds: range | list[int], n_updates: int = 20) -> dict[str, np.ndarray]:
+def learning_curves(
+    noises: tuple[str, ...], seeds: range | list[int], n_updates: int = 20, **overrides: Any
+) -> dict[str, np.ndarray]:
     """
     :param noises: distributions to compare, e.g. ``("gaussian", "shell")`` (same ``noise_kwargs``)
     :param seeds: seeds, one run each
     :param n_updates: updates per run
+    :param overrides: hyperparameters replacing those of :data:`PLATE_CONFIG`
     :return: noise name -> returns, shape ``(len(seeds), n_updates + 1)``
     """
-    return {noise: np.stack([learning_curve(seed, n_updates, noise=noise) for seed in seeds]) for noise in noises}
+    return {
+        noise: np.stack([learning_curve(seed, n_updates, noise=noise, **overrides) for seed in seeds])
+        for noise in noises
+    }
+
+
+def curves_table(curves: dict[str, np.ndarray]) -> str:
+    """
+    :param curves: the output of :func:`learning_curves`
+    :return: a Markdown table of mean ± std over seeds of the return before each update
+    """
+    names = list(curves)
+    lines = [
+        "| update | " + " | ".join(f"{name} (n = {len(curves[name])})" for name in names) + " |",
+        "|---:|" + "---:|" * len(names),
+    ]
+    for update in range(next(iter(curves.values())).shape[1]):
+        cells = [f"{curves[name][:, update].mean():.2f} ± {curves[name][:, update].std():.2f}" for name in names]
+        lines.append(f"| {update} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

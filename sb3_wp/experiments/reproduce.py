@@ -15,7 +15,9 @@ from sb3_wp.experiments.figures import FigureResult, RunOptions, close_figure, w
 FIGURES: dict[str, tuple[str, str]] = {
     "fig1a": ("sb3_wp.experiments.fig1:fig1a", "SNR and cost reduction after 100 updates vs N (quadratic bowl)"),
     "fig1b": ("sb3_wp.experiments.fig1:fig1b", "SNR (Eq. 16) and first-update gain vs the variance split, N = 2"),
+    "fig2": ("sb3_wp.experiments.fig2:fig2", "cart-pole swing-up: Gaussian vs SNR-reshaped Gaussian of equal trace"),
     "fig3": ("sb3_wp.experiments.fig3:fig3", "SNR vs shell radius under measurement noise, matched Gaussian"),
+    "fig4": ("sb3_wp.experiments.fig4:fig4", "flapping plate: shell vs Gaussian sampling, 20 updates"),
     "shell-map": ("sb3_wp.experiments.fig3:shell_map", "SNR(shell) / SNR(Gaussian) over noise x radius, N = 2, 5, 10"),
 }
 
@@ -78,8 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     """
     parser = _Parser(
         prog="sb3-wp reproduce",
-        description="Reproduce a figure of Roberts & Tedrake (NIPS 2008): "
-        + "; ".join(f"{name}: {text}" for name, (_, text) in FIGURES.items()),
+        description="Reproduce a figure of Roberts & Tedrake (NIPS 2008): write FIG.png, FIG.csv, FIG.json.\n\n"
+        + "\n".join(f"  {name:<10} {text}" for name, (_, text) in FIGURES.items()),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("figure", choices=[*FIGURES, "all"], help="figure to make ('all': every figure in turn)")
     parser.add_argument("--quick", action="store_true", help="CI-sized run (at most 2 minutes each on 2 cores)")

@@ -3,10 +3,16 @@
 from __future__ import annotations
 
 import math
+import os
+import time
+from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
+from stable_baselines3 import PPO
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
@@ -40,7 +46,45 @@ SWINGUP_CONFIG: dict[str, Any] = {
     },
 }
 
+#: SB3 PPO beside it: rl_zoo3's hyperparameters for Pendulum-v1 (the zoo's closest swing-up task, also
+#: 200-step episodes), with γ raised from 0.9 to 0.98 so that the discount horizon stays near 1 s at
+#: this env's 50 Hz (Pendulum runs at 20 Hz). PPO sees the angle as (cos θ, sin θ): see
+#: :func:`angle_as_cos_sin`.
+PPO_SWINGUP_CONFIG: dict[str, Any] = {
+    "n_envs": 4,
+    "n_timesteps": 200_000,
+    "policy": "MlpPolicy",
+    "n_steps": 1024,
+    "gae_lambda": 0.95,
+    "gamma": 0.98,
+    "n_epochs": 10,
+    "ent_coef": 0.0,
+    "learning_rate": 1e-3,
+    "clip_range": 0.2,
+    "use_sde": True,
+    "sde_sample_freq": 4,
+}
+
 _ENV_KEYS = ("n_envs", "n_timesteps")
+
+
+def angle_as_cos_sin(env: gym.Env) -> gym.Env:
+    """
+    Replace the pole angle by its cosine and sine, ``(x, θ, ẋ, θ̇) -> (x, cos θ, sin θ, ẋ, θ̇)``.
+
+    A network policy then sees no jump where the angle wraps; the barycentric policy wraps the angle itself.
+
+    :param env: a ``sb3_wp/CartPoleSwingUp-v0`` env
+    :return: the wrapped env
+    """
+    space = gym.spaces.Box(
+        low=np.array([-np.inf, -1.0, -1.0, -np.inf, -np.inf]), high=np.array([np.inf, 1.0, 1.0, np.inf, np.inf])
+    )
+
+    def transform(obs: np.ndarray) -> np.ndarray:
+        return np.array([obs[0], np.cos(obs[1]), np.sin(obs[1]), obs[2], obs[3]])
+
+    return gym.wrappers.TransformObservation(env, transform, space)
 
 
 @dataclass(frozen=True)
@@ -82,11 +126,12 @@ def evaluate_swingup(model: BaseAlgorithm, n_episodes: int = 1, env: VecEnv | No
     """
     Mean return and success rate of the model's current weights on a fresh swing-up env.
 
-    The env starts hanging at rest without noise, so one episode is the exact return.
+    The env starts hanging at rest without noise, so one episode of a deterministic policy is the exact return.
 
     :param model: a model trained on the swing-up (WP, or PPO on the same observations)
     :param n_episodes: evaluation episodes
-    :param env: the evaluation env (default: a fresh ``sb3_wp/CartPoleSwingUp-v0``)
+    :param env: the evaluation env (default: a fresh ``sb3_wp/CartPoleSwingUp-v0``; PPO needs the
+        :func:`angle_as_cos_sin` wrapper)
     :return: mean return and fraction of episodes ending with ``info["is_success"]``
     """
     successes: list[bool] = []
@@ -137,12 +182,16 @@ class LearningCurveCallback(BaseCallback):
 
     :param eval_freq: env steps between evaluations (checked at the end of each rollout / update)
     :param n_episodes: evaluation episodes each time
+    :param wrapper_class: wrapper of the evaluation env, as the training env has it (e.g. :func:`angle_as_cos_sin`)
     """
 
-    def __init__(self, eval_freq: int, n_episodes: int = 1) -> None:
+    def __init__(
+        self, eval_freq: int, n_episodes: int = 1, wrapper_class: Callable[[gym.Env], gym.Env] | None = None
+    ) -> None:
         super().__init__()
         self.eval_freq = eval_freq
         self.n_episodes = n_episodes
+        self.wrapper_class = wrapper_class
         self.timesteps: list[int] = []
         self.returns: list[float] = []
         self.success_rates: list[float] = []
@@ -150,7 +199,7 @@ class LearningCurveCallback(BaseCallback):
         self._next_eval = 0
 
     def _on_training_start(self) -> None:
-        self._eval_env = make_vec_env(ENV_ID, n_envs=1)
+        self._eval_env = make_vec_env(ENV_ID, n_envs=1, wrapper_class=self.wrapper_class)
         self._evaluate()
 
     def _on_step(self) -> bool:
@@ -172,3 +221,116 @@ class LearningCurveCallback(BaseCallback):
         self.logger.record("eval/mean_reward", mean_return)
         self.logger.record("eval/success_rate", success_rate)
         self._next_eval = self.num_timesteps + self.eval_freq
+
+
+def train_ppo_swingup(
+    seed: int = 0,
+    timesteps: int | None = None,
+    config: dict[str, Any] | None = None,
+    callback: MaybeCallback = None,
+    tensorboard_log: str | None = None,
+) -> tuple[PPO, float, float]:
+    """
+    Train SB3 PPO on the swing-up (angle as cosine and sine) and evaluate its deterministic policy.
+
+    :param seed: seed of PPO and the environments
+    :param timesteps: training budget in env steps (default: ``config["n_timesteps"]``)
+    :param config: hyperparameters in the format of :data:`PPO_SWINGUP_CONFIG` (default: that dict)
+    :param callback: SB3 callback(s) for ``learn``
+    :param tensorboard_log: TensorBoard folder, or None
+    :return: the trained model, its mean return and its success rate
+    """
+    config = dict(PPO_SWINGUP_CONFIG if config is None else config)
+    budget = config["n_timesteps"] if timesteps is None else timesteps
+    env = make_vec_env(ENV_ID, n_envs=config["n_envs"], seed=seed, wrapper_class=angle_as_cos_sin)
+    hyperparameters = {key: value for key, value in config.items() if key not in _ENV_KEYS}
+    model = PPO(env=env, seed=seed, tensorboard_log=tensorboard_log, **hyperparameters)
+    model.learn(budget, callback=callback)
+    mean_return, success_rate = evaluate_swingup(
+        model, env=make_vec_env(ENV_ID, n_envs=1, wrapper_class=angle_as_cos_sin)
+    )
+    return model, mean_return, success_rate
+
+
+def record_gif(
+    model: BaseAlgorithm, path: str | Path, width: int = 320, height: int = 240, frame_every: int = 2
+) -> Path:
+    """
+    Render one episode of the model's deterministic policy into an animated GIF.
+
+    Off-screen rendering needs an OpenGL backend: with no display, MuJoCo uses the one named by
+    ``MUJOCO_GL`` (``egl`` on a GPU or Mesa-EGL machine, ``osmesa`` in software); unset, ``egl`` is tried.
+
+    :param model: a WP model on ``sb3_wp/CartPoleSwingUp-v0`` (its policy reads the raw observation)
+    :param path: output ``.gif`` file
+    :param width: frame width in pixels
+    :param height: frame height in pixels
+    :param frame_every: keep every this many control steps (2: 25 frames per second of simulated time)
+    :return: the path written
+    :raises RuntimeError: if no OpenGL backend can render here
+    """
+    from PIL import Image
+
+    if "MUJOCO_GL" not in os.environ and "DISPLAY" not in os.environ:
+        # gymnasium would try GLFW first, which cannot work without a display.
+        os.environ["MUJOCO_GL"] = "egl"
+    env = gym.make(ENV_ID, render_mode="rgb_array", width=width, height=height)
+    try:
+        obs, _ = env.reset(seed=0)
+        frames = [env.render()]
+        for step in range(1, env.spec.max_episode_steps + 1):
+            action, _ = model.predict(obs, deterministic=True)
+            obs, _, terminated, truncated, _ = env.step(action)
+            if step % frame_every == 0:
+                frames.append(env.render())
+            if terminated or truncated:
+                break
+    except Exception as error:
+        raise RuntimeError(
+            f"rendering failed ({type(error).__name__}: {error}); set MUJOCO_GL=egl or MUJOCO_GL=osmesa "
+            f"(MUJOCO_GL is {os.environ.get('MUJOCO_GL')!r} now)"
+        ) from error
+    finally:
+        env.close()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    images = [Image.fromarray(frame) for frame in frames]
+    duration_ms = round(1000 * frame_every * env.unwrapped.dt)
+    images[0].save(path, save_all=True, append_images=images[1:], duration=duration_ms, loop=0)
+    return path
+
+
+def learning_curves(seeds: list[int], timesteps: int, eval_freq: int = 50_000, algorithm: str = "wp") -> dict[str, Any]:
+    """
+    Return and success of the current policy vs env steps, one training run per seed.
+
+    :param seeds: seeds, one run each
+    :param timesteps: training budget per run, in env steps
+    :param eval_freq: env steps between evaluations
+    :param algorithm: ``"wp"`` (:data:`SWINGUP_CONFIG`) or ``"ppo"`` (:data:`PPO_SWINGUP_CONFIG`)
+    :return: per seed, the curve (``timesteps``, ``returns``, ``success_rates``), the final evaluation and
+        the training wall time in seconds
+    """
+    if algorithm not in ("wp", "ppo"):
+        raise ValueError(f"algorithm must be 'wp' or 'ppo', got {algorithm!r}")
+    runs = []
+    for seed in seeds:
+        curve = LearningCurveCallback(eval_freq, wrapper_class=angle_as_cos_sin if algorithm == "ppo" else None)
+        start = time.perf_counter()
+        if algorithm == "wp":
+            result = train_swingup(seed, timesteps, callback=curve)
+            final = (result.mean_return, result.success_rate)
+        else:
+            _, *final = train_ppo_swingup(seed, timesteps, callback=curve)
+        runs.append(
+            {
+                "seed": seed,
+                "wall_time_s": time.perf_counter() - start,
+                "timesteps": curve.timesteps,
+                "returns": curve.returns,
+                "success_rates": curve.success_rates,
+                "final_return": final[0],
+                "final_success": final[1],
+            }
+        )
+    return {"algorithm": algorithm, "budget": timesteps, "runs": runs}

@@ -1,19 +1,77 @@
-InvertedPendulum-v5:
+# Weight perturbation (sb3_wp.WeightPerturbation) in rl_zoo3's hyperparameter format, read by
+# `sb3-wp train --algo wp --env ENV`. Keys are WeightPerturbation's arguments plus rl_zoo3's own
+# (n_timesteps, n_envs, normalize, env_kwargs, callback, ...). Like policy_kwargs, noise_kwargs may be a
+# Python string: it is evaluated, so use only config files you trust. Every entry gives the noise scale
+# as `sigma` only, so that `-params noise:"'shell'"` (radius = the Gaussian's E|z|) and
+# `noise:"'reshaped'"` (same trace) compare the distributions at the same sampling size.
+
+# The paper's quadratic bowl (§4.1), N = 10: the configuration of `sb3-wp demo` (sb3_wp/demo.py).
+# The policy starts at w = 0, which is the bowl's minimum: a smoke test of the plumbing, not a task.
+sb3_wp/QuadraticBowl-v0:
   n_envs: 4
-  n_timesteps: !!float 5e4
+  n_timesteps: 4000
   policy: LinearPolicy
-  learning_rate: 0.001
+  env_kwargs:
+    n_params: 10
+  learning_rate: 10.0
   noise: gaussian
   noise_kwargs: "dict(sigma=0.1)"
   n_perturbations: 8
+  baseline: value
 
+# SWINGUP_CONFIG of sb3_wp/experiments/swingup.py (docs/RESULTS.md, "Cart-pole swing-up"):
+# barycentric policy on a 5 x 8 x 5 x 9 grid, rate = 0.05 / sigma^2 (the update has no 1/sigma^2).
+sb3_wp/CartPoleSwingUp-v0:
+  n_envs: 17
+  n_timesteps: !!float 1e6
+  policy: BarycentricPolicy
+  policy_kwargs: "dict(low=[-2.0, 0.0, -4.0, -10.0], high=[2.0, 2 * np.pi, 4.0, 10.0], n_points=[5, 8, 5, 9], periodic=[False, True, False, False])"
+  learning_rate: 0.5555555555555556
+  noise: gaussian
+  noise_kwargs: "dict(sigma=0.3)"
+  n_perturbations: 16
+  baseline: value
+
+# PLATE_CONFIG of sb3_wp/experiments/plate.py (docs/RESULTS.md, "Flapping plate"): the paper's 5-parameter
+# spline from the smoothed square wave, 20 updates of 4 perturbations + the value rollout (600 steps
+# each), rate = 0.005 / sigma^2.
+sb3_wp/FlappingPlate-v0:
+  n_envs: 1
+  n_timesteps: 60000
+  policy: SplinePolicy
+  policy_kwargs: "dict(initial_parameters=[0.9, 0.9, 0.9, 0.9, 0.9])"
+  learning_rate: 2.0
+  noise: gaussian
+  noise_kwargs: "dict(sigma=0.05)"
+  n_perturbations: 4
+  baseline: value
+
+# Sanity check on a gymnasium task. Tuned: `sb3-wp train --algo wp --env Pendulum-v1 -optimize
+# --n-trials 30 -n 50000 --n-evaluations 2 --seed 0` (TPE, 2-core container, 5 min 34 s; network and
+# normalisation as rl_zoo3's ARS entry for Pendulum-v1). Best trial 4: mean evaluation return -1248
+# after 5e4 steps; a zero action scores -1189 ± 333 (50 episodes, seeds 0-49): WP does not learn this
+# swing-up on that budget.
 Pendulum-v1:
   n_envs: 4
   n_timesteps: !!float 5e4
   policy: MlpPolicy
   policy_kwargs: "dict(net_arch=[16])"
   normalize: "dict(norm_obs=True, norm_reward=False)"
-  learning_rate: 0.0001
+  learning_rate: 0.047
+  noise: reshaped
+  noise_kwargs: "dict(sigma=0.012)"
+  n_perturbations: 4
+  baseline: value
+
+# Sanity check on a gymnasium MuJoCo task, linear policy. Tuned: `sb3-wp train --algo wp --env
+# InvertedPendulum-v5 -optimize --n-trials 30 -n 30000 --n-evaluations 2 --seed 0` (TPE, 2-core
+# container, 2 min 17 s): best trial 27, mean evaluation return 425 (of 1000) after 3e4 steps.
+InvertedPendulum-v5:
+  n_envs: 4
+  n_timesteps: !!float 5e4
+  policy: LinearPolicy
+  learning_rate: 0.0074
   noise: gaussian
-  noise_kwargs: "dict(sigma=0.1)"
+  noise_kwargs: "dict(sigma=0.52)"
   n_perturbations: 8
+  baseline: moving_average

@@ -5,6 +5,9 @@
   <compiler angle="radian" inertiafromgeom="false"/>
   <!-- RK4 keeps the frictionless, undamped system energy-conserving to high accuracy at this step size. -->
   <option timestep="0.01" integrator="RK4" gravity="0 0 -9.81"/>
+  <asset>
+    <texture name="sky" type="skybox" builtin="gradient" rgb1="0.95 0.95 0.97" rgb2="0.7 0.74 0.8" width="64" height="64"/>
+  </asset>
   <visual>
     <global offwidth="640" offheight="480"/>
   </visual>
@@ -15,7 +18,7 @@
   </default>
   <worldbody>
     <light name="light" pos="0 -2 4" dir="0 0.4 -1"/>
-    <camera name="side" pos="0 -6.5 0.1" xyaxes="1 0 0 0 0 1"/>
+    <camera name="side" pos="0 -4.8 0.1" xyaxes="1 0 0 0 0 1"/>
     <geom name="track" type="box" pos="0 0 -0.06" size="2.15 0.02 0.02" rgba="0.4 0.4 0.45 1"/>
     <geom name="stop_left" type="box" pos="-2.2 0 0" size="0.05 0.05 0.15" rgba="0.6 0.2 0.2 1"/>
     <geom name="stop_right" type="box" pos="2.2 0 0" size="0.05 0.05 0.15" rgba="0.6 0.2 0.2 1"/>

@@ -1,0 +1,107 @@
+"""Throughput of the barycentric policy's batched forward: K states under K parameter vectors per call.
+
+The grid is the swing-up's (5 × 8 × 5 × 9 vertices, 1 800 parameters). *Batched* is one
+``forward_batch`` call for K candidates, as the evaluator makes once per vector step; *loop* is the
+same K outputs from K calls with one candidate each. Runs are interleaved; medians of the repeats.
+
+    python -m benchmarks.barycentric [--repeats 7] [--calls 2000]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch as th
+from gymnasium import spaces
+
+from benchmarks.common import interleaved, machine, median, timed, write_json
+from benchmarks.envs import update_section
+from sb3_wp.experiments.swingup import SWINGUP_CONFIG
+from sb3_wp.policies import BarycentricPolicy
+
+CANDIDATES = (1, 8, 64)
+
+
+def make_policy() -> BarycentricPolicy:
+    observation_space = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
+    action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+    return BarycentricPolicy(observation_space, action_space, **SWINGUP_CONFIG["policy_kwargs"])
+
+
+def batched(policy: BarycentricPolicy, states: th.Tensor, params: th.Tensor, n_calls: int) -> tuple[int]:
+    with th.no_grad():
+        for _ in range(n_calls):
+            policy.forward_batch(states, params)
+    return (n_calls * len(states),)
+
+
+def looped(policy: BarycentricPolicy, states: th.Tensor, params: th.Tensor, n_calls: int) -> tuple[int]:
+    with th.no_grad():
+        for _ in range(n_calls):
+            for index in range(len(states)):
+                policy.forward_batch(states[index : index + 1], params[index : index + 1])
+    return (n_calls * len(states),)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--calls", type=int, default=2_000, help="batched calls per run")
+    args = parser.parse_args(argv)
+
+    policy = make_policy()
+    generator = th.Generator().manual_seed(0)
+    runs = {}
+    for n_candidates in CANDIDATES:
+        low, high = th.tensor([-3.0, -7.0, -5.0, -12.0]), th.tensor([3.0, 7.0, 5.0, 12.0])
+        states = (low + (high - low) * th.rand(n_candidates, 4, generator=generator)).float()
+        params = th.randn(n_candidates, policy.n_params, generator=generator)
+        # The loop makes K calls per batched call: give it fewer rounds so both runs take similar time.
+        loop_calls = max(1, args.calls // n_candidates)
+        runs[f"batched {n_candidates}"] = lambda s=states, p=params: timed(lambda: batched(policy, s, p, args.calls))[0]
+        runs[f"loop {n_candidates}"] = lambda s=states, p=params, c=loop_calls: timed(lambda: looped(policy, s, p, c))[
+            0
+        ]
+    rates = interleaved(runs, args.repeats)
+    medians = {name: median(values) for name, values in rates.items()}
+    speedups = {
+        n_candidates: median(
+            [b / loop for b, loop in zip(rates[f"batched {n_candidates}"], rates[f"loop {n_candidates}"])]
+        )
+        for n_candidates in CANDIDATES
+    }
+    result = {
+        "grid": SWINGUP_CONFIG["policy_kwargs"],
+        "n_params": policy.n_params,
+        "calls_per_run": args.calls,
+        "repeats": args.repeats,
+        "states_per_second": rates,
+        "median_states_per_second": medians,
+        "batched_over_loop": {str(k): v for k, v in speedups.items()},
+        "machine": machine(),
+    }
+    rows = "\n".join(
+        f"| {k} | {medians[f'batched {k}']:,.0f} | {1e6 * k / medians[f'batched {k}']:.0f} | "
+        f"{medians[f'loop {k}']:,.0f} | {speedups[k]:.1f} |"
+        for k in CANDIDATES
+    )
+    table = f"""
+### Barycentric policy: batched forward
+
+`python -m benchmarks.barycentric --repeats {args.repeats} --calls {args.calls}` (swing-up grid, {policy.n_params}
+parameters, float32, {result["machine"]["torch_threads"]} torch threads; median of {args.repeats} interleaved repeats).
+
+| K (states per call) | batched states/s | µs per batched call | K single calls, states/s | batched / loop |
+|---|---|---|---|---|
+{rows}
+"""
+    result["markdown"] = table.strip() + "\n"
+    write_json("barycentric", result)
+    update_section()
+    print(table)
+    return result
+
+
+if __name__ == "__main__":
+    main()

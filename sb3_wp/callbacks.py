@@ -1,0 +1,321 @@
+r"""SNR of the training updates, measured live and logged next to its closed form (SPEC §2)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import unwrap_vec_normalize
+
+from sb3_wp import snr
+from sb3_wp.distributions import GaussianPerturbation, ReshapedGaussianPerturbation, ShellPerturbation
+from sb3_wp.policies import LinearPolicy
+
+GRADIENT_SOURCES = ("auto", "exact", "estimate")
+
+# Probe rollouts are seeded this far from the training seeds, so that their evaluation noise is
+# independent of the update they score (the algorithm seeds update k with seed + k * n_envs).
+PROBE_SEED_OFFSET = 1_000_003_471
+
+
+class SNRCallback(BaseCallback):
+    r"""
+    Measures the signal-to-noise ratio of weight-perturbation updates and logs it beside its theory.
+
+    For every scored update at weights ``w`` with reward gradient ``g = ∇R(w)`` it splits two kinds of
+    vectors into their parts along and across ``g``: the update as applied, ``Δw / η`` (averaging the
+    ``n`` perturbations), and each single-perturbation term ``(R_k - b) z_k`` (the paper's SNR). Over a
+    window of ``window`` scored updates it logs ratios of means (never means of ratios):
+
+    - ``snr/measured``, ``snr/theory``: the SNR of the updates as applied, beside its closed form for
+      ``n`` averaged perturbations (``(n + 2)/(N - 1)`` for the noise-free isotropic Gaussian);
+    - ``snr/measured_single``, ``snr/theory_single``: the single-perturbation SNR (paper Eqs. 4-5),
+      beside Eq. 11 / Eq. 14 (isotropic Gaussian), the shell formula, or Eq. 16 (reshaped variances);
+    - ``snr/measured_stderr``: the delta-method standard error of ``snr/measured``;
+    - ``snr/n_params``, ``snr/cos_update_grad`` (mean cosine between update and ``g``), ``snr/phi``
+      (``s² / (σ² |g|²)`` with ``σ²`` the mean variance; exact-gradient path only), ``snr/probe_steps``
+      (env steps spent on probes so far; estimator path only).
+
+    The theory is the window's ratio of summed expected squared norms (:func:`sb3_wp.snr.anisotropic_moments`,
+    :func:`sb3_wp.snr.shell_moments`), the exact counterpart of the measured ratio of means when ``|g|``
+    or the noise change within the window. It is linear-regime theory; a measured value off it by more
+    than its standard error shows curvature (``σ`` too large for the local quadratic) or unmodelled noise.
+
+    **Gradient, exact path.** On an env with an exact ``gradient(w)`` of its cost (``QuadraticBowl``),
+    trained with a bias-free :class:`~sb3_wp.policies.LinearPolicy` (whose parameter vector is the
+    bowl's ``w``) and unnormalised rewards, ``g = -gradient(w)`` (the reward is ``-J``). The env's
+    ``noise_std`` and ``cost(w)`` give the noise term of the theory: ``s² = 2σ_v²`` with the value
+    baseline (candidate and baseline rollouts are both noisy), ``(R(w) - b)² + σ_v²`` otherwise, and
+    ``σ_v²/2`` per antithetic pair.
+
+    **Gradient, estimator path** (any other env or policy). The exact gradient is unknown, so the
+    callback buys an estimate: after an update, at the new weights ``w``, it runs ``n_probe`` extra
+    rollouts in antithetic pairs ``w ± δ_j``, ``δ_j ~ N(0, σ_p² I)`` (``σ_p²`` the distribution's mean
+    variance), and fits the central differences ``(R(w+δ_j) - R(w-δ_j))/2 ≈ δ_jᵀ g`` by least squares,
+    with covariance ``C = σ̂² (DᵀD)⁻¹`` from the residuals. The next update, taken at that same ``w`` from
+    independent rollouts, is scored against it with debiased quadratic forms,
+    ``(gᵀt)² ≈ (ĝᵀt)² - tᵀCt`` and ``|g|² ≈ |ĝ|² - tr C`` (each unbiased because ``ĝ`` is independent
+    of ``t``). *Bias*: central differences cancel even-order terms, so on a quadratic the fit is exact
+    up to noise; on other returns third-order terms bias ``ĝ`` by ``O(σ_p²)``, and the ratio of the two
+    unbiased forms has an ``O(1/m)`` bias for ``m`` probe pairs. *Cost*: ``n_probe`` rollouts per scored
+    update (default ``4N + 8``); with ``eval_freq=None`` probes run only while their env steps stay below
+    ``probe_budget`` of the training steps, so the overhead is bounded by that fraction. The probes
+    count in ``num_timesteps`` and draw from the callback's own generator: they do not change which
+    perturbations the training draws.
+
+    :param window: number of scored updates per logged value
+    :param gradient: ``"auto"`` (exact where available, else the estimator), ``"exact"`` or ``"estimate"``
+    :param eval_freq: estimator path: probe every ``eval_freq`` updates; None to follow ``probe_budget``
+    :param n_probe: estimator path: probe rollouts per probe (even, ``> 2N``); None for ``4N + 8``
+    :param probe_budget: estimator path with ``eval_freq=None``: probe env steps as a fraction of training steps
+    :param seed: seed of the probe perturbations; None derives it from the model's seed
+    :param verbose: verbosity level: 0 no output, 1 the logged values at each window
+    """
+
+    def __init__(
+        self,
+        window: int = 50,
+        gradient: str = "auto",
+        eval_freq: int | None = None,
+        n_probe: int | None = None,
+        probe_budget: float = 0.05,
+        seed: int | None = None,
+        verbose: int = 0,
+    ) -> None:
+        super().__init__(verbose)
+        _check_int(window, "window", minimum=1)
+        if gradient not in GRADIENT_SOURCES:
+            raise ValueError(f"gradient must be one of {list(GRADIENT_SOURCES)}, got {gradient!r}")
+        if eval_freq is not None:
+            _check_int(eval_freq, "eval_freq", minimum=1)
+        if n_probe is not None:
+            _check_int(n_probe, "n_probe", minimum=2)
+            if n_probe % 2:
+                raise ValueError(f"n_probe must be even (antithetic pairs), got {n_probe}")
+        if isinstance(probe_budget, bool) or not isinstance(probe_budget, (int, float)) or not 0 < probe_budget <= 1:
+            raise ValueError(f"probe_budget must be a number in (0, 1], got {probe_budget!r}")
+        if seed is not None:
+            _check_int(seed, "seed", minimum=0)
+        self.window = window
+        self.gradient = gradient
+        self.eval_freq = eval_freq
+        self.n_probe = n_probe
+        self.probe_budget = float(probe_budget)
+        self.seed = seed
+        #: every logged window, as a dict of the logged values
+        self.history: list[dict[str, float]] = []
+        self.exact = False
+        self.probe_steps = 0
+        self._noise_var = 0.0
+        self._scale = np.zeros(0)
+        self._probe: tuple[th.Tensor, np.ndarray, np.ndarray] | None = None
+        self._generator = th.Generator()
+        self._reset_window()
+
+    def _init_callback(self) -> None:
+        self.n_params = int(self.model.policy.n_params)
+        if self.n_params < 2:
+            raise ValueError(f"SNRCallback needs a policy with at least 2 parameters, got {self.n_params}")
+        available = self._exact_gradient_available()
+        if self.gradient == "exact" and not available:
+            raise ValueError(
+                "gradient='exact' needs an env with gradient(w) (e.g. sb3_wp/QuadraticBowl-v0), a LinearPolicy "
+                "without bias on its constant observation, and no reward normalisation"
+            )
+        self.exact = available and self.gradient != "estimate"
+        if self.exact:
+            env = self.training_env
+            self._noise_var = (
+                float(env.get_attr("noise_std", indices=[0])[0]) ** 2 if env.has_attr("noise_std") else 0.0
+            )
+        else:
+            if self.n_probe is None:
+                self.n_probe = 4 * self.n_params + 8
+            elif self.n_probe <= 2 * self.n_params:
+                raise ValueError(f"n_probe must exceed 2 * n_params = {2 * self.n_params}, got {self.n_probe}")
+            model_seed = getattr(self.model, "seed", None)
+            seed = self.seed if self.seed is not None else (0 if model_seed is None else model_seed) + PROBE_SEED_OFFSET
+            self._generator.manual_seed(seed)
+
+    def _exact_gradient_available(self) -> bool:
+        env = self.training_env
+        policy = self.model.policy
+        normalizer = unwrap_vec_normalize(env)
+        if normalizer is not None and normalizer.norm_reward:
+            return False
+        if not (isinstance(policy, LinearPolicy) and not policy.bias and policy.obs_dim == 1):
+            return False
+        if not (env.has_attr("gradient") and env.has_attr("cost")):
+            return False
+        return int(np.prod(env.action_space.shape)) == policy.n_params
+
+    def _reset_window(self) -> None:
+        self._parallel: list[np.ndarray] = []
+        self._perpendicular: list[np.ndarray] = []
+        self._single_parallel: list[np.ndarray] = []
+        self._single_perpendicular: list[np.ndarray] = []
+        self._cosines: list[float] = []
+        # Per scored update, what its theory needs; the moments are computed in one batch per window.
+        self._grads: list[np.ndarray] = []
+        self._scales: list[np.ndarray] = []
+        self._single_noise_vars: list[float] = []
+
+    def _on_step(self) -> bool:
+        return True
+
+    def _on_rollout_start(self) -> None:
+        # Read before the update: an adaptive distribution changes its variances in its own update().
+        distribution = self.model.distribution
+        if isinstance(distribution, ShellPerturbation):
+            self._scale = np.array([distribution.radius])
+        else:
+            self._scale = distribution.variances().numpy()
+
+    def _on_rollout_end(self) -> None:
+        weights = self.locals["weights"]
+        perturbations = self.locals["perturbations"].numpy()
+        advantages = np.asarray(self.locals["returns"], dtype=np.float64) - self.locals["baseline"]
+        update = self.locals["update"].numpy() / self.locals["learning_rate"]
+        terms = advantages[:, None] * perturbations
+
+        if self.exact:
+            w = weights.numpy()
+            grad = -np.asarray(self.training_env.env_method("gradient", w, indices=[0])[0], dtype=np.float64)
+            if self._score(update, terms, grad, None):
+                self._add_theory_inputs(grad, self._single_noise_var(w))
+        else:
+            if self._probe is not None and th.equal(self._probe[0], weights):
+                _, grad, covariance = self._probe
+                if self._score(update, terms, grad, covariance):
+                    self._add_theory_inputs(grad, 0.0)
+            self._probe = None
+            if self._probe_due():
+                self._probe = self._run_probe()
+
+        if len(self._cosines) >= self.window:
+            self._log_window()
+
+    def _single_noise_var(self, w: np.ndarray) -> float:
+        if self.model.baseline == "value":
+            return 2 * self._noise_var
+        value = -float(self.training_env.env_method("cost", w, indices=[0])[0])
+        return (value - self.locals["baseline"]) ** 2 + self._noise_var
+
+    def _score(self, update: np.ndarray, terms: np.ndarray, grad: np.ndarray, covariance: np.ndarray | None) -> bool:
+        """Add one update's parallel/perpendicular squares to the window; False if ``|g|²`` is not resolved."""
+        vectors = np.vstack([update, terms])
+        squared_norms = (vectors**2).sum(axis=1)
+        projections = vectors @ grad
+        grad_sq = grad @ grad
+        if covariance is not None:
+            grad_sq -= np.trace(covariance)
+            projections_sq = projections**2 - np.einsum("ki,ij,kj->k", vectors, covariance, vectors)
+        else:
+            projections_sq = projections**2
+        if not grad_sq > 0:
+            return False
+        parallel = projections_sq / grad_sq
+        perpendicular = squared_norms - parallel
+        self._parallel.append(parallel[:1])
+        self._perpendicular.append(perpendicular[:1])
+        self._single_parallel.append(parallel[1:])
+        self._single_perpendicular.append(perpendicular[1:])
+        norm = math.sqrt(squared_norms[0] * grad_sq)
+        self._cosines.append(float(projections[0] / norm) if norm > 0 else math.nan)
+        return True
+
+    def _add_theory_inputs(self, grad: np.ndarray, single_noise_var: float) -> None:
+        self._grads.append(grad)
+        self._scales.append(self._scale)
+        self._single_noise_vars.append(single_noise_var)
+
+    def _theory(self) -> dict[str, float]:
+        """The window's theory: ratios of expected squared norms, summed like the measured ones."""
+        model = self.model
+        grads, scales = np.stack(self._grads), np.stack(self._scales)
+        single_noise_vars = np.asarray(self._single_noise_vars)
+        update_noise_vars = (
+            np.full_like(single_noise_vars, self._noise_var / 2) if model.antithetic else single_noise_vars
+        )
+        if isinstance(model.distribution, ShellPerturbation):
+            radius, grad_norms = scales[:, 0], np.linalg.norm(grads, axis=1)
+            single = snr.shell_moments(self.n_params, radius, grad_norms, single_noise_vars)
+            averaged = snr.shell_moments(self.n_params, radius, grad_norms, update_noise_vars, model.n_perturbations)
+            mean_variances = radius**2 / self.n_params
+        elif isinstance(model.distribution, (GaussianPerturbation, ReshapedGaussianPerturbation)):
+            single = snr.anisotropic_moments(scales, grads, single_noise_vars)
+            averaged = snr.anisotropic_moments(scales, grads, update_noise_vars, model.n_perturbations)
+            mean_variances = scales.mean(axis=1)
+        else:
+            return {}
+        # Every update pools the same number of single terms, so plain sums weight them alike.
+        theory = {
+            "snr/theory": float(averaged[0].sum() / averaged[1].sum()),
+            "snr/theory_single": float(single[0].sum() / single[1].sum()),
+        }
+        if self.exact:
+            theory["snr/phi"] = float(np.mean(single_noise_vars / (mean_variances * (grads**2).sum(axis=1))))
+        return theory
+
+    def _probe_due(self) -> bool:
+        if self.eval_freq is not None:
+            return self.model._n_updates % self.eval_freq == 0
+        evaluation = self.locals["evaluation"]
+        steps_per_rollout = evaluation.n_steps / max(len(evaluation.returns), 1)
+        training_steps = self.model.num_timesteps - self.model._num_timesteps_at_start - self.probe_steps
+        return self.probe_steps + self.n_probe * steps_per_rollout <= self.probe_budget * training_steps
+
+    def _run_probe(self) -> tuple[th.Tensor, np.ndarray, np.ndarray] | None:
+        model = self.model
+        weights = model.policy.flat_parameters().to(th.float64).cpu()
+        scale = math.sqrt(float(model.distribution.variances().mean()))
+        directions = scale * th.randn(self.n_probe // 2, self.n_params, generator=self._generator, dtype=th.float64)
+        candidates = th.cat([weights + directions, weights - directions])
+        training_seed = model.seed
+        if training_seed is not None:
+            model.seed = training_seed + PROBE_SEED_OFFSET
+        try:
+            evaluation = model.evaluate_candidates(candidates)
+        finally:
+            model.seed = training_seed
+        self.probe_steps += evaluation.n_steps
+        returns = evaluation.returns
+        n_pairs = len(directions)
+        differences = (returns[:n_pairs] - returns[n_pairs:]) / 2
+        design = directions.numpy()
+        grad, *_ = np.linalg.lstsq(design, differences, rcond=None)
+        residual_var = float(((differences - design @ grad) ** 2).sum()) / (n_pairs - self.n_params)
+        covariance = residual_var * np.linalg.pinv(design.T @ design)
+        return weights, grad, covariance
+
+    def _log_window(self) -> None:
+        measured = snr.ratio_of_means(np.concatenate(self._parallel), np.concatenate(self._perpendicular))
+        single = snr.ratio_of_means(np.concatenate(self._single_parallel), np.concatenate(self._single_perpendicular))
+        values = {
+            "snr/measured": float(measured),
+            "snr/measured_stderr": measured.stderr,
+            "snr/measured_single": float(single),
+            "snr/n_params": float(self.n_params),
+            "snr/cos_update_grad": float(np.nanmean(self._cosines)),
+            **self._theory(),
+        }
+        if not self.exact:
+            values["snr/probe_steps"] = float(self.probe_steps)
+        for key, value in values.items():
+            if math.isfinite(value):
+                self.logger.record(key, value)
+        self.history.append(values)
+        if self.verbose >= 1:
+            print(", ".join(f"{key}={value:.4g}" for key, value in values.items()))
+        self._reset_window()
+
+
+def _check_int(value: Any, name: str, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+__all__ = ["SNRCallback"]

@@ -1,0 +1,458 @@
+"""``sb3-wp compare``: weight perturbation (Gaussian, shell, reshaped) against PPO and ARS on one env.
+
+Every run is built by rl_zoo3's experiment manager from the packaged zoo configs, exactly as
+``sb3-wp train`` builds it (same envs, wrappers, normalisation and hyperparameters), and trained for
+the same budget of env steps. One callback scores every algorithm the same way: the mean return of
+deterministic evaluation episodes on a separate env, at the start, every ``budget / n_evals`` env
+steps and at the end; the training wall-clock is timed with the evaluations left out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from contextlib import redirect_stdout
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import gymnasium
+import numpy as np
+from huggingface_sb3 import EnvironmentName
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
+
+from sb3_wp.distributions import NOISE_REGISTRY
+from sb3_wp.experiments.figures import _jsonable, close_figure, new_figure, run_tasks
+from sb3_wp.experiments.reproduce import _int_at_least, _Parser
+from sb3_wp.experiments.stats import mean_std
+from sb3_wp.zoo import ConfigError, ZooExperimentManager, config_entries, register, zoo_config
+
+#: name -> (rl_zoo3 algorithm, hyperparameters replacing those of its zoo config)
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "wp-gaussian": ("wp", {"noise": "gaussian"}),
+    "wp-shell": ("wp", {"noise": "shell"}),
+    "wp-reshaped": ("wp", {"noise": "reshaped"}),
+    "ppo": ("ppo", {}),
+    "ars": ("ars", {}),
+}
+
+
+@dataclass(frozen=True)
+class Metric:
+    """
+    How runs on an env are scored: ``sign × mean evaluation return``.
+
+    :param name: what the score is, for the table and the plots
+    :param sign: +1 if the score is the return, -1 if it is a cost (the env's reward is its negative)
+    :param threshold: score whose first crossing the table reports, in env steps (None: not reported)
+    :param eval_env_kwargs: env arguments of the evaluation env only (e.g. evaluation noise off)
+    """
+
+    name: str
+    sign: float = 1.0
+    threshold: float | None = None
+    eval_env_kwargs: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def higher_is_better(self) -> bool:
+        return self.sign > 0
+
+    def reached(self, score: float) -> bool:
+        """:return: whether ``score`` is at or past the threshold"""
+        assert self.threshold is not None
+        return score >= self.threshold if self.higher_is_better else score <= self.threshold
+
+
+METRICS: dict[str, Metric] = {
+    # Hanging still costs 4π² ≈ 39.5 (the env's docstring); a swing-up held to the end costs far less.
+    "sb3_wp/CartPoleSwingUp-v0": Metric("episode cost", sign=-1.0, threshold=15.0),
+    # The starting smoothed square wave scores about 1.9 rad/J with the noise off: twice that is the mark.
+    "sb3_wp/FlappingPlate-v0": Metric("efficiency (rad/J)", threshold=4.0, eval_env_kwargs={"noise_std": 0.0}),
+    "sb3_wp/QuadraticBowl-v0": Metric("cost J(w)", sign=-1.0),
+}
+
+
+def metric_for(env_id: str, threshold: float | None = None) -> Metric:
+    """
+    :param env_id: environment id
+    :param threshold: replaces the env's default threshold, if given
+    :return: the env's metric (the plain return for envs without one)
+    """
+    metric = METRICS.get(env_id, Metric("return"))
+    if threshold is None:
+        return metric
+    return Metric(metric.name, metric.sign, threshold, metric.eval_env_kwargs)
+
+
+class LearningCurveRecorder(BaseCallback):
+    """
+    Evaluates the model at the start of training, every ``eval_every`` env steps and at the end.
+
+    :param eval_env: the evaluation env (its normalisation statistics are synced from the training env)
+    :param eval_every: env steps between evaluations
+    :param n_eval_episodes: deterministic episodes per evaluation
+    """
+
+    def __init__(self, eval_env: VecEnv, eval_every: int, n_eval_episodes: int) -> None:
+        super().__init__()
+        self.eval_env = eval_env
+        self.eval_every = eval_every
+        self.n_eval_episodes = n_eval_episodes
+        self.steps: list[int] = []
+        self.seconds: list[float] = []
+        self.returns: list[float] = []
+        self.success_rates: list[float] = []
+
+    def _on_training_start(self) -> None:
+        self._clock = time.perf_counter()
+        self._eval_seconds = 0.0
+        self._evaluate()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps >= self.steps[-1] + self.eval_every:
+            self._evaluate()
+        return True
+
+    def _on_training_end(self) -> None:
+        # rl_zoo3 may call this twice (its learn() ends the first callback again): evaluate once.
+        if self.steps and self.steps[-1] != self.num_timesteps:
+            self._evaluate()
+
+    def _evaluate(self) -> None:
+        started = time.perf_counter()
+        self.steps.append(self.num_timesteps)
+        self.seconds.append(started - self._clock - self._eval_seconds)
+        sync_envs_normalization(self.training_env, self.eval_env)
+        successes: list[bool] = []
+
+        def record_success(step_locals: dict[str, Any], _: dict[str, Any]) -> None:
+            if step_locals["done"] and "is_success" in step_locals["info"]:
+                successes.append(bool(step_locals["info"]["is_success"]))
+
+        returns, _ = evaluate_policy(
+            self.model,
+            self.eval_env,
+            n_eval_episodes=self.n_eval_episodes,
+            deterministic=True,
+            return_episode_rewards=True,
+            callback=record_success,
+        )
+        self.returns.append(float(np.mean(returns)))
+        self.success_rates.append(float(np.mean(successes)) if successes else math.nan)
+        self._eval_seconds += time.perf_counter() - started
+
+
+def train_and_evaluate(
+    env_id: str,
+    variant: str,
+    seed: int,
+    budget: int,
+    n_evals: int,
+    n_eval_episodes: int,
+    log_folder: str,
+) -> dict[str, Any]:
+    """
+    Train one variant for one seed from its zoo config, recording its learning curve.
+
+    :param env_id: environment id
+    :param variant: a key of :data:`VARIANTS`
+    :param seed: seed of the run
+    :param budget: env steps to train for
+    :param n_evals: evaluations during training (plus one at the start)
+    :param n_eval_episodes: episodes per evaluation
+    :param log_folder: where rl_zoo3 writes the run (model, config, monitor files, ``train.log``)
+    :return: the learning curve and its run's details
+    """
+    register()
+    algo, overrides = VARIANTS[variant]
+    metric = metric_for(env_id)
+    folder = Path(log_folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    args = argparse.Namespace(algo=algo, env=env_id, seed=seed, n_timesteps=budget, hyperparams=overrides)
+    with open(folder / "train.log", "w") as log, redirect_stdout(log):
+        manager = ZooExperimentManager(
+            args,
+            algo,
+            env_id,
+            str(folder),
+            n_timesteps=budget,
+            eval_freq=-1,
+            log_interval=-1,
+            hyperparams=dict(overrides),
+            seed=seed,
+            verbose=0,
+            config=str(zoo_config(algo, env_id)),
+        )
+        model, _ = manager.setup_experiment()
+        manager.eval_env_kwargs = {**manager.env_kwargs, **metric.eval_env_kwargs}
+        recorder = LearningCurveRecorder(
+            manager.create_envs(1, eval_env=True), eval_every=max(1, budget // n_evals), n_eval_episodes=n_eval_episodes
+        )
+        manager.callbacks.append(recorder)
+        manager.learn(model)
+        manager.save_trained_model(model)
+    return {
+        "variant": variant,
+        "seed": seed,
+        "steps": recorder.steps,
+        "seconds": recorder.seconds,
+        "returns": recorder.returns,
+        "success_rates": recorder.success_rates,
+    }
+
+
+def steps_to_threshold(steps: np.ndarray, scores: np.ndarray, metric: Metric) -> float:
+    """
+    :param steps: env steps of the evaluations
+    :param scores: the metric at those steps
+    :param metric: the metric, with a threshold
+    :return: env steps of the first evaluation at or past the threshold (NaN if never reached)
+    """
+    reached = [step for step, score in zip(steps, scores, strict=True) if metric.reached(score)]
+    return float(reached[0]) if reached else math.nan
+
+
+def band(curves: list[tuple[np.ndarray, np.ndarray]], n_points: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Mean ± std over runs whose curves were sampled at different x: interpolated onto a shared grid.
+
+    :param curves: (x, y) of every run, x increasing
+    :param n_points: points of the grid, from 0 to the smallest of the runs' last x
+    :return: grid, mean, standard deviation (ddof=1)
+    """
+    grid = np.linspace(0.0, min(float(x[-1]) for x, _ in curves), n_points)
+    mean, std = mean_std(np.stack([np.interp(grid, x, y) for x, y in curves]))
+    return grid, mean, std
+
+
+def _mean_std_text(values: list[float], digits: int = 3) -> str:
+    finite = np.asarray([value for value in values if math.isfinite(value)])
+    if len(finite) == 0:
+        return "—"
+    mean, std = mean_std(finite[:, None])
+    return f"{mean[0]:.{digits}g} ± {std[0]:.{digits}g}"
+
+
+def summarize(runs: list[dict[str, Any]], metric: Metric) -> list[dict[str, Any]]:
+    """
+    One table row per variant: final score, env steps to the threshold, success rate, wall-clock.
+
+    :param runs: results of :func:`train_and_evaluate`
+    :param metric: how the runs are scored
+    :return: rows, in the order the variants first appear in ``runs``
+    """
+    rows = []
+    for variant in dict.fromkeys(run["variant"] for run in runs):
+        mine = [run for run in runs if run["variant"] == variant]
+        finals = [metric.sign * run["returns"][-1] for run in mine]
+        per_100k = [1e5 * run["seconds"][-1] / run["steps"][-1] for run in mine]
+        row = {
+            "variant": variant,
+            "seeds": len(mine),
+            "final": finals,
+            "success_rate": [run["success_rates"][-1] for run in mine],
+            "seconds_per_100k_steps": per_100k,
+        }
+        if metric.threshold is not None:
+            row["steps_to_threshold"] = [
+                steps_to_threshold(np.asarray(run["steps"]), metric.sign * np.asarray(run["returns"]), metric)
+                for run in mine
+            ]
+        rows.append(row)
+    return rows
+
+
+def markdown_table(rows: list[dict[str, Any]], metric: Metric, budget: int) -> str:
+    """
+    :param rows: from :func:`summarize`
+    :param metric: how the runs are scored
+    :param budget: env steps of training
+    :return: the comparison as a markdown table (mean ± std over seeds)
+    """
+    has_success = any(math.isfinite(rate) for row in rows for rate in row["success_rate"])
+    header = ["algorithm", "seeds", f"final {metric.name}"]
+    if metric.threshold is not None:
+        header.append(f"env steps to {metric.name} {'≥' if metric.higher_is_better else '≤'} {metric.threshold:g}")
+    if has_success:
+        header.append("final success rate")
+    header.append("wall-clock s / 100k steps")
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for row in rows:
+        cells = [row["variant"], str(row["seeds"]), _mean_std_text(row["final"])]
+        if metric.threshold is not None:
+            reached = [steps for steps in row["steps_to_threshold"] if math.isfinite(steps)]
+            cells.append(f"{_mean_std_text(reached)} ({len(reached)}/{row['seeds']} reached)")
+        if has_success:
+            cells.append(_mean_std_text(row["success_rate"], digits=2))
+        cells.append(_mean_std_text(row["seconds_per_100k_steps"]))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(
+        f"Budget {budget:g} env steps per run; final = last deterministic evaluation; mean ± std over seeds; "
+        "wall-clock is training only (evaluations excluded)."
+    )
+    return "\n".join(lines) + "\n"
+
+
+def plot_curves(runs: list[dict[str, Any]], metric: Metric, title: str, path: Path) -> Path:
+    """
+    Learning curves vs env steps and vs wall-clock, mean ± 1 std over seeds.
+
+    :param runs: results of :func:`train_and_evaluate`
+    :param metric: how the runs are scored
+    :param title: figure title
+    :param path: the PNG to write
+    :return: the path
+    """
+    figure, axes = new_figure(2)
+    for variant in dict.fromkeys(run["variant"] for run in runs):
+        mine = [run for run in runs if run["variant"] == variant]
+        for axis, x_key in zip(axes, ("steps", "seconds"), strict=True):
+            curves = [(np.asarray(run[x_key], float), metric.sign * np.asarray(run["returns"])) for run in mine]
+            grid, mean, std = band(curves)
+            (line,) = axis.plot(grid, mean, label=f"{variant} ({len(mine)} seeds)")
+            axis.fill_between(grid, mean - std, mean + std, color=line.get_color(), alpha=0.2)
+    for axis, x_label in zip(axes, ("env steps", "training wall-clock (s)"), strict=True):
+        axis.set(xlabel=x_label, ylabel=metric.name)
+        if metric.threshold is not None:
+            axis.axhline(metric.threshold, color="gray", linestyle=":", linewidth=1)
+        axis.grid(alpha=0.3)
+    axes[0].legend()
+    figure.suptitle(title)
+    figure.savefig(path, dpi=130)
+    close_figure(figure)
+    return path
+
+
+def default_budget(env_id: str) -> int:
+    """
+    :param env_id: environment id
+    :return: ``n_timesteps`` of the env's entry in the packaged ``wp.yml``
+    """
+    path = zoo_config("wp", env_id)
+    entries = config_entries(path)
+    if env_id not in entries:
+        raise ConfigError(f"no --budget given and no {env_id!r} entry in {path} to take it from")
+    return int(float(entries[env_id]["n_timesteps"]))
+
+
+def compare(
+    env_id: str,
+    variants: list[str],
+    seeds: int,
+    budget: int,
+    out: Path,
+    workers: int = 1,
+    n_evals: int = 10,
+    n_eval_episodes: int = 5,
+    threshold: float | None = None,
+) -> dict[str, Path]:
+    """
+    Train every variant for every seed, then write the curves (PNG), the table (markdown) and all numbers (JSON).
+
+    :param env_id: environment id
+    :param variants: keys of :data:`VARIANTS`
+    :param seeds: seeds per variant (0 … seeds - 1)
+    :param budget: env steps per run
+    :param out: output folder
+    :param workers: worker processes
+    :param n_evals: evaluations per run (plus one at the start)
+    :param n_eval_episodes: episodes per evaluation
+    :param threshold: replaces the env's default threshold of its metric
+    :return: the files written, by kind
+    """
+    metric = metric_for(env_id, threshold)
+    env_name = EnvironmentName(env_id)
+    tasks = [
+        dict(
+            env_id=env_id,
+            variant=variant,
+            seed=seed,
+            budget=budget,
+            n_evals=n_evals,
+            n_eval_episodes=n_eval_episodes,
+            log_folder=str(out / "runs" / variant / f"seed_{seed}"),
+        )
+        for variant in variants
+        for seed in range(seeds)
+    ]
+    start = time.perf_counter()
+    runs = run_tasks(train_and_evaluate, tasks, workers, desc=f"compare {env_id}")
+    wall_time = time.perf_counter() - start
+    rows = summarize(runs, metric)
+    paths = {
+        "png": plot_curves(runs, metric, f"{env_id}: {budget:g} env steps", out / f"compare_{env_name}.png"),
+        "table": out / f"compare_{env_name}.md",
+        "json": out / f"compare_{env_name}.json",
+    }
+    paths["table"].write_text(markdown_table(rows, metric, budget))
+    machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    report = {
+        "env_id": env_id,
+        "metric": {"name": metric.name, "sign": metric.sign, "threshold": metric.threshold},
+        "budget": budget,
+        "seeds": seeds,
+        "workers": workers,
+        "n_evals": n_evals,
+        "n_eval_episodes": n_eval_episodes,
+        "wall_time_s": round(wall_time, 1),
+        "machine": machine,
+        "rows": rows,
+        "runs": runs,
+    }
+    paths["json"].write_text(json.dumps(_jsonable(report), indent=1) + "\n")
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    """
+    ``sb3-wp compare --env ENV [--algos ...] [--seeds N] [--budget STEPS] [--out DIR] [--workers K]``.
+
+    :param argv: arguments after ``compare``
+    :return: exit code
+    """
+    parser = _Parser(prog="sb3-wp compare", description=__doc__.splitlines()[0])
+    parser.add_argument("--env", required=True, help="environment id (with entries in the packaged zoo configs)")
+    parser.add_argument("--algos", nargs="+", choices=list(VARIANTS), default=list(VARIANTS), help="what to train")
+    parser.add_argument("--seeds", type=_int_at_least(1), default=5, help="seeds per algorithm")
+    parser.add_argument("--budget", type=_int_at_least(1), default=None, help="env steps per run (default: wp.yml's)")
+    parser.add_argument("--out", type=Path, default=Path("runs/compare"), help="output folder")
+    parser.add_argument("--workers", type=_int_at_least(1), default=1, help="worker processes")
+    parser.add_argument("--n-evals", type=_int_at_least(1), default=10, help="evaluations per run, besides the first")
+    parser.add_argument("--eval-episodes", type=_int_at_least(1), default=5, help="episodes per evaluation")
+    parser.add_argument("--threshold", type=float, default=None, help="metric threshold for 'env steps to threshold'")
+    args = parser.parse_args(argv)
+    try:
+        budget = args.budget or default_budget(args.env)
+        _check_runs(args.env, args.algos)
+        start = time.perf_counter()
+        paths = compare(
+            args.env, args.algos, args.seeds, budget, args.out, args.workers, args.n_evals, args.eval_episodes,
+            args.threshold,
+        )  # fmt: skip
+    except ConfigError as error:
+        print(f"{parser.prog}: error: {error}", file=sys.stderr)
+        return 2
+    print(f"compare {args.env}: {time.perf_counter() - start:.1f} s, wrote {', '.join(map(str, paths.values()))}")
+    print(paths["table"].read_text())
+    return 0
+
+
+def _check_runs(env_id: str, variants: list[str]) -> None:
+    """Fail fast, before any worker starts, on an env or algorithm without a zoo config entry."""
+    if env_id not in gymnasium.registry:
+        raise ConfigError(f"unknown env id {env_id!r}")
+    for variant in variants:
+        algo, overrides = VARIANTS[variant]
+        if overrides.get("noise", "gaussian") not in NOISE_REGISTRY:
+            raise ConfigError(f"{variant}: noise {overrides['noise']!r} is not available")
+        path = zoo_config(algo, env_id)
+        if env_id not in config_entries(path):
+            raise ConfigError(f"{variant}: no {env_id!r} entry in {path}")

@@ -1,0 +1,38 @@
+# ARS baselines (sb3_contrib.ARS) on sb3_wp's envs, in rl_zoo3's format: `sb3-wp train --algo ars --env ENV`.
+# Each entry is rl_zoo3's own (2.9.2 hyperparams/ars.yml) for the most similar task it has, with
+# n_timesteps set to the WP entry's budget so that `sb3-wp compare` trains both for the same number of
+# env steps. Other envs fall back to rl_zoo3's file.
+
+# rl_zoo3's `default` entry (linear policy, 2 directions, both kept).
+sb3_wp/QuadraticBowl-v0:
+  n_timesteps: 4000
+  policy: LinearPolicy
+  env_kwargs:
+    n_params: 10
+  n_delta: 2
+  n_top: 2
+  delta_std: 0.02
+
+# rl_zoo3's Pendulum-v1 entry (marked tuned there): a pendulum swing-up.
+sb3_wp/CartPoleSwingUp-v0:
+  n_envs: 1
+  n_timesteps: !!float 1e6
+  policy: MlpPolicy
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+  learning_rate: !!float 0.018
+  n_delta: 4
+  n_top: 1
+  delta_std: 0.1
+  policy_kwargs: "dict(net_arch=[16])"
+  zero_policy: false
+
+# rl_zoo3's Swimmer-v4 entry ("params closest to the original paper"): propulsion through a viscous fluid.
+sb3_wp/FlappingPlate-v0:
+  n_envs: 1
+  n_timesteps: 60000
+  policy: LinearPolicy
+  learning_rate: !!float 0.02
+  delta_std: !!float 0.01
+  n_delta: 1
+  n_top: 1
+  alive_bonus_offset: 0

@@ -1,0 +1,191 @@
+"""SNRCallback on the quadratic bowl: measured SNR against the closed forms, estimator path, TensorBoard."""
+
+import math
+
+import numpy as np
+import pytest
+import torch as th
+from rl_zoo3.utils import get_callback_list
+from stable_baselines3.common.env_util import make_vec_env
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from sb3_wp import WeightPerturbation, snr
+from sb3_wp.callbacks import SNRCallback
+from sb3_wp.distributions import ReshapedGaussianPerturbation, ShellPerturbation
+
+SIGMA = 0.01
+
+
+def bowl_model(n_params, n_perturbations, noise_std=0.0, matrix="identity", antithetic=False, **kwargs):
+    n_candidates = n_perturbations * (2 if antithetic else 1) + 1
+    env = make_vec_env(
+        "sb3_wp/QuadraticBowl-v0",
+        n_envs=n_candidates,
+        seed=0,
+        env_kwargs=dict(n_params=n_params, noise_std=noise_std, matrix=matrix),
+    )
+    kwargs = {"noise_kwargs": dict(sigma=SIGMA), "learning_rate": 1e-3, "seed": 0, **kwargs}
+    model = WeightPerturbation("LinearPolicy", env, n_perturbations=n_perturbations, antithetic=antithetic, **kwargs)
+    model.policy.set_flat_parameters(th.ones(n_params))
+    return model, n_candidates
+
+
+def train(model, callback, n_updates, steps_per_update):
+    model.learn(n_updates * steps_per_update, callback=callback)
+    assert callback.history, "no window was completed"
+    return callback.history[-1]
+
+
+@pytest.mark.parametrize("noise", [False, True])
+@pytest.mark.parametrize("n_params", [2, 5, 10])
+def test_exact_gradient_snr_matches_eq11_and_eq14(n_params, noise):
+    n_perturbations, n_updates = 64, 400
+    # Noise with φ = 2σ_v² / (σ² |g|²) = 1 at w = 1 (|g|² = 4N); the value baseline is noisy too.
+    noise_std = math.sqrt(SIGMA**2 * 4 * n_params / 2) if noise else 0.0
+    model, steps = bowl_model(n_params, n_perturbations, noise_std)
+    callback = SNRCallback(window=n_updates)
+    logged = train(model, callback, n_updates, steps)
+    assert callback.exact
+    phi = 2 * noise_std**2 / (SIGMA**2 * 4 * n_params)
+    expected_single = snr.noisy_gaussian_snr(n_params, phi)
+    assert logged["snr/measured_single"] == pytest.approx(expected_single, rel=0.05)
+    # w barely moves (η = 1e-3), so the window's theory is Eq. 14 at the start.
+    assert logged["snr/theory_single"] == pytest.approx(expected_single, rel=0.01)
+    assert logged["snr/phi"] == pytest.approx(phi, rel=0.02, abs=1e-12)
+    expected_update = snr.noisy_gaussian_snr(n_params, phi, n_perturbations)
+    assert logged["snr/theory"] == pytest.approx(expected_update, rel=0.02)
+    assert abs(logged["snr/measured"] - logged["snr/theory"]) < 4 * logged["snr/measured_stderr"]
+    assert logged["snr/n_params"] == n_params
+    assert 0 < logged["snr/cos_update_grad"] <= 1
+
+
+@pytest.mark.parametrize("noise", ["reshaped", "shell"])
+def test_theory_follows_the_distribution(noise):
+    n_params, n_perturbations, n_updates = 4, 32, 300
+    matrix = np.diag([4.0, 1.0, 0.5, 0.25])
+    noise_std = 0.02
+    if noise == "reshaped":
+        grad = 2 * matrix @ np.ones(n_params)
+        distribution = ReshapedGaussianPerturbation(sigma=SIGMA, start_after=0, gradient_estimate=grad)
+        antithetic = False
+    else:
+        distribution = ShellPerturbation(radius=2 * SIGMA)
+        antithetic = True
+    model, steps = bowl_model(
+        n_params, n_perturbations, noise_std, matrix, antithetic, noise=distribution, noise_kwargs=None
+    )
+    logged = train(model, SNRCallback(window=n_updates), n_updates, steps)
+    grad = 2 * matrix @ np.ones(n_params)
+    if noise == "reshaped":
+        variances = distribution.variances().numpy()
+        expected = snr.anisotropic_snr(variances, grad, 2 * noise_std**2)
+    else:
+        expected = snr.shell_snr(n_params, 2 * SIGMA, float(np.linalg.norm(grad)), 2 * noise_std**2)
+    assert logged["snr/theory_single"] == pytest.approx(expected, rel=0.01)
+    assert logged["snr/measured_single"] == pytest.approx(expected, rel=0.05)
+    assert abs(logged["snr/measured"] - logged["snr/theory"]) < 4 * logged["snr/measured_stderr"]
+
+
+def test_estimator_path_is_within_15_percent_of_the_truth_on_average():
+    n_perturbations, n_updates = 32, 200
+    errors = []
+    for n_params in (2, 5, 10):
+        for noise in (False, True):
+            noise_std = math.sqrt(SIGMA**2 * 4 * n_params / 2) if noise else 0.0
+            model, steps = bowl_model(n_params, n_perturbations, noise_std)
+            callback = SNRCallback(window=n_updates, gradient="estimate", eval_freq=1)
+            probe_waves = math.ceil((4 * n_params + 8) / steps)
+            # A few probes are too ill-conditioned to resolve |g|² and score nothing: run some spare updates.
+            logged = train(model, callback, n_updates + 20, steps * (1 + probe_waves))
+            assert not callback.exact and 0 < logged["snr/probe_steps"] <= callback.probe_steps
+            truth = snr.noisy_gaussian_snr(n_params, 2 * noise_std**2 / (SIGMA**2 * 4 * n_params))
+            errors.append(abs(logged["snr/measured_single"] / truth - 1))
+    print(errors)
+    assert np.mean(errors) < 0.15, errors
+
+
+def test_callback_does_not_change_training():
+    plain, steps = bowl_model(5, 8, noise_std=0.05)
+    plain.learn(60 * steps)
+    watched, _ = bowl_model(5, 8, noise_std=0.05)
+    watched.learn(60 * steps, callback=SNRCallback(window=10))
+    np.testing.assert_array_equal(plain.policy.parameters_to_vector(), watched.policy.parameters_to_vector())
+
+    # Probes add env steps but no draws from the training generator: compare after as many updates.
+    probed, _ = bowl_model(5, 8, noise_std=0.05)
+    callback = SNRCallback(window=10, gradient="estimate", eval_freq=3)
+    probed.learn(60 * steps, callback=callback)
+    assert callback.probe_steps > 0 and probed._n_updates < 60
+    reference, _ = bowl_model(5, 8, noise_std=0.05)
+    reference.learn(probed._n_updates * steps)
+    np.testing.assert_array_equal(reference.policy.parameters_to_vector(), probed.policy.parameters_to_vector())
+
+
+def test_probe_budget_bounds_the_probe_steps():
+    model, _ = bowl_model(3, 8)
+    callback = SNRCallback(window=5, gradient="estimate", probe_budget=0.1)
+    model.learn(3000, callback=callback)
+    training_steps = model.num_timesteps - callback.probe_steps
+    assert 0 < callback.probe_steps <= 0.1 * training_steps
+
+
+def scalars(log_dir):
+    (run,) = [path for path in log_dir.iterdir() if path.is_dir()]
+    accumulator = EventAccumulator(str(run))
+    accumulator.Reload()
+    return {tag: [event.value for event in accumulator.Scalars(tag)] for tag in accumulator.Tags()["scalars"]}
+
+
+def test_tensorboard_event_files_hold_the_snr_scalars(tmp_path):
+    model, steps = bowl_model(3, 16, noise_std=0.03, tensorboard_log=str(tmp_path / "exact"))
+    model.learn(60 * steps, callback=SNRCallback(window=20))
+    logged = scalars(tmp_path / "exact")
+    for tag in ("measured", "theory", "measured_single", "theory_single", "phi", "cos_update_grad"):
+        values = logged[f"snr/{tag}"]
+        assert len(values) == 3 and all(math.isfinite(value) for value in values)
+    assert logged["snr/n_params"] == [3.0] * 3
+    assert all(0 < value < 10 for value in logged["snr/measured_single"])
+    assert all(-1 <= value <= 1 for value in logged["snr/cos_update_grad"])
+    assert "snr/probe_steps" not in logged
+
+    # An MlpPolicy hides the bowl's gradient: the callback falls back to its estimator.
+    env = make_vec_env("sb3_wp/QuadraticBowl-v0", n_envs=9, seed=0, env_kwargs=dict(n_params=2))
+    mlp = WeightPerturbation(
+        "MlpPolicy", env, policy_kwargs=dict(net_arch=[2]), seed=0, tensorboard_log=str(tmp_path / "mlp")
+    )
+    callback = SNRCallback(window=4, eval_freq=1)
+    mlp.learn(9 * 80, callback=callback)
+    assert not callback.exact
+    logged = scalars(tmp_path / "mlp")
+    assert logged["snr/n_params"][0] == mlp.policy.n_params
+    assert logged["snr/probe_steps"] == sorted(logged["snr/probe_steps"]) and logged["snr/probe_steps"][0] > 0
+
+
+def test_zoo_yaml_entry_builds_the_callback():
+    (callback,) = get_callback_list({"callback": "sb3_wp.callbacks.SNRCallback"})
+    assert isinstance(callback, SNRCallback)
+    (callback,) = get_callback_list({"callback": [{"sb3_wp.callbacks.SNRCallback": dict(window=7)}]})
+    assert callback.window == 7
+
+
+def test_exact_gradient_requested_where_there_is_none():
+    env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
+    model = WeightPerturbation("LinearPolicy", env, seed=0)
+    with pytest.raises(ValueError, match="gradient='exact'"):
+        model.learn(400, callback=SNRCallback(gradient="exact"))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(window=0), "window"),
+        (dict(gradient="true"), "gradient"),
+        (dict(eval_freq=0), "eval_freq"),
+        (dict(n_probe=7), "n_probe"),
+        (dict(probe_budget=0.0), "probe_budget"),
+        (dict(seed=-1), "seed"),
+    ],
+)
+def test_bad_arguments_are_rejected(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        SNRCallback(**kwargs)

@@ -1,0 +1,117 @@
+"""`sb3-wp compare`: WP variants, PPO and ARS trained from the zoo configs and scored the same way."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_wp import WeightPerturbation
+from sb3_wp.experiments.compare import VARIANTS, Metric, band, main, markdown_table, steps_to_threshold, summarize
+
+BOWL = "sb3_wp/QuadraticBowl-v0"
+BUDGET = 200
+
+
+@pytest.fixture(scope="module")
+def bowl_comparison(tmp_path_factory):
+    out = tmp_path_factory.mktemp("compare")
+    code = main(
+        ["--env", BOWL, "--seeds", "2", "--budget", str(BUDGET), "--workers", "2", "--n-evals", "2",
+         "--eval-episodes", "1", "--threshold", "0.5", "--out", str(out)]
+    )  # fmt: skip
+    assert code == 0
+    return out, json.loads((out / "compare_sb3_wp-QuadraticBowl-v0.json").read_text())
+
+
+def test_compare_writes_curves_table_and_numbers(bowl_comparison):
+    out, report = bowl_comparison
+    assert (out / "compare_sb3_wp-QuadraticBowl-v0.png").stat().st_size > 0
+    table = (out / "compare_sb3_wp-QuadraticBowl-v0.md").read_text()
+    assert "env steps to cost J(w) ≤ 0.5" in table
+    for variant in VARIANTS:
+        (row,) = [line for line in table.splitlines() if line.startswith(f"| {variant} |")]
+        assert "±" in row
+    assert sorted((run["variant"], run["seed"]) for run in report["runs"]) == sorted(
+        (variant, seed) for variant in VARIANTS for seed in (0, 1)
+    )
+    for run in report["runs"]:
+        assert run["steps"][0] == 0
+        assert run["steps"][-1] >= BUDGET
+        assert np.all(np.diff(run["steps"]) > 0)
+        assert np.all(np.diff(run["seconds"]) >= 0)
+
+
+def test_final_score_is_the_saved_models_cost(bowl_comparison):
+    out, report = bowl_comparison
+    for run in report["runs"]:
+        if not run["variant"].startswith("wp-"):
+            continue
+        (model_path,) = (out / "runs" / run["variant"] / f"seed_{run['seed']}").glob("wp/*/sb3_wp-QuadraticBowl-v0.zip")
+        model = WeightPerturbation.load(model_path)
+        env = make_vec_env(BOWL, n_envs=1, env_kwargs=dict(n_params=model.policy.n_params))
+        bowl = env.envs[0].unwrapped
+        # The bowl is noise-free and the policy's parameter vector is w: the last evaluation's cost is J(w).
+        assert -run["returns"][-1] == pytest.approx(bowl.cost(model.policy.parameters_to_vector()), rel=1e-5, abs=1e-6)
+
+
+def test_seeds_differ(bowl_comparison):
+    _, report = bowl_comparison
+    gaussian = [run["returns"] for run in report["runs"] if run["variant"] == "wp-gaussian"]
+    assert gaussian[0] != gaussian[1]
+
+
+def test_steps_to_threshold_for_costs_and_returns():
+    steps = np.array([0, 100, 200, 300])
+    cost = Metric("cost", sign=-1.0, threshold=1.0)
+    assert steps_to_threshold(steps, np.array([5.0, 2.0, 1.0, 0.5]), cost) == 200
+    assert math.isnan(steps_to_threshold(steps, np.array([5.0, 4.0, 3.0, 2.0]), cost))
+    reward = Metric("return", threshold=10.0)
+    assert steps_to_threshold(steps, np.array([0.0, 11.0, 9.0, 12.0]), reward) == 100
+
+
+def test_band_interpolates_runs_sampled_at_different_steps():
+    first = (np.array([0.0, 50.0, 100.0]), np.array([0.0, 50.0, 100.0]))
+    second = (np.array([0.0, 30.0, 90.0, 120.0]), np.array([2.0, 32.0, 92.0, 122.0]))
+    grid, mean, std = band([first, second], n_points=11)
+    assert grid[-1] == 100.0
+    np.testing.assert_allclose(mean, grid + 1.0)
+    np.testing.assert_allclose(std, np.sqrt(2.0))
+
+
+def test_table_reports_mean_std_and_seeds_reaching_the_threshold():
+    runs = [
+        {"variant": "wp-shell", "seed": seed, "steps": [0, 100], "seconds": [0.0, 2.0 + seed],
+         "returns": [-9.0, final], "success_rates": [math.nan, math.nan]}
+        for seed, final in enumerate([-1.0, -3.0])
+    ]  # fmt: skip
+    metric = Metric("cost", sign=-1.0, threshold=2.0)
+    rows = summarize(runs, metric)
+    assert rows[0]["final"] == [1.0, 3.0]
+    table = markdown_table(rows, metric, budget=100)
+    (row,) = [line for line in table.splitlines() if line.startswith("| wp-shell |")]
+    # cost 2 ± 1.41 (ddof = 1); one seed of two reached cost <= 2, at step 100; 2.5e3 ± 707 s per 100k steps
+    assert "| 2 ± 1.41 |" in row
+    assert "100 ± 0 (1/2 reached)" in row
+    assert "2.5e+03 ± 707" in row
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--env", "NoSuchEnv-v0", "--budget", "10"], "unknown env id 'NoSuchEnv-v0'"),
+        (["--env", "CartPole-v1"], "no --budget given and no 'CartPole-v1' entry"),
+        (["--env", BOWL, "--algos", "sac"], "invalid choice: 'sac'"),
+        (["--env", BOWL, "--seeds", "0"], "expected an integer >= 1"),
+    ],
+)
+def test_bad_arguments_give_one_line_error(tmp_path, capsys, argv, message):
+    try:
+        code = main([*argv, "--out", str(tmp_path)])
+    except SystemExit as exit_:
+        code = exit_.code
+    assert code == 2
+    errors = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(errors) == 1
+    assert message in errors[0]

@@ -1,0 +1,99 @@
+import json
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_wp import WeightPerturbation
+from sb3_wp.cli import main as cli_main
+from sb3_wp.distributions import make_distribution
+from sb3_wp.experiments.bowl import BowlBatch, run_wp
+from sb3_wp.experiments.fig1 import FIG1A
+from sb3_wp.experiments.figures import RunOptions, chunks
+from sb3_wp.experiments.reproduce import FIGURES, main, reproduce
+
+#: Paper claims that our quick runs do not reproduce; docs/RESULTS.md ("Paper figures") gives the numbers
+#: and the reason: gradient descent on the same 150 random matrices is itself not monotone in N.
+KNOWN_FAILING = {"WP, random A: cost reduction after 100 updates decreasing in N"}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("noise, n_perturbations", [("gaussian", 1), ("shell", 3)])
+def test_batched_bowl_runs_follow_the_algorithm(seed, noise, n_perturbations):
+    n_params, n_updates = 3, 20
+    noise_kwargs = dict(sigma=FIG1A["sigma"])
+    env = make_vec_env("sb3_wp/QuadraticBowl-v0", n_envs=1, seed=seed, env_kwargs=dict(n_params=n_params))
+    model = WeightPerturbation(
+        "LinearPolicy",
+        env,
+        learning_rate=FIG1A["learning_rate"],
+        noise=noise,
+        noise_kwargs=noise_kwargs,
+        n_perturbations=n_perturbations,
+        seed=seed,
+    )
+    model.policy.load_from_vector(np.ones(n_params))
+    model.learn(n_updates * (n_perturbations + 1))
+    assert model._n_updates == n_updates
+
+    distribution = make_distribution(noise, noise_kwargs)
+    distribution.setup(n_params)
+    bowl = BowlBatch.from_env_matrices(n_params, "identity", [0])
+    _, updates, _ = run_wp(
+        bowl,
+        th.ones(n_params),
+        distribution,
+        FIG1A["learning_rate"],
+        n_updates,
+        th.Generator().manual_seed(seed),
+        n_perturbations=n_perturbations,
+    )
+    batched_weights = (th.ones(n_params, dtype=th.float64) + updates[0].sum(dim=0)).numpy()
+    np.testing.assert_allclose(model.policy.parameters_to_vector(), batched_weights, rtol=1e-4)
+    assert not np.allclose(batched_weights, 1.0)
+
+
+@pytest.mark.parametrize("name", sorted(FIGURES))
+def test_quick_figure_writes_outputs_and_passes_its_checks(name, tmp_path):
+    result = reproduce(name, RunOptions(quick=True), tmp_path)
+    for suffix in ("png", "csv", "json"):
+        assert (tmp_path / f"{name}.{suffix}").stat().st_size > 0
+    report = json.loads((tmp_path / f"{name}.json").read_text())
+    assert report["options"]["quick"] is True
+    assert report["wall_time_s"] < 120
+    assert len(report["checks"]) == len(result.checks) >= 2
+    # Claims a quick run is too small to resolve are reported, not required (Check.required).
+    failing = [str(c) for c in result.checks if c.required and not c.passed and c.claim not in KNOWN_FAILING]
+    assert not failing
+    assert result.passed == all(c.passed for c in result.checks if c.required)
+
+
+def test_same_seed_same_numbers_whatever_the_workers(tmp_path):
+    main(["fig1b", "--quick", "--seeds", "2000", "--out", str(tmp_path / "one")])
+    main(["fig1b", "--quick", "--seeds", "2000", "--workers", "2", "--out", str(tmp_path / "two")])
+    assert (tmp_path / "one" / "fig1b.csv").read_text() == (tmp_path / "two" / "fig1b.csv").read_text()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["fig9"], "invalid choice: 'fig9'"),
+        (["fig3", "--seeds", "0"], "expected an integer >= 2, got 0"),
+        (["fig3", "--seeds", "many"], "expected an integer >= 2, got 'many'"),
+        (["fig3", "--workers", "0"], "expected an integer >= 1, got 0"),
+    ],
+)
+def test_bad_arguments_give_a_one_line_error(argv, message, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli_main(["reproduce", *argv])
+    assert exit_info.value.code == 2
+    error = capsys.readouterr().err
+    assert message in error
+    assert error.count("\n") == 1
+
+
+def test_chunks_cover_the_range():
+    assert chunks(7, 3) == [(0, 3), (3, 6), (6, 7)]
+    assert RunOptions(quick=True).count(full=10, quick=2) == 2
+    assert RunOptions(seeds=5).count(full=10, quick=2) == 5

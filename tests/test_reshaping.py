@@ -1,0 +1,167 @@
+"""The SNR-optimal reshaped Gaussian: its solvers, the distribution, and the natural gradient it follows."""
+
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from sb3_wp import WeightPerturbation
+from sb3_wp.distributions import ReshapedGaussianPerturbation, make_distribution
+from sb3_wp.reshaping import optimal_variances, solve_slsqp, solve_structured
+from sb3_wp.snr import anisotropic_snr
+
+SOLVERS = {"slsqp": solve_slsqp, "structured": solve_structured}
+
+
+def random_problem(seed):
+    rng = np.random.default_rng(seed)
+    n_params = int(rng.integers(2, 25))
+    grad = rng.normal(size=n_params) * np.exp(rng.normal(0, 1.5, size=n_params))
+    sigma0_sq = float(rng.uniform(0.01, 2.0))
+    trace = n_params * sigma0_sq
+    min_variance = float(rng.uniform(0.001, 0.5)) * sigma0_sq
+    return rng, grad, trace, min_variance
+
+
+@pytest.mark.parametrize("seed", range(8))
+@pytest.mark.parametrize("solver", sorted(SOLVERS))
+def test_solution_is_feasible_and_beats_isotropic_and_random_feasible_vectors(seed, solver):
+    rng, grad, trace, min_variance = random_problem(seed)
+    n_params = len(grad)
+    variances = SOLVERS[solver](grad, trace, min_variance)
+    assert abs(variances.sum() - trace) <= 1e-6 * trace
+    assert variances.min() >= min_variance * (1 - 1e-6)
+    best = anisotropic_snr(variances, grad)
+    assert best >= anisotropic_snr(np.full(n_params, trace / n_params), grad) * (1 - 1e-9)
+    # Random feasible vectors: the floor plus a Dirichlet share of the rest of the trace.
+    shares = rng.dirichlet(np.full(n_params, 0.5), size=200)
+    candidates = min_variance + (trace - n_params * min_variance) * shares
+    assert best >= anisotropic_snr(candidates, grad).max() * (1 - 1e-9)
+
+
+@pytest.mark.parametrize("seed", range(12))
+def test_structured_solver_matches_slsqp(seed):
+    _, grad, trace, min_variance = random_problem(100 + seed)
+    reference = anisotropic_snr(solve_slsqp(grad, trace, min_variance), grad)
+    assert anisotropic_snr(solve_structured(grad, trace, min_variance), grad) >= reference * (1 - 1e-7)
+
+
+@pytest.mark.parametrize("solver", sorted(SOLVERS))
+def test_axis_aligned_gradient_puts_the_budget_on_that_axis(solver):
+    grad = np.zeros(6)
+    grad[2] = -3.0
+    variances = SOLVERS[solver](grad, trace=6.0, min_variance=0.1)
+    expected = np.full(6, 0.1)
+    expected[2] = 6.0 - 5 * 0.1
+    np.testing.assert_allclose(variances, expected, atol=1e-6)
+
+
+def test_zero_gradient_and_auto_solver():
+    np.testing.assert_allclose(optimal_variances(np.zeros(4), 4.0, 0.1), np.ones(4))
+    grad = np.random.default_rng(0).normal(size=80)
+    np.testing.assert_allclose(
+        optimal_variances(grad, 80.0, 0.05), optimal_variances(grad, 80.0, 0.05, solver="structured")
+    )
+    with pytest.raises(ValueError, match="solver"):
+        optimal_variances(grad, 80.0, 0.05, solver="newton")
+    with pytest.raises(ValueError, match="min_variance"):
+        optimal_variances(grad, 80.0, 2.0)
+    with pytest.raises(ValueError, match="trace"):
+        optimal_variances(grad, -1.0, 0.05)
+
+
+def fake_update(distribution, update):
+    distribution.update(th.as_tensor(update, dtype=th.float64), th.zeros(1, len(update)), th.zeros(1), 0.0)
+
+
+def test_isotropic_before_start_after_then_reshaped_from_the_momentum_estimate():
+    distribution = ReshapedGaussianPerturbation(sigma=0.5, momentum=0.5, start_after=3, min_variance_ratio=0.1)
+    distribution.setup(4)
+    step = np.array([1.0, 0.2, 0.0, 0.0])
+    for _ in range(3):
+        np.testing.assert_array_equal(distribution.variances().numpy(), np.full(4, 0.25))
+        fake_update(distribution, step)
+    # Momentum from zero: (1 - 0.5) (1 + 0.5 + 0.25) step.
+    np.testing.assert_allclose(distribution.momentum_estimate.numpy(), 0.875 * step)
+    variances = distribution.variances().numpy()
+    np.testing.assert_allclose(variances, optimal_variances(step, 4 * 0.25, 0.1 * 0.25), rtol=1e-12)
+    assert variances.sum() == pytest.approx(1.0) and variances[0] > variances[1] >= variances[2] == pytest.approx(0.025)
+
+
+def test_user_gradient_estimate_overrides_momentum_and_sigma_schedule_rescales():
+    distribution = make_distribution(
+        "reshaped", dict(sigma=lambda progress: progress, start_after=0, gradient_estimate=[0.0, 0.0, 2.0])
+    )
+    distribution.setup(3)
+    fake_update(distribution, np.array([5.0, 0.0, 0.0]))
+    relative = distribution.variances().numpy()
+    assert relative.argmax() == 2
+    distribution.set_progress_remaining(0.5)
+    np.testing.assert_allclose(distribution.variances().numpy(), 0.25 * relative)
+    samples = distribution.sample(200_000, th.Generator().manual_seed(0))
+    np.testing.assert_allclose(samples.var(dim=0).numpy(), 0.25 * relative, rtol=0.02)
+    distribution.set_gradient_estimate(None)
+    fake_update(distribution, np.array([5.0, 0.0, 0.0]))
+    assert distribution.variances().numpy().argmax() == 0
+    with pytest.raises(ValueError, match="gradient_estimate"):
+        distribution.set_gradient_estimate([1.0, 2.0])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(momentum=1.0), "momentum"),
+        (dict(start_after=-1), "start_after"),
+        (dict(min_variance_ratio=0.0), "min_variance_ratio"),
+        (dict(solver="sqp"), "solver"),
+        (dict(sigma=-0.1), "sigma"),
+    ],
+)
+def test_bad_arguments_are_rejected(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        ReshapedGaussianPerturbation(**kwargs)
+
+
+def test_mean_update_on_a_linear_cost_is_the_natural_gradient():
+    # E[Δw] = -η Σ ∇J for J(w) = cᵀw, with Σ the reshaped distribution's fixed covariance.
+    grad = np.array([3.0, -1.0, 0.5, 0.2])
+    distribution = ReshapedGaussianPerturbation(sigma=0.3, start_after=0, gradient_estimate=grad)
+    distribution.setup(4)
+    fake_update(distribution, np.zeros(4))
+    covariance = distribution.covariance().numpy()
+    assert not np.allclose(covariance, covariance[0, 0] * np.eye(4))
+    z = distribution.sample(400_000, th.Generator().manual_seed(1)).numpy()
+    learning_rate = 0.7
+    updates = -learning_rate * (z @ grad)[:, None] * z
+    expected = -learning_rate * covariance @ grad
+    assert np.linalg.norm(updates.mean(axis=0) - expected) <= 0.03 * np.linalg.norm(expected)
+
+
+def test_reshaped_model_resumes_bitwise_after_save_and_load(tmp_path):
+    def bowl():
+        matrix = np.diag([9.0, 4.0, 1.0, 1.0, 0.25])
+        return make_vec_env("sb3_wp/QuadraticBowl-v0", n_envs=3, seed=0, env_kwargs=dict(n_params=5, matrix=matrix))
+
+    kwargs = dict(noise="reshaped", noise_kwargs=dict(sigma=0.2, start_after=4), n_perturbations=5, seed=2)
+    kwargs.update(learning_rate=0.05)
+    # 6 candidates on 3 envs: 6 env steps per update; 60 and 120 are update boundaries.
+    straight = WeightPerturbation("LinearPolicy", bowl(), **kwargs)
+    straight.policy.set_flat_parameters(th.ones(5))
+    straight.learn(120)
+
+    first = WeightPerturbation("LinearPolicy", bowl(), **kwargs)
+    first.policy.set_flat_parameters(th.ones(5))
+    first.learn(60)
+    assert first.distribution.reshaping
+    first.save(tmp_path / "half.zip")
+    resumed = WeightPerturbation.load(tmp_path / "half.zip", env=bowl())
+    for key, value in first.distribution.state_dict().items():
+        assert th.equal(th.as_tensor(resumed.distribution.state_dict()[key]), th.as_tensor(value))
+    resumed.learn(60, reset_num_timesteps=False)
+
+    assert resumed.num_timesteps == straight.num_timesteps == 120
+    np.testing.assert_array_equal(resumed.policy.parameters_to_vector(), straight.policy.parameters_to_vector())
+    for key, value in straight.distribution.state_dict().items():
+        assert th.equal(th.as_tensor(resumed.distribution.state_dict()[key]), th.as_tensor(value))
+    variances = straight.distribution.variances().numpy()
+    assert variances.max() > 2 * variances.min()

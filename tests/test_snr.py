@@ -1,0 +1,216 @@
+"""The closed-form SNRs against a Monte Carlo written here from the definition (SPEC §2)."""
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+from sb3_wp import snr
+
+N_SAMPLES = 200_000
+
+
+def naive_snr(perturbations, advantages, grad, n_perturbations=1):
+    """Ratio of means of |Δw_∥|² and |Δw_⊥|² for Δw = mean_k advantage_k z_k, straight from Eqs. 4-5."""
+    terms = advantages[:, None] * perturbations
+    updates = terms.reshape(-1, n_perturbations, terms.shape[1]).mean(axis=1)
+    unit = grad / np.linalg.norm(grad)
+    parallel = (updates @ unit)[:, None] * unit
+    perpendicular = updates - parallel
+    return (parallel**2).sum() / (perpendicular**2).sum()
+
+
+def random_case(seed):
+    rng = np.random.default_rng(seed)
+    n_params = int(rng.integers(2, 12))
+    sigma = float(rng.uniform(0.05, 2.0))
+    grad = rng.normal(size=n_params) * rng.uniform(0.2, 5.0)
+    noise_std = float(rng.uniform(0.0, 2.0) * sigma * np.linalg.norm(grad))
+    value_error = float(rng.normal() * sigma * np.linalg.norm(grad))
+    return rng, n_params, sigma, grad, noise_std, value_error
+
+
+CASES = range(4)
+# Averaging cases: fewer seeds, since each of their updates costs several perturbations.
+AVERAGED_CASES = [(seed, 1) for seed in CASES] + [(seed, 3) for seed in range(2)]
+
+
+@pytest.mark.parametrize(("seed", "n_perturbations"), AVERAGED_CASES)
+def test_gaussian_snr_matches_monte_carlo(seed, n_perturbations):
+    rng, n_params, sigma, grad, _, _ = random_case(seed)
+    z = sigma * rng.standard_normal((N_SAMPLES * n_perturbations, n_params))
+    measured = naive_snr(z, z @ grad, grad, n_perturbations)
+    assert snr.gaussian_snr(n_params, n_perturbations) == pytest.approx(measured, rel=0.03)
+    assert snr.gaussian_snr(n_params) == pytest.approx(3 / (n_params - 1))
+
+
+@pytest.mark.parametrize(("seed", "n_perturbations"), AVERAGED_CASES)
+def test_noisy_gaussian_snr_matches_monte_carlo(seed, n_perturbations):
+    rng, n_params, sigma, grad, noise_std, value_error = random_case(seed)
+    z = sigma * rng.standard_normal((N_SAMPLES * n_perturbations, n_params))
+    advantages = z @ grad + value_error + noise_std * rng.standard_normal(len(z))
+    phi = snr.noise_ratio(value_error, noise_std**2, sigma, float(np.linalg.norm(grad)))
+    assert phi == pytest.approx((value_error**2 + noise_std**2) / (sigma**2 * grad @ grad))
+    measured = naive_snr(z, advantages, grad, n_perturbations)
+    assert snr.noisy_gaussian_snr(n_params, phi, n_perturbations) == pytest.approx(measured, rel=0.03)
+
+
+@pytest.mark.parametrize("seed", CASES)
+def test_random_walk_snr_matches_monte_carlo(seed):
+    rng, n_params, sigma, grad, _, _ = random_case(seed)
+    z = sigma * rng.standard_normal((N_SAMPLES, n_params))
+    # A step size independent of J: the update direction carries no information about g.
+    measured = naive_snr(z, rng.standard_normal(N_SAMPLES), grad)
+    assert snr.random_walk_snr(n_params) == pytest.approx(measured, rel=0.03)
+    assert snr.noisy_gaussian_snr(n_params, math.inf) == snr.random_walk_snr(n_params)
+
+
+@pytest.mark.parametrize(("seed", "n_perturbations"), AVERAGED_CASES)
+def test_anisotropic_snr_matches_monte_carlo(seed, n_perturbations):
+    rng, n_params, sigma, grad, noise_std, _ = random_case(seed)
+    variances = sigma**2 * rng.uniform(0.05, 3.0, size=n_params)
+    z = np.sqrt(variances) * rng.standard_normal((N_SAMPLES * n_perturbations, n_params))
+    advantages = z @ grad + noise_std * rng.standard_normal(len(z))
+    measured = naive_snr(z, advantages, grad, n_perturbations)
+    expected = snr.anisotropic_snr(variances, grad, noise_std**2, n_perturbations)
+    assert expected == pytest.approx(measured, rel=0.03)
+
+
+@pytest.mark.parametrize("seed", CASES)
+def test_anisotropic_snr_without_noise_is_the_corrected_eq16(seed):
+    rng, n_params, sigma, grad, _, _ = random_case(seed)
+    x = sigma**2 * rng.uniform(0.05, 3.0, size=n_params)
+    a = grad**2
+    # Eq. 16 with the factor 2 restored, written out independently of the moments.
+    inverse_plus_one = (a.sum()) * ((a @ x) * x.sum() + 2 * (a @ x**2)) / (3 * (a @ x) ** 2)
+    assert snr.anisotropic_snr(x, grad) == pytest.approx(1 / (inverse_plus_one - 1), rel=1e-12)
+
+
+@pytest.mark.parametrize("seed", CASES)
+def test_anisotropic_snr_with_equal_variances_is_gaussian_snr_and_batches(seed):
+    rng, n_params, sigma, grad, _, _ = random_case(seed)
+    batch = sigma**2 * np.outer(rng.uniform(0.1, 10, size=7), np.ones(n_params))
+    np.testing.assert_allclose(snr.anisotropic_snr(batch, grad), snr.gaussian_snr(n_params), rtol=1e-12)
+    assert snr.anisotropic_snr(batch[0], grad) == pytest.approx(3 / (n_params - 1), rel=1e-12)
+    mixed = np.vstack([batch[0], sigma**2 * rng.uniform(0.1, 2.0, size=n_params)])
+    np.testing.assert_allclose(snr.anisotropic_snr(mixed, grad), [snr.anisotropic_snr(row, grad) for row in mixed])
+
+
+@pytest.mark.parametrize(("seed", "n_perturbations"), AVERAGED_CASES)
+def test_shell_snr_matches_monte_carlo(seed, n_perturbations):
+    rng, n_params, sigma, grad, noise_std, value_error = random_case(seed)
+    radius = sigma * rng.uniform(0.3, 3.0)
+    directions = rng.standard_normal((N_SAMPLES * n_perturbations, n_params))
+    z = radius * directions / np.linalg.norm(directions, axis=1, keepdims=True)
+    advantages = z @ grad + value_error + noise_std * rng.standard_normal(len(z))
+    measured = naive_snr(z, advantages, grad, n_perturbations)
+    noise_var = value_error**2 + noise_std**2
+    expected = snr.shell_snr(n_params, radius, float(np.linalg.norm(grad)), noise_var, n_perturbations)
+    assert expected == pytest.approx(measured, rel=0.03)
+    assert snr.shell_snr(n_params, radius, 1.0) == pytest.approx(snr.gaussian_snr(n_params))
+
+
+def test_shell_snr_tends_to_random_walk_at_small_radius_with_noise():
+    assert snr.shell_snr(4, 1e-6, 1.0, 0.5) == pytest.approx(snr.random_walk_snr(4), rel=1e-9)
+
+
+def test_update_snr_is_a_ratio_of_means_with_a_per_update_gradient():
+    rng = np.random.default_rng(0)
+    updates = rng.normal(size=(1000, 3))
+    grads = rng.normal(size=(1000, 3))
+    unit = grads / np.linalg.norm(grads, axis=1, keepdims=True)
+    parallel = ((updates * unit).sum(axis=1)) ** 2
+    perpendicular = (updates**2).sum(axis=1) - parallel
+    estimate = snr.update_snr(updates, grads)
+    assert estimate == pytest.approx(parallel.sum() / perpendicular.sum(), rel=1e-12)
+    assert estimate != pytest.approx(np.mean(parallel / perpendicular), rel=1e-3)
+    assert snr.update_snr(-3 * updates, grads) == pytest.approx(estimate, rel=1e-12)
+
+
+def test_update_snr_standard_error_matches_the_spread_of_repeats():
+    rng = np.random.default_rng(1)
+    grad = np.array([1.0, -2.0, 0.5, 0.0])
+    estimates, stderrs = [], []
+    for _ in range(200):
+        z = rng.standard_normal((2000, 4))
+        estimate = snr.update_snr((z @ grad)[:, None] * z, grad)
+        estimates.append(float(estimate))
+        stderrs.append(estimate.stderr)
+    assert np.mean(stderrs) == pytest.approx(np.std(estimates), rel=0.15)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_monte_carlo_snr_matches_the_closed_forms_in_the_linear_regime(seed):
+    rng, n_params, sigma, grad, noise_std, value_error = random_case(seed)
+    cost = lambda w: w @ grad  # noqa: E731
+    weights = rng.normal(size=n_params)
+    baseline = float(weights @ grad) - value_error
+    phi = snr.noise_ratio(value_error, noise_std**2, sigma, float(np.linalg.norm(grad)))
+    estimate = snr.monte_carlo_snr(
+        cost, weights, grad, snr.gaussian_sampler(sigma), baseline=baseline, noise_std=noise_std, seed=seed
+    )
+    assert estimate == pytest.approx(snr.noisy_gaussian_snr(n_params, phi), rel=0.03)
+    assert 3 * estimate.stderr < 0.03 * estimate and estimate.n_samples == N_SAMPLES
+    variances = sigma**2 * rng.uniform(0.1, 2, size=n_params)
+    averaged = snr.monte_carlo_snr(
+        cost, weights, grad, snr.anisotropic_gaussian_sampler(variances), n_perturbations=3, seed=seed
+    )
+    assert averaged == pytest.approx(snr.anisotropic_snr(variances, grad, n_perturbations=3), rel=0.03)
+    radius = 2 * sigma
+    antithetic = snr.monte_carlo_snr(
+        cost, weights, grad, snr.shell_sampler(radius), noise_std=noise_std, antithetic=True, seed=seed
+    )
+    # Antithetic pairs: the baseline cancels and the noise of (v⁺ - v⁻)/2 has variance σ_v²/2.
+    expected = snr.shell_snr(n_params, radius, float(np.linalg.norm(grad)), noise_std**2 / 2)
+    assert antithetic == pytest.approx(expected, rel=0.03)
+
+
+def test_monte_carlo_snr_beyond_the_linear_regime_matches_a_naive_monte_carlo():
+    # J = wᵀw at w = (1, 1), shell of radius 0.8, noise variance 0.3: second-order terms matter.
+    weights, radius, noise_std = np.array([1.0, 1.0]), 0.8, math.sqrt(0.3)
+    rng = np.random.default_rng(123)
+    angles = rng.uniform(0, 2 * np.pi, size=N_SAMPLES)
+    z = radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    advantages = ((weights + z) ** 2).sum(axis=1) + noise_std * rng.standard_normal(N_SAMPLES) - 2.0
+    naive = naive_snr(z, advantages, 2 * weights)
+    estimate = snr.monte_carlo_snr(
+        lambda w: (w**2).sum(axis=1), weights, 2 * weights, snr.shell_sampler(radius), noise_std=noise_std, seed=7
+    )
+    assert estimate == pytest.approx(naive, rel=0.03)
+    linear = snr.shell_snr(2, radius, float(np.linalg.norm(2 * weights)), 0.3)
+    assert abs(estimate - linear) > 5 * estimate.stderr
+
+
+def test_monte_carlo_snr_is_fast_and_deterministic():
+    cost = lambda w: (w**2).sum(axis=1)  # noqa: E731
+    arguments = (cost, np.ones(2), np.full(2, 2.0), snr.gaussian_sampler(0.3))
+    snr.monte_carlo_snr(*arguments, n_samples=1000)
+    start = time.perf_counter()
+    first = snr.monte_carlo_snr(*arguments, n_samples=100_000, noise_std=0.3, seed=4)
+    elapsed = time.perf_counter() - start
+    assert elapsed < 0.5
+    assert float(snr.monte_carlo_snr(*arguments, n_samples=100_000, noise_std=0.3, seed=4)) == float(first)
+
+
+@pytest.mark.parametrize(
+    ("call", "match"),
+    [
+        (lambda: snr.gaussian_snr(1), "n_params"),
+        (lambda: snr.gaussian_snr(3, 0), "n_perturbations"),
+        (lambda: snr.noisy_gaussian_snr(3, -1.0), "phi"),
+        (lambda: snr.noise_ratio(0.0, -1.0, 0.1, 1.0), "noise_var"),
+        (lambda: snr.noise_ratio(0.0, 1.0, 0.0, 1.0), "sigma"),
+        (lambda: snr.anisotropic_snr([1.0, -1.0], [1.0, 1.0]), "variances"),
+        (lambda: snr.anisotropic_snr([1.0], [1.0]), "variances"),
+        (lambda: snr.shell_snr(3, 0.0, 1.0), "radius"),
+        (lambda: snr.update_snr(np.ones((4, 3)), np.zeros(3)), "grad"),
+        (lambda: snr.update_snr(np.ones(3), np.ones(3)), "updates"),
+        (lambda: snr.monte_carlo_snr(np.sum, np.ones(3), np.ones(2), snr.gaussian_sampler(1.0)), "same shape"),
+        (lambda: snr.monte_carlo_snr(np.sum, np.ones(2), np.ones(2), "gaussian"), "sampler"),
+        (lambda: snr.gaussian_sampler(-1.0), "sigma"),
+    ],
+)
+def test_bad_input_is_rejected_with_the_parameter_named(call, match):
+    with pytest.raises(ValueError, match=match):
+        call()
