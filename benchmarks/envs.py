@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 
 import gymnasium as gym
 import mujoco
@@ -101,11 +102,15 @@ def main(argv: list[str] | None = None) -> dict:
         "env_over_raw_time": overhead,
         "subproc_2_over_1": scaling,
         "targets": {"env_over_raw_time": 1.5, "subproc_2_over_1": 1.7},
+        "load_average_1min": os.getloadavg()[0],
         "machine": machine(),
     }
     medians = result["median_steps_per_second"]
     met_overhead = "met" if overhead["sb3_wp/CartPoleSwingUp-v0"] <= 1.5 else "MISSED"
     met_scaling = "met" if scaling >= 1.7 else "MISSED"
+    cartpole_id = "sb3_wp/CartPoleSwingUp-v0"
+    raw_us = 1e6 / medians[f"{cartpole_id} raw"]
+    python_us = 1e6 / medians[f"{cartpole_id} env"] - raw_us
     rows = "\n".join(
         f"| `{env_id}` | {envs[env_id].frame_skip} | {medians[f'{env_id} env']:,.0f} | {medians[f'{env_id} raw']:,.0f} "
         f"| {1e6 / medians[f'{env_id} env']:.1f} | {1e6 / medians[f'{env_id} raw']:.1f} | {overhead[env_id]:.2f} |"
@@ -129,6 +134,14 @@ repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]}, MuJoCo {r
 | `SubprocVecEnv` 2 workers / 1 worker, steps/s | {scaling:.2f} | ≥ 1.7 | {met_scaling} |
 
 `SubprocVecEnv`: {medians["subproc 1"]:,.0f} steps/s with 1 worker, {medians["subproc 2"]:,.0f} with 2.
+Load average during the run: {result["load_average_1min"]:.1f} on {result["machine"]["cores"]} cores.
+
+The cart-pole's step adds {python_us:.1f} µs of Python to {raw_us:.1f} µs of physics (action check,
+instability check, the three cost terms, the success counter, the `info` dict); its physics step is
+cheap (two degrees of freedom, no contacts), so the fixed cost weighs more than in InvertedPendulum,
+whose physics step is slower. A `SubprocVecEnv` step is a pipe round trip per worker, which costs
+more than this env's physics; two workers only approach 2× when two cores are free, which a loaded
+machine does not give them.
 """
     result["markdown"] = table.strip() + "\n"
     write_json("envs", result)

@@ -14,7 +14,11 @@ from sb3_wp import snr
 from sb3_wp.distributions import GaussianPerturbation, ReshapedGaussianPerturbation, ShellPerturbation
 from sb3_wp.policies import LinearPolicy
 
-GRADIENT_SOURCES = ("auto", "exact", "estimate")
+GRADIENT_SOURCES = ("auto", "exact", "pairwise", "probe")
+
+#: ``gradient="auto"`` without an exact gradient probes up to this many parameters (a probe costs
+#: ``4N + 8`` rollouts) and uses the pairwise statistic above (whose noise shrinks as ``N`` grows).
+PROBE_MAX_PARAMS = 50
 
 # Probe rollouts are seeded this far from the training seeds, so that their evaluation noise is
 # independent of the update they score (the algorithm seeds update k with seed + k * n_envs).
@@ -34,43 +38,61 @@ class SNRCallback(BaseCallback):
       ``n`` averaged perturbations (``(n + 2)/(N - 1)`` for the noise-free isotropic Gaussian);
     - ``snr/measured_single``, ``snr/theory_single``: the single-perturbation SNR (paper Eqs. 4-5),
       beside Eq. 11 / Eq. 14 (isotropic Gaussian), the shell formula, or Eq. 16 (reshaped variances);
-    - ``snr/measured_stderr``: the delta-method standard error of ``snr/measured``;
-    - ``snr/n_params``, ``snr/cos_update_grad`` (mean cosine between update and ``g``), ``snr/phi``
-      (``s² / (σ² |g|²)`` with ``σ²`` the mean variance; exact-gradient path only), ``snr/probe_steps``
-      (env steps spent on probes so far; estimator path only).
+    - ``snr/n_params``; where computable ``snr/measured_stderr`` and ``snr/measured_single_stderr``
+      (delta-method standard errors; the latter treats the pooled terms as independent, although
+      they share the update's baseline), ``snr/cos_update_grad`` (mean cosine between update and
+      ``g``), ``snr/phi`` (``s² / (σ² |g|²)`` with ``σ²`` the mean variance; exact path only),
+      ``snr/probe_steps`` (env steps spent on probes so far; probe path only).
 
     The theory is the window's ratio of summed expected squared norms (:func:`sb3_wp.snr.anisotropic_moments`,
     :func:`sb3_wp.snr.shell_moments`), the exact counterpart of the measured ratio of means when ``|g|``
     or the noise change within the window. It is linear-regime theory; a measured value off it by more
     than its standard error shows curvature (``σ`` too large for the local quadratic) or unmodelled noise.
 
-    **Gradient, exact path.** On an env with an exact ``gradient(w)`` of its cost (``QuadraticBowl``),
-    trained with a bias-free :class:`~sb3_wp.policies.LinearPolicy` (whose parameter vector is the
-    bowl's ``w``) and unnormalised rewards, ``g = -gradient(w)`` (the reward is ``-J``). The env's
-    ``noise_std`` and ``cost(w)`` give the noise term of the theory: ``s² = 2σ_v²`` with the value
-    baseline (candidate and baseline rollouts are both noisy), ``(R(w) - b)² + σ_v²`` otherwise, and
-    ``σ_v²/2`` per antithetic pair.
+    **Gradient, exact path** (the default where it exists). On an env with an exact ``gradient(w)`` of
+    its cost (``QuadraticBowl``), trained with a bias-free :class:`~sb3_wp.policies.LinearPolicy` (whose
+    parameter vector is the bowl's ``w``) and unnormalised rewards, ``g = -gradient(w)`` (the reward is
+    ``-J``). The env's ``noise_std`` and ``cost(w)`` give the noise term of the theory: ``s² = 2σ_v²``
+    with the value baseline (candidate and baseline rollouts are both noisy), ``(R(w) - b)² + σ_v²``
+    otherwise, and ``σ_v²/2`` per antithetic pair.
 
-    **Gradient, estimator path** (any other env or policy). The exact gradient is unknown, so the
-    callback buys an estimate: after an update, at the new weights ``w``, it runs ``n_probe`` extra
-    rollouts in antithetic pairs ``w ± δ_j``, ``δ_j ~ N(0, σ_p² I)`` (``σ_p²`` the distribution's mean
-    variance), and fits the central differences ``(R(w+δ_j) - R(w-δ_j))/2 ≈ δ_jᵀ g`` by least squares,
-    with covariance ``C = σ̂² (DᵀD)⁻¹`` from the residuals. The next update, taken at that same ``w`` from
-    independent rollouts, is scored against it with debiased quadratic forms,
-    ``(gᵀt)² ≈ (ĝᵀt)² - tᵀCt`` and ``|g|² ≈ |ĝ|² - tr C`` (each unbiased because ``ĝ`` is independent
-    of ``t``). *Bias*: central differences cancel even-order terms, so on a quadratic the fit is exact
-    up to noise; on other returns third-order terms bias ``ĝ`` by ``O(σ_p²)``, and the ratio of the two
+    Without an exact gradient the noise is unknown and the theory is the noise-free closed form (an
+    upper bound for a noisy env). Two estimators then stand in for ``g``; ``"auto"`` takes the probe up
+    to :data:`PROBE_MAX_PARAMS` parameters and the pairwise statistic above that.
+
+    **Gradient, pairwise path** (no extra rollouts). The ``n`` terms of one update are independent
+    given ``w`` and ``E[t] = Σ g`` (linear regime; exact on a quadratic for Gaussian perturbations), so the
+    whitened terms ``u_i = Σ⁻¹ t_i`` are unbiased gradient estimates independent of every other term.
+    U-statistics over distinct indices then estimate without bias ``E[(gᵀt)²]`` (mean of
+    ``(u_iᵀt_k)(u_jᵀt_k)``), ``|g|²`` (mean of ``u_iᵀu_j``), ``|m|²`` (mean of ``t_iᵀt_j``) and ``E|t|²``
+    (leave-one-out scoring of each term against the others). The single-perturbation SNR is the
+    window's ``Σ E[(gᵀt)²] / Σ |g|²`` against the rest of ``E|t|²``; the update-level SNR follows from
+    the averaging identity of :mod:`sb3_wp.snr` with ``(ĝᵀm)² = |m|²``. *Bias*: ``g`` is the Gaussian-
+    smoothed gradient (what WP follows), the ratio of pooled estimates is consistent, not unbiased, and
+    ``(ĝᵀm)² = |m|²`` is exact only for isotropic noise (it overstates the reshaped update-level SNR).
+    Antithetic pairs count as one term. Its variance is large at small ``N`` (the perpendicular part
+    is then a small difference of large numbers); it shrinks as ``N`` grows. *Cost*: ``O(n² N)`` per
+    update, no rollouts. Needs ``n_perturbations >= 3``.
+
+    **Gradient, probe path.** The callback buys an estimate: after an update, at the new weights ``w``,
+    it runs ``n_probe`` extra rollouts in antithetic pairs ``w ± δ_j``, ``δ_j ~ N(0, σ_p² I)`` (``σ_p²``
+    the distribution's mean variance), and fits the central differences ``(R(w+δ_j) - R(w-δ_j))/2``
+    ``≈ δ_jᵀ g`` by least squares, with covariance ``C = σ̂² (DᵀD)⁻¹`` from the residuals. The next update, taken
+    at that same ``w`` from independent rollouts, is scored against it with debiased quadratic forms,
+    ``(gᵀt)² ≈ (ĝᵀt)² - tᵀCt`` and ``|g|² ≈ |ĝ|² - tr C`` (each unbiased because ``ĝ`` is independent of
+    ``t``). *Bias*: central differences cancel even-order terms, so on a quadratic the fit is exact up
+    to noise; on other returns third-order terms bias ``ĝ`` by ``O(σ_p²)``, and the ratio of the two
     unbiased forms has an ``O(1/m)`` bias for ``m`` probe pairs. *Cost*: ``n_probe`` rollouts per scored
-    update (default ``4N + 8``); with ``eval_freq=None`` probes run only while their env steps stay below
-    ``probe_budget`` of the training steps, so the overhead is bounded by that fraction. The probes
-    count in ``num_timesteps`` and draw from the callback's own generator: they do not change which
-    perturbations the training draws.
+    update (default ``4N + 8``); with ``eval_freq=None`` probes run only while their env steps stay
+    below ``probe_budget`` of the training steps, so the overhead is bounded by that fraction. The
+    probes count in ``num_timesteps`` and draw from the callback's own generator: they do not change
+    which perturbations the training draws.
 
     :param window: number of scored updates per logged value
-    :param gradient: ``"auto"`` (exact where available, else the estimator), ``"exact"`` or ``"estimate"``
-    :param eval_freq: estimator path: probe every ``eval_freq`` updates; None to follow ``probe_budget``
-    :param n_probe: estimator path: probe rollouts per probe (even, ``> 2N``); None for ``4N + 8``
-    :param probe_budget: estimator path with ``eval_freq=None``: probe env steps as a fraction of training steps
+    :param gradient: ``"auto"`` (exact where available, else an estimator), ``"exact"``, ``"pairwise"`` or ``"probe"``
+    :param eval_freq: probe path: probe every ``eval_freq`` updates; None to follow ``probe_budget``
+    :param n_probe: probe path: probe rollouts per probe (even, ``> 2N``); None for ``4N + 8``
+    :param probe_budget: probe path with ``eval_freq=None``: probe env steps as a fraction of training steps
     :param seed: seed of the probe perturbations; None derives it from the model's seed
     :param verbose: verbosity level: 0 no output, 1 the logged values at each window
     """
@@ -107,7 +129,8 @@ class SNRCallback(BaseCallback):
         self.seed = seed
         #: every logged window, as a dict of the logged values
         self.history: list[dict[str, float]] = []
-        self.exact = False
+        #: the gradient source in use: ``"exact"``, ``"pairwise"`` or ``"probe"`` (None until training starts)
+        self.source: str | None = None
         self.probe_steps = 0
         self._noise_var = 0.0
         self._scale = np.zeros(0)
@@ -125,13 +148,20 @@ class SNRCallback(BaseCallback):
                 "gradient='exact' needs an env with gradient(w) (e.g. sb3_wp/QuadraticBowl-v0), a LinearPolicy "
                 "without bias on its constant observation, and no reward normalisation"
             )
-        self.exact = available and self.gradient != "estimate"
-        if self.exact:
+        n_units = self.model.n_perturbations
+        if self.gradient == "pairwise" and n_units < 3:
+            raise ValueError(f"gradient='pairwise' needs n_perturbations >= 3, the model has {n_units}")
+        if self.gradient == "auto":
+            pairwise = n_units >= 3 and self.n_params > PROBE_MAX_PARAMS
+            self.source = "exact" if available else ("pairwise" if pairwise else "probe")
+        else:
+            self.source = self.gradient
+        if self.source == "exact":
             env = self.training_env
             self._noise_var = (
                 float(env.get_attr("noise_std", indices=[0])[0]) ** 2 if env.has_attr("noise_std") else 0.0
             )
-        else:
+        elif self.source == "probe":
             if self.n_probe is None:
                 self.n_probe = 4 * self.n_params + 8
             elif self.n_probe <= 2 * self.n_params:
@@ -139,6 +169,11 @@ class SNRCallback(BaseCallback):
             model_seed = getattr(self.model, "seed", None)
             seed = self.seed if self.seed is not None else (0 if model_seed is None else model_seed) + PROBE_SEED_OFFSET
             self._generator.manual_seed(seed)
+
+    @property
+    def exact(self) -> bool:
+        """Whether the exact gradient of the env is used."""
+        return self.source == "exact"
 
     def _exact_gradient_available(self) -> bool:
         env = self.training_env
@@ -158,6 +193,9 @@ class SNRCallback(BaseCallback):
         self._single_parallel: list[np.ndarray] = []
         self._single_perpendicular: list[np.ndarray] = []
         self._cosines: list[float] = []
+        self._n_scored = 0
+        # Pairwise path, per update: U-statistics of E[(gᵀt)²], |g|², |m|² and the mean of |t|².
+        self._pairwise: list[tuple[float, float, float, float]] = []
         # Per scored update, what its theory needs; the moments are computed in one batch per window.
         self._grads: list[np.ndarray] = []
         self._scales: list[np.ndarray] = []
@@ -181,11 +219,13 @@ class SNRCallback(BaseCallback):
         update = self.locals["update"].numpy() / self.locals["learning_rate"]
         terms = advantages[:, None] * perturbations
 
-        if self.exact:
+        if self.source == "exact":
             w = weights.numpy()
             grad = -np.asarray(self.training_env.env_method("gradient", w, indices=[0])[0], dtype=np.float64)
             if self._score(update, terms, grad, None):
                 self._add_theory_inputs(grad, self._single_noise_var(w))
+        elif self.source == "pairwise":
+            self._add_theory_inputs(self._score_pairwise(terms), 0.0)
         else:
             if self._probe is not None and th.equal(self._probe[0], weights):
                 _, grad, covariance = self._probe
@@ -195,7 +235,7 @@ class SNRCallback(BaseCallback):
             if self._probe_due():
                 self._probe = self._run_probe()
 
-        if len(self._cosines) >= self.window:
+        if self._n_scored >= self.window:
             self._log_window()
 
     def _single_noise_var(self, w: np.ndarray) -> float:
@@ -225,7 +265,34 @@ class SNRCallback(BaseCallback):
         self._single_perpendicular.append(perpendicular[1:])
         norm = math.sqrt(squared_norms[0] * grad_sq)
         self._cosines.append(float(projections[0] / norm) if norm > 0 else math.nan)
+        self._n_scored += 1
         return True
+
+    def _score_pairwise(self, terms: np.ndarray) -> np.ndarray:
+        """Add one update's U-statistics to the window; return its mean whitened term (a gradient estimate)."""
+        if self.model.antithetic:
+            half = len(terms) // 2
+            terms = (terms[:half] + terms[half:]) / 2
+        n_units = len(terms)
+        variances = self._scale if len(self._scale) == self.n_params else self._scale**2 / self.n_params
+        whitened = terms / variances
+        cross = whitened @ terms.T
+        np.fill_diagonal(cross, 0.0)
+        column_sums = cross.sum(axis=0)
+        triples = float((column_sums**2 - (cross**2).sum(axis=0)).sum()) / (n_units * (n_units - 1) * (n_units - 2))
+        gram = terms @ terms.T
+        grad_gram = whitened @ whitened.T
+        pairs = n_units * (n_units - 1)
+        self._pairwise.append(
+            (
+                triples,
+                float(grad_gram.sum() - np.trace(grad_gram)) / pairs,
+                float(gram.sum() - np.trace(gram)) / pairs,
+                float(np.trace(gram)) / n_units,
+            )
+        )
+        self._n_scored += 1
+        return whitened.mean(axis=0)
 
     def _add_theory_inputs(self, grad: np.ndarray, single_noise_var: float) -> None:
         self._grads.append(grad)
@@ -291,18 +358,33 @@ class SNRCallback(BaseCallback):
         covariance = residual_var * np.linalg.pinv(design.T @ design)
         return weights, grad, covariance
 
-    def _log_window(self) -> None:
+    def _measured(self) -> dict[str, float]:
         measured = snr.ratio_of_means(np.concatenate(self._parallel), np.concatenate(self._perpendicular))
         single = snr.ratio_of_means(np.concatenate(self._single_parallel), np.concatenate(self._single_perpendicular))
-        values = {
+        return {
             "snr/measured": float(measured),
             "snr/measured_stderr": measured.stderr,
             "snr/measured_single": float(single),
-            "snr/n_params": float(self.n_params),
+            "snr/measured_single_stderr": single.stderr,
             "snr/cos_update_grad": float(np.nanmean(self._cosines)),
-            **self._theory(),
         }
-        if not self.exact:
+
+    def _measured_pairwise(self) -> dict[str, float]:
+        triples, grad_sq, mean_sq, total = np.asarray(self._pairwise).T
+        parallel = triples.sum() / grad_sq.sum()
+        perpendicular = total.mean() - parallel
+        n_units = self.model.n_perturbations
+        # Averaging identity of sb3_wp.snr with (ĝᵀm)² taken as |m|²: exact when m ∥ g (isotropic noise).
+        parallel_update = mean_sq.mean() + (parallel - mean_sq.mean()) / n_units
+        return {
+            "snr/measured": float(parallel_update / (perpendicular / n_units)),
+            "snr/measured_single": float(parallel / perpendicular),
+        }
+
+    def _log_window(self) -> None:
+        values = self._measured_pairwise() if self.source == "pairwise" else self._measured()
+        values.update({"snr/n_params": float(self.n_params), **self._theory()})
+        if self.source == "probe":
             values["snr/probe_steps"] = float(self.probe_steps)
         for key, value in values.items():
             if math.isfinite(value):

@@ -29,9 +29,9 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
-#: ``solver="auto"`` uses SLSQP up to this many parameters (where it takes milliseconds) and the
-#: structured solver above it (see ``docs/BENCHMARKS.md``).
-SLSQP_MAX_PARAMS = 64
+#: ``solver="auto"`` uses SLSQP up to this many parameters (where it takes about a millisecond, as
+#: the structured solver does) and the structured solver above (see ``docs/BENCHMARKS.md``).
+SLSQP_MAX_PARAMS = 16
 
 #: Squared-gradient entries below this fraction of the largest are raised to it, which keeps
 #: ``1 / a_i`` finite; it moves ``S`` by at most this relative amount.
@@ -157,15 +157,19 @@ def solve_structured(grad_estimate: Any, trace: float, min_variance: float) -> n
         lower[-1] = 0.0
         numerator = trace * s1 * s0 - 2 * q1 * s0 + 4 * s1 * q0
         denominator = -trace * s1**2 - 2 * q1 * s1 + 4 * q2 * s0
-        stationary = np.where(denominator != 0, numerator / denominator, lower)
-    stationary = np.clip(np.nan_to_num(stationary, nan=0.0), lower, np.minimum(upper, np.finfo(float).max))
-    finite_upper = np.where(np.isfinite(upper), upper, lower)
-    gamma = np.concatenate([lower, stationary, finite_upper])
+        stationary = np.where(denominator != 0, numerator / denominator, 0.0)
+    # A segment whose next coordinate ties with the active ones is empty (lower = inf); one with an
+    # unbounded γ range has S and Σ a x² constant in γ (s1 = q1 = q2 = 0), so its lower end stands for it.
+    valid = np.isfinite(lower)
+    lower = np.where(valid, lower, 0.0)
+    upper = np.where(np.isfinite(upper), upper, lower)
+    stationary = np.clip(np.nan_to_num(stationary, nan=0.0, posinf=0.0, neginf=0.0), lower, upper)
+    gamma = np.concatenate([lower, stationary, upper])
     segment = np.tile(np.arange(n_params), 3)
     s = s0[segment] + s1[segment] * gamma
     quadratic = q0[segment] + q1[segment] * gamma + q2[segment] * gamma**2
     with np.errstate(divide="ignore", invalid="ignore"):
-        objective = np.where(s > 0, trace / s + 2 * quadratic / s**2, np.inf)
+        objective = np.where(valid[segment] & (s > 0), trace / s + 2 * quadratic / s**2, np.inf)
 
     # The segment formulas cancel badly near isotropy: rank by them, decide on the exact objective.
     best = None

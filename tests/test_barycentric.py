@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sb3_wp import WeightPerturbation
-from sb3_wp.experiments.swingup import SWINGUP_CONFIG
+from sb3_wp.experiments.swingup import SWINGUP_CONFIG, evaluate_swingup
 from sb3_wp.policies import BarycentricPolicy
 
 ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
@@ -214,3 +214,51 @@ def test_wp_alias_and_save_load(tmp_path):
     assert th.equal(loaded.policy.flat_parameters(), model.policy.flat_parameters())
     obs = np.array([[0.3, 3.0, -0.5, 1.0]])
     np.testing.assert_array_equal(loaded.predict(obs, deterministic=True)[0], model.predict(obs, deterministic=True)[0])
+
+
+def swingup_controller(state, gains):
+    """Energy pumping far from upright, LQR near it (Åström & Furuta style), in actions of the env (pre-clip)."""
+    x, theta, x_dot, theta_dot = state
+    mass, length, gravity = 1.0, 0.5, 9.81
+    angle_error = (theta - np.pi + np.pi) % (2 * np.pi) - np.pi
+    if abs(angle_error) < 0.8:
+        return -gains @ np.array([x, angle_error, x_dot, theta_dot])
+    if abs(theta_dot) < 0.1 and abs(angle_error) > 2.5:
+        return 1.0  # kick the pole out of rest
+    energy = 0.5 * mass * length**2 * theta_dot**2 - mass * gravity * length * np.cos(theta)
+    return -2.0 * (mass * gravity * length - energy) * theta_dot * np.cos(theta) - 0.3 * x - 0.3 * x_dot
+
+
+def upright_lqr_gains():
+    import scipy.linalg
+
+    cart, pole, length, gravity, force = 10.0, 1.0, 0.5, 9.81, 100.0
+    mass_matrix = np.array([[cart + pole, -pole * length], [-pole * length, pole * length**2]])
+    inverse = np.linalg.inv(mass_matrix)
+    a = np.zeros((4, 4))
+    a[0, 2] = a[1, 3] = 1.0
+    a[2:, 1] = inverse @ np.array([0.0, pole * gravity * length])
+    b = np.zeros((4, 1))
+    b[2:, 0] = inverse @ np.array([force, 0.0])
+    q, r = np.diag([0.1, 1.0, 0.01, 0.01]), np.array([[0.01]])
+    riccati = scipy.linalg.solve_continuous_are(a, b, q, r)
+    return np.linalg.solve(r, b.T @ riccati)[0]
+
+
+def test_default_grid_represents_a_swingup_controller():
+    # A hand-designed swing-up-and-balance controller sampled at the vertices of the documented grid
+    # swings the pole up and balances it: the grid can express a solution (with vertex values far beyond ±1).
+    model = WeightPerturbation(
+        "BarycentricPolicy", "sb3_wp/CartPoleSwingUp-v0", policy_kwargs=SWINGUP_CONFIG["policy_kwargs"], seed=0
+    )
+    policy, gains = model.policy, upright_lqr_gains()
+    axes = [
+        np.linspace(lo, hi, n, endpoint=not wraps)
+        for lo, hi, n, wraps in zip(policy.low, policy.high, policy.n_points, policy.periodic)
+    ]
+    values = np.array([swingup_controller(vertex, gains) for vertex in itertools.product(*axes)])
+    policy.set_flat_parameters(th.as_tensor(values, dtype=th.float32))
+    mean_return, success_rate = evaluate_swingup(model)
+    assert success_rate == 1.0
+    assert np.abs(values).max() > 5.0
+    assert mean_return > -8.0

@@ -93,14 +93,30 @@ def test_estimator_path_is_within_15_percent_of_the_truth_on_average():
         for noise in (False, True):
             noise_std = math.sqrt(SIGMA**2 * 4 * n_params / 2) if noise else 0.0
             model, steps = bowl_model(n_params, n_perturbations, noise_std)
-            callback = SNRCallback(window=n_updates, gradient="estimate", eval_freq=1)
+            callback = SNRCallback(window=n_updates, gradient="probe", eval_freq=1)
             probe_waves = math.ceil((4 * n_params + 8) / steps)
             # A few probes are too ill-conditioned to resolve |g|² and score nothing: run some spare updates.
             logged = train(model, callback, n_updates + 20, steps * (1 + probe_waves))
             assert not callback.exact and 0 < logged["snr/probe_steps"] <= callback.probe_steps
             truth = snr.noisy_gaussian_snr(n_params, 2 * noise_std**2 / (SIGMA**2 * 4 * n_params))
             errors.append(abs(logged["snr/measured_single"] / truth - 1))
-    print(errors)
+    assert np.mean(errors) < 0.15, errors
+
+
+def test_pairwise_estimator_is_within_15_percent_of_the_truth_on_average():
+    n_perturbations, n_updates = 16, 300
+    errors = []
+    for n_params in (10, 30):
+        for noise in (False, True):
+            noise_std = math.sqrt(SIGMA**2 * 4 * n_params / 2) if noise else 0.0
+            model, steps = bowl_model(n_params, n_perturbations, noise_std)
+            callback = SNRCallback(window=n_updates, gradient="pairwise")
+            logged = train(model, callback, n_updates, steps)
+            assert callback.source == "pairwise" and "snr/probe_steps" not in logged
+            assert model.num_timesteps == n_updates * steps
+            phi = 2 * noise_std**2 / (SIGMA**2 * 4 * n_params)
+            errors.append(abs(logged["snr/measured_single"] / snr.noisy_gaussian_snr(n_params, phi) - 1))
+            errors.append(abs(logged["snr/measured"] / snr.noisy_gaussian_snr(n_params, phi, n_perturbations) - 1))
     assert np.mean(errors) < 0.15, errors
 
 
@@ -113,7 +129,7 @@ def test_callback_does_not_change_training():
 
     # Probes add env steps but no draws from the training generator: compare after as many updates.
     probed, _ = bowl_model(5, 8, noise_std=0.05)
-    callback = SNRCallback(window=10, gradient="estimate", eval_freq=3)
+    callback = SNRCallback(window=10, gradient="probe", eval_freq=3)
     probed.learn(60 * steps, callback=callback)
     assert callback.probe_steps > 0 and probed._n_updates < 60
     reference, _ = bowl_model(5, 8, noise_std=0.05)
@@ -123,7 +139,7 @@ def test_callback_does_not_change_training():
 
 def test_probe_budget_bounds_the_probe_steps():
     model, _ = bowl_model(3, 8)
-    callback = SNRCallback(window=5, gradient="estimate", probe_budget=0.1)
+    callback = SNRCallback(window=5, gradient="probe", probe_budget=0.1)
     model.learn(3000, callback=callback)
     training_steps = model.num_timesteps - callback.probe_steps
     assert 0 < callback.probe_steps <= 0.1 * training_steps
@@ -168,11 +184,14 @@ def test_zoo_yaml_entry_builds_the_callback():
     assert callback.window == 7
 
 
-def test_exact_gradient_requested_where_there_is_none():
+def test_gradient_source_requested_where_it_is_unavailable():
     env = make_vec_env("Pendulum-v1", n_envs=2, seed=0)
     model = WeightPerturbation("LinearPolicy", env, seed=0)
     with pytest.raises(ValueError, match="gradient='exact'"):
         model.learn(400, callback=SNRCallback(gradient="exact"))
+    few = WeightPerturbation("LinearPolicy", env, n_perturbations=2, seed=0)
+    with pytest.raises(ValueError, match="gradient='pairwise'"):
+        few.learn(400, callback=SNRCallback(gradient="pairwise"))
 
 
 @pytest.mark.parametrize(

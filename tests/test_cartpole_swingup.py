@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from sb3_wp.envs import CartPoleSwingUpEnv
-from sb3_wp.experiments.swingup import SWINGUP_CONFIG, make_model, train_swingup
+from sb3_wp.experiments.swingup import SWINGUP_CONFIG, angle_as_cos_sin, learning_curves, make_model, train_swingup
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
 CART_MASS, POLE_MASS, LENGTH, GRAVITY = 10.0, 1.0, 0.5, 9.81
@@ -273,3 +273,19 @@ def test_swingup_config_trains_deterministically_and_improves():
     # From the zero policy (hanging still: -4π² ≈ -39.5), 30 updates already pump the pole far up.
     result = train_swingup(seed=0, timesteps=30 * 17 * 200)
     assert result.mean_return > -25.0
+
+
+def test_cos_sin_wrapper_for_network_policies():
+    env = angle_as_cos_sin(gym.make(ENV_ID))
+    obs, _ = env.reset(seed=0)
+    np.testing.assert_allclose(obs, [0.0, 1.0, 0.0, 0.0, 0.0])
+    env.unwrapped.set_state(np.array([0.2, np.pi / 2]), np.array([0.1, -0.3]))
+    obs, *_ = env.step(np.zeros(1, dtype=np.float32))
+    x, theta, x_dot, theta_dot = env.unwrapped._get_obs()
+    np.testing.assert_allclose(obs, [x, np.cos(theta), np.sin(theta), x_dot, theta_dot])
+    assert obs in env.observation_space
+
+
+def test_learning_curves_rejects_unknown_algorithm():
+    with pytest.raises(ValueError, match="algorithm"):
+        learning_curves([0], 1_000, algorithm="sac")

@@ -49,17 +49,11 @@ class CartPolePhysics:
         """Signed angle between the pole and the upward vertical (rad), in ``[-π, π)``."""
         return float(self.data.qpos[1] % (2 * np.pi) - np.pi)
 
-    def cart_velocity(self) -> float:
-        """Cart velocity ``ẋ`` (m/s)."""
-        return float(self.data.qvel[0])
-
-    def pole_angular_velocity(self) -> float:
-        """Pole angular velocity ``θ̇`` (rad/s)."""
-        return float(self.data.qvel[1])
-
-    def track_limit(self) -> float:
-        """Half-length of the track: the end stops are at ``±track_limit`` (m)."""
-        return float(self.model.jnt_range[0, 1])
+    def state(self) -> np.ndarray:
+        """A copy of ``(x, θ, ẋ, θ̇)``, with ``θ`` wrapped as in :meth:`pole_angle`."""
+        state = np.concatenate([self.data.qpos, self.data.qvel])
+        state[1] = self.pole_angle()
+        return state
 
     def instability_count(self) -> int:
         """How often MuJoCo found a bad position, velocity or acceleration since the last reset."""
@@ -269,9 +263,7 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         return self._get_obs()
 
     def _get_obs(self) -> np.ndarray:
-        observation = np.concatenate([self.data.qpos, self.data.qvel])
-        observation[1] = self.physics.pole_angle()
-        return observation
+        return self.physics.state()
 
 
 def _check_number(value: Any, name: str, positive: bool = False) -> None:

@@ -120,10 +120,8 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
     * v0: initial version.
     """
 
-    metadata: ClassVar[dict[str, Any]] = {
-        "render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"],
-        "render_fps": 100,
-    }
+    # render_fps depends on frame_skip, so each instance adds it to its own copy.
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
 
     def __init__(
         self,
@@ -181,7 +179,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
             height=height,
             default_camera_config=DEFAULT_CAMERA_CONFIG,
         )
-        self.metadata["render_fps"] = round(1.0 / self.dt)
+        self.metadata = {**type(self).metadata, "render_fps": round(1.0 / self.dt)}
         steps_per_period = heave_period / self.dt
         if abs(steps_per_period - round(steps_per_period)) > 1e-9:
             raise ValueError(

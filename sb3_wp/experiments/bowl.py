@@ -57,7 +57,7 @@ class BowlBatch:
         :return: ``wᵀ A_r w``, shape ``(R,)`` or ``(R, K)``
         """
         points = weights if weights.ndim == 3 else weights.unsqueeze(1)
-        costs = th.einsum("rki,rij,rkj->rk", points, self.matrices, points)
+        costs = (th.bmm(points, self.matrices) * points).sum(dim=-1)
         return costs if weights.ndim == 3 else costs.squeeze(1)
 
     def gradient(self, weights: th.Tensor) -> th.Tensor:
@@ -65,7 +65,7 @@ class BowlBatch:
         :param weights: one point per run, shape ``(R, N)``
         :return: ``∇J_r(w) = 2 A_r w``, shape ``(R, N)``
         """
-        return 2.0 * th.einsum("rij,rj->ri", self.matrices, weights)
+        return 2.0 * th.bmm(self.matrices, weights.unsqueeze(-1)).squeeze(-1)
 
 
 def wp_update(perturbations: th.Tensor, returns: th.Tensor, baseline: th.Tensor, learning_rate: float) -> th.Tensor:

@@ -173,7 +173,7 @@ def fig1b_task(variance_1: float, n_updates: int) -> dict[str, float]:
     # z_i ~ N(0, σ_i²): the isotropic unit Gaussian scaled per coordinate.
     perturbations = variances.sqrt() * sample_batch(standard, n_updates, 1, th.Generator().manual_seed(_seed(1)))
     updates = wp_step(bowl, weights, perturbations, FIG1B["learning_rate"])
-    gradient = bowl.gradient(weights[:1])[0].numpy()
+    gradient = bowl.gradient(weights)[0].numpy()
     gains = bowl.cost(weights) - bowl.cost(weights + updates)
     measured = snr.update_snr(updates.numpy(), gradient)
     return dict(

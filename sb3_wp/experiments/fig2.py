@@ -55,7 +55,7 @@ def fig2(options: RunOptions) -> FigureResult:
     :return: the figure
     """
     n_seeds = options.count(full=50, quick=2)
-    n_updates = FIRST_RESHAPED_UPDATE + 1 if options.quick else N_UPDATES
+    n_updates = FIRST_RESHAPED_UPDATE if options.quick else N_UPDATES
     tasks = [dict(seed=seed, noise=noise, n_updates=n_updates) for noise in NOISES for seed in range(n_seeds)]
     outputs = run_tasks(fig2_run, tasks, options.workers, desc="fig2")
     runs = {

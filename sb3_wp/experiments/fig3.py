@@ -58,7 +58,10 @@ def radius_point(n_params: int, noise_var: float, radius: float, n_samples: int)
     return point
 
 
-def _sweep(dims: list[int], noise_vars: list[float], radii: np.ndarray, n_samples: int, options: RunOptions, name: str):
+def _sweep(
+    dims: list[int], noise_vars: list[float], radii: np.ndarray, n_samples: int, options: RunOptions, name: str
+) -> list[dict[str, float]]:
+    """:func:`radius_point` over the grid ``dims × noise_vars × radii``, in that nesting order."""
     tasks = [
         dict(n_params=n, noise_var=float(v), radius=float(r), n_samples=n_samples)
         for n in dims

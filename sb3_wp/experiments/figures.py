@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch as th
 from tqdm.auto import tqdm
 
 from sb3_wp.experiments.stats import mean_std
@@ -88,10 +89,9 @@ class FigureResult:
 
 
 def _init_worker() -> None:
-    import torch
-
-    # Each worker is one of the parallel processes already; intra-op threads would only oversubscribe.
-    torch.set_num_threads(1)
+    # The tasks' tensors are small: intra-op threads cost more than they gain (a Fig. 1a task took
+    # 6.9 s with 2 threads and 0.22 s with 1 on the loaded 2-core machine), and workers are the parallelism.
+    th.set_num_threads(1)
 
 
 def run_tasks(function: Callable[..., Any], tasks: Sequence[dict[str, Any]], workers: int, desc: str) -> list[Any]:
@@ -110,9 +110,14 @@ def run_tasks(function: Callable[..., Any], tasks: Sequence[dict[str, Any]], wor
     results: list[Any] = [None] * len(tasks)
     with tqdm(total=len(tasks), desc=desc, unit="task", dynamic_ncols=True) as progress:
         if workers == 1:
-            for index, task in enumerate(tasks):
-                results[index] = function(**task)
-                progress.update()
+            threads = th.get_num_threads()
+            _init_worker()
+            try:
+                for index, task in enumerate(tasks):
+                    results[index] = function(**task)
+                    progress.update()
+            finally:
+                th.set_num_threads(threads)
             return results
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_worker) as pool:
             futures = {pool.submit(function, **task): index for index, task in enumerate(tasks)}

@@ -24,16 +24,17 @@ from sb3_wp.algorithm import WeightPerturbation
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
 
-SIGMA = 0.3
+SIGMA = 0.5
 
 #: The best WP configuration found for ``sb3_wp/CartPoleSwingUp-v0`` (docs/RESULTS.md, "Cart-pole
 #: swing-up"): zoo-style keys, the environment's (``n_envs``, ``n_timesteps``) next to the algorithm's.
-#: The update has no 1/σ² factor, so the rate is the calibrated η = 0.05 divided by σ².
+#: The update has no 1/σ² factor: the rate is η / σ² with η = 0.15 (the expected step is η ∇R).
+#: 17 sub-envs run the 16 candidates and the unperturbed weights of an update side by side.
 SWINGUP_CONFIG: dict[str, Any] = {
     "n_envs": 17,
     "n_timesteps": 1_000_000,
     "policy": "BarycentricPolicy",
-    "learning_rate": 0.05 / SIGMA**2,
+    "learning_rate": 0.15 / SIGMA**2,
     "noise": "gaussian",
     "noise_kwargs": {"sigma": SIGMA},
     "n_perturbations": 16,
@@ -46,13 +47,13 @@ SWINGUP_CONFIG: dict[str, Any] = {
     },
 }
 
-#: SB3 PPO beside it: rl_zoo3's hyperparameters for Pendulum-v1 (the zoo's closest swing-up task, also
-#: 200-step episodes), with γ raised from 0.9 to 0.98 so that the discount horizon stays near 1 s at
+#: SB3 PPO beside it: rl_zoo3's hyperparameters and budget for Pendulum-v1 (the zoo's closest swing-up
+#: task, also 200-step episodes), with γ raised from 0.9 to 0.98 so that the discount horizon stays near 1 s at
 #: this env's 50 Hz (Pendulum runs at 20 Hz). PPO sees the angle as (cos θ, sin θ): see
 #: :func:`angle_as_cos_sin`.
 PPO_SWINGUP_CONFIG: dict[str, Any] = {
     "n_envs": 4,
-    "n_timesteps": 200_000,
+    "n_timesteps": 100_000,
     "policy": "MlpPolicy",
     "n_steps": 1024,
     "gae_lambda": 0.95,
@@ -78,7 +79,9 @@ def angle_as_cos_sin(env: gym.Env) -> gym.Env:
     :return: the wrapped env
     """
     space = gym.spaces.Box(
-        low=np.array([-np.inf, -1.0, -1.0, -np.inf, -np.inf]), high=np.array([np.inf, 1.0, 1.0, np.inf, np.inf])
+        low=np.array([-np.inf, -1.0, -1.0, -np.inf, -np.inf]),
+        high=np.array([np.inf, 1.0, 1.0, np.inf, np.inf]),
+        dtype=np.float64,
     )
 
     def transform(obs: np.ndarray) -> np.ndarray:
@@ -334,3 +337,17 @@ def learning_curves(seeds: list[int], timesteps: int, eval_freq: int = 50_000, a
             }
         )
     return {"algorithm": algorithm, "budget": timesteps, "runs": runs}
+
+
+def mean_curve(study: dict[str, Any], key: str = "returns") -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """
+    Mean and standard deviation over seeds of one curve of :func:`learning_curves`.
+
+    :param study: the output of :func:`learning_curves` (its runs evaluate at the same env steps)
+    :param key: ``"returns"`` or ``"success_rates"``
+    :return: env steps, mean, standard deviation
+    """
+    runs = study["runs"]
+    length = min(len(run[key]) for run in runs)
+    values = np.array([run[key][:length] for run in runs])
+    return np.array(runs[0]["timesteps"][:length]), values.mean(axis=0), values.std(axis=0)

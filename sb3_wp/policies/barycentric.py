@@ -87,6 +87,7 @@ class BarycentricPolicy(PerturbablePolicy):
         cells = points - np.where(periodic_array, 0, 1)
         self.register_buffer("_low", th.as_tensor(low_array), persistent=False)
         self.register_buffer("_cells_per_unit", th.as_tensor(cells / (high_array - low_array)), persistent=False)
+        self.register_buffer("_n_cells", th.as_tensor(cells, dtype=th.float64), persistent=False)
         self.register_buffer("_n_points", th.as_tensor(points, dtype=th.int64), persistent=False)
         self.register_buffer("_periodic", th.as_tensor(periodic_array), persistent=False)
         strides = np.cumprod([1, *self.n_points[:0:-1]])[::-1].copy()
@@ -111,27 +112,18 @@ class BarycentricPolicy(PerturbablePolicy):
         :return: vertex indices ``(B, d + 1)`` (int64) and weights ``(B, d + 1)`` (non-negative, summing to 1)
         """
         grid = (obs.to(th.float64) - self._low) * self._cells_per_unit
-        last = (self._n_points - 1).to(th.float64)
-        # Bounded dimensions: project onto the grid, and keep the top face in the last cell so f ∈ [0, 1].
-        bounded = th.clamp(grid, th.zeros_like(last), last)
-        base_bounded = th.minimum(th.floor(bounded), last - 1)
-        wrapped = th.remainder(grid, self._n_points.to(th.float64))
-        base_wrapped = th.floor(wrapped)
-        # remainder can round up to n exactly for tiny negative inputs; that point is vertex 0.
-        base_wrapped = th.where(base_wrapped >= self._n_points, base_wrapped - self._n_points, base_wrapped)
-        base = th.where(self._periodic, base_wrapped, base_bounded)
-        fraction = th.where(self._periodic, wrapped - th.floor(wrapped), bounded - base_bounded).clamp(0.0, 1.0)
-
-        sorted_fraction, order = th.sort(fraction, dim=1, descending=True, stable=True)
-        ones = th.ones_like(sorted_fraction[:, :1])
-        zeros = th.zeros_like(ones)
-        weights = th.cat([ones, sorted_fraction], dim=1) - th.cat([sorted_fraction, zeros], dim=1)
+        # Periodic dimensions wrap into [0, n); bounded ones are projected onto [0, n - 1].
+        grid = th.where(self._periodic, th.remainder(grid, self._n_cells), grid.clamp(min=0.0).minimum(self._n_cells))
+        # The top face of a bounded dimension belongs to its last cell (f = 1), and a wrapped
+        # coordinate that rounds up to n exactly lands on vertex n - 1 with f = 1, i.e. on vertex 0.
+        base = th.floor(grid).minimum(self._n_cells - 1)
+        sorted_fraction, order = th.sort(grid - base, dim=1, descending=True, stable=True)
+        weights = -th.diff(sorted_fraction, dim=1, prepend=th.ones_like(grid[:, :1]), append=th.zeros_like(grid[:, :1]))
         # Vertex k adds one grid step along each of the k largest fractional coordinates.
-        steps = th.zeros(obs.shape[0], obs.shape[1] + 1, obs.shape[1], dtype=th.int64, device=obs.device)
-        steps[:, 1:].scatter_(2, order.unsqueeze(2), 1)
-        coordinates = base.to(th.int64).unsqueeze(1) + steps.cumsum(dim=1)
-        coordinates = th.where(self._periodic, th.remainder(coordinates, self._n_points), coordinates)
-        return coordinates @ self._strides, weights
+        steps = th.nn.functional.one_hot(order, obs.shape[1]).cumsum(dim=1)
+        coordinates = base.to(th.int64).unsqueeze(1) + th.cat([th.zeros_like(steps[:, :1]), steps], dim=1)
+        # Only a periodic dimension can step to n, its vertex 0; the others stay below n.
+        return th.remainder(coordinates, self._n_points) @ self._strides, weights
 
     def forward_batch(self, obs: th.Tensor, params: th.Tensor) -> th.Tensor:
         vertices, weights = self.vertices_and_weights(obs)
