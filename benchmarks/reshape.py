@@ -199,7 +199,7 @@ One solve at a random gradient estimate, trace N, floor 0.05:
 
 SLSQP at N = 1000 against the 0.5 s target: **{verdict}**. The structured solver reaches the SLSQP
 optimum (same SNR to the digits shown; `tests/test_reshaping.py` checks it to 1e-7 on random problems)
-in O(N log N), which is why `solver="auto"` uses SLSQP only up to N = 16.
+in O(N log N) and is faster at every N, which is why it is the default (`solver="structured"`).
 
 Training overhead ({args.repeats} interleaved repeats; bowl: {args.bowl_steps} env steps per run, cart-pole:
 {args.cartpole_steps}). *Wall* is the median ratio to the plain Gaussian run minus 1 (machine noise

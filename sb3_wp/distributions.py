@@ -311,7 +311,8 @@ class ReshapedGaussianPerturbation(PerturbationDistribution):
     :param momentum: weight ``β`` of the past in the gradient estimate, in [0, 1)
     :param start_after: number of isotropic updates before reshaping starts
     :param min_variance_ratio: the floor ``x_min / σ₀²``, in (0, 1]
-    :param solver: ``"auto"``, ``"slsqp"`` or ``"structured"`` (see :func:`sb3_wp.reshaping.optimal_variances`)
+    :param solver: ``"structured"`` (exact and fast at any ``N``) or ``"slsqp"`` (the paper's SQP, whose
+        cost grows roughly as ``N³``; see :func:`sb3_wp.reshaping.optimal_variances`)
     :param gradient_estimate: a fixed gradient estimate (shape ``(N,)``) used instead of the momentum average
     """
 
@@ -321,7 +322,7 @@ class ReshapedGaussianPerturbation(PerturbationDistribution):
         momentum: float = 0.9,
         start_after: int = 8,
         min_variance_ratio: float = 0.05,
-        solver: str = "auto",
+        solver: str = "structured",
         gradient_estimate: Any = None,
     ) -> None:
         super().__init__()

@@ -10,7 +10,7 @@ the floor ``x_i ≥ x_min``. Two solvers:
 
 - :func:`solve_slsqp`: ``scipy.optimize.minimize(method="SLSQP")`` with the analytic Jacobian, the
   paper's method and the reference. Its QP subproblems are dense, so its cost grows roughly as ``N³``.
-- :func:`solve_structured`: exact in ``O(N log N)``. The KKT conditions give
+- :func:`solve_structured` (the default): exact in ``O(N log N)``. The KKT conditions give
   ``x_i = max(x_min, α - γ / a_i)`` (``α`` fixed by the trace, ``γ`` the one free number: the 1-D
   search over ``s = S`` of SPEC §3, since ``S`` grows with ``γ``). Sorting by ``a`` descending, the
   active set is always the ``k`` largest ``a``; on each of the ``N`` segments of ``γ`` with a fixed
@@ -18,8 +18,9 @@ the floor ``x_i ≥ x_min``. Two solvers:
   (the ``γ²`` terms cancel). So the minimum is among ``3N`` closed-form candidates, all computed at
   once from cumulative sums.
 
-:func:`optimal_variances` picks the solver (``"auto"``: SLSQP up to :data:`SLSQP_MAX_PARAMS`
-parameters, the structured solver above).
+:func:`optimal_variances` uses the structured solver unless told otherwise: it reaches the SLSQP
+optimum and is faster at every ``N`` measured (``docs/BENCHMARKS.md``: about 0.5 ms at N = 10, where
+SLSQP takes 1 ms, and under 1 ms at N = 1000, where SLSQP takes minutes).
 """
 
 from __future__ import annotations
@@ -29,15 +30,11 @@ from typing import Any
 import numpy as np
 from scipy.optimize import minimize
 
-#: ``solver="auto"`` uses SLSQP up to this many parameters (where it takes about a millisecond, as
-#: the structured solver does) and the structured solver above (see ``docs/BENCHMARKS.md``).
-SLSQP_MAX_PARAMS = 16
-
 #: Squared-gradient entries below this fraction of the largest are raised to it, which keeps
 #: ``1 / a_i`` finite; it moves ``S`` by at most this relative amount.
 RELATIVE_GRADIENT_FLOOR = 1e-12
 
-SOLVERS = ("auto", "slsqp", "structured")
+SOLVERS = ("structured", "slsqp")
 
 
 def _prepare(grad_estimate: Any, trace: float, min_variance: float) -> tuple[np.ndarray | None, float, float]:
@@ -186,23 +183,21 @@ def solve_structured(grad_estimate: Any, trace: float, min_variance: float) -> n
     return variances
 
 
-def optimal_variances(grad_estimate: Any, trace: float, min_variance: float, solver: str = "auto") -> np.ndarray:
+def optimal_variances(grad_estimate: Any, trace: float, min_variance: float, solver: str = "structured") -> np.ndarray:
     """
     The variances that maximise the SNR (Eq. 16) at ``grad_estimate`` under the trace and the floor.
 
     :param grad_estimate: the gradient estimate ``ĝ``, shape ``(N,)``; a zero vector gives the isotropic variances
     :param trace: ``C = Σ x_i``
     :param min_variance: the floor ``x_min`` (``N x_min ≤ C``)
-    :param solver: ``"slsqp"``, ``"structured"``, or ``"auto"`` (SLSQP up to :data:`SLSQP_MAX_PARAMS` parameters)
+    :param solver: ``"structured"`` (exact, ``O(N log N)``) or ``"slsqp"`` (the paper's method, the reference)
     :return: the variances ``x``, shape ``(N,)``
     """
     if solver not in SOLVERS:
         raise ValueError(f"solver must be one of {list(SOLVERS)}, got {solver!r}")
-    if solver == "auto":
-        solver = "slsqp" if len(np.asarray(grad_estimate).reshape(-1)) <= SLSQP_MAX_PARAMS else "structured"
     if solver == "slsqp":
         return solve_slsqp(grad_estimate, trace, min_variance)
     return solve_structured(grad_estimate, trace, min_variance)
 
 
-__all__ = ["SLSQP_MAX_PARAMS", "optimal_variances", "snr_objective", "solve_slsqp", "solve_structured"]
+__all__ = ["SOLVERS", "optimal_variances", "snr_objective", "solve_slsqp", "solve_structured"]

@@ -89,7 +89,7 @@ def test_table_reports_mean_std_and_seeds_reaching_the_threshold():
     metric = Metric("cost", sign=-1.0, threshold=2.0)
     rows = summarize(runs, metric)
     assert rows[0]["final"] == [1.0, 3.0]
-    table = markdown_table(rows, metric, budget=100)
+    table = markdown_table(rows, metric, budget=100, eval_every=100)
     (row,) = [line for line in table.splitlines() if line.startswith("| wp-shell |")]
     # cost 2 ± 1.41 (ddof = 1); one seed of two reached cost <= 2, at step 100; 2.5e3 ± 707 s per 100k steps
     assert "| 2 ± 1.41 |" in row

@@ -56,16 +56,16 @@ def test_axis_aligned_gradient_puts_the_budget_on_that_axis(solver):
     np.testing.assert_allclose(variances, expected, atol=1e-6)
 
 
-def test_zero_gradient_and_auto_solver():
+def test_zero_gradient_and_solver_choice():
     np.testing.assert_allclose(optimal_variances(np.zeros(4), 4.0, 0.1), np.ones(4))
-    grad = np.random.default_rng(0).normal(size=80)
+    grad = np.random.default_rng(0).normal(size=40)
     np.testing.assert_allclose(
-        optimal_variances(grad, 80.0, 0.05), optimal_variances(grad, 80.0, 0.05, solver="structured")
+        optimal_variances(grad, 40.0, 0.05), optimal_variances(grad, 40.0, 0.05, solver="slsqp"), rtol=1e-5, atol=1e-7
     )
     with pytest.raises(ValueError, match="solver"):
-        optimal_variances(grad, 80.0, 0.05, solver="newton")
+        optimal_variances(grad, 40.0, 0.05, solver="newton")
     with pytest.raises(ValueError, match="min_variance"):
-        optimal_variances(grad, 80.0, 2.0)
+        optimal_variances(grad, 40.0, 2.0)
     with pytest.raises(ValueError, match="trace"):
         optimal_variances(grad, -1.0, 0.05)
 

@@ -154,7 +154,7 @@ def train_and_evaluate(
     variant: str,
     seed: int,
     budget: int,
-    n_evals: int,
+    eval_every: int,
     n_eval_episodes: int,
     log_folder: str,
 ) -> dict[str, Any]:
@@ -165,7 +165,7 @@ def train_and_evaluate(
     :param variant: a key of :data:`VARIANTS`
     :param seed: seed of the run
     :param budget: env steps to train for
-    :param n_evals: evaluations during training (plus one at the start)
+    :param eval_every: env steps between evaluations (besides those at the start and the end)
     :param n_eval_episodes: episodes per evaluation
     :param log_folder: where rl_zoo3 writes the run (model, config, monitor files, ``train.log``)
     :return: the learning curve and its run's details
@@ -192,9 +192,7 @@ def train_and_evaluate(
         )
         model, _ = manager.setup_experiment()
         manager.eval_env_kwargs = {**manager.env_kwargs, **metric.eval_env_kwargs}
-        recorder = LearningCurveRecorder(
-            manager.create_envs(1, eval_env=True), eval_every=max(1, budget // n_evals), n_eval_episodes=n_eval_episodes
-        )
+        recorder = LearningCurveRecorder(manager.create_envs(1, eval_env=True), eval_every, n_eval_episodes)
         manager.callbacks.append(recorder)
         manager.learn(model)
         manager.save_trained_model(model)
@@ -269,11 +267,12 @@ def summarize(runs: list[dict[str, Any]], metric: Metric) -> list[dict[str, Any]
     return rows
 
 
-def markdown_table(rows: list[dict[str, Any]], metric: Metric, budget: int) -> str:
+def markdown_table(rows: list[dict[str, Any]], metric: Metric, budget: int, eval_every: int) -> str:
     """
     :param rows: from :func:`summarize`
     :param metric: how the runs are scored
     :param budget: env steps of training
+    :param eval_every: env steps between evaluations
     :return: the comparison as a markdown table (mean ± std over seeds)
     """
     has_success = any(math.isfinite(rate) for row in rows for rate in row["success_rate"])
@@ -296,6 +295,7 @@ def markdown_table(rows: list[dict[str, Any]], metric: Metric, budget: int) -> s
     lines.append("")
     lines.append(
         f"Budget {budget:g} env steps per run; final = last deterministic evaluation; mean ± std over seeds; "
+        f"evaluations every {eval_every:g} env steps, so steps to the threshold are resolved to that; "
         "wall-clock is training only (evaluations excluded)."
     )
     return "\n".join(lines) + "\n"
@@ -370,13 +370,14 @@ def compare(
     """
     metric = metric_for(env_id, threshold)
     env_name = EnvironmentName(env_id)
+    eval_every = max(1, budget // n_evals)
     tasks = [
         dict(
             env_id=env_id,
             variant=variant,
             seed=seed,
             budget=budget,
-            n_evals=n_evals,
+            eval_every=eval_every,
             n_eval_episodes=n_eval_episodes,
             log_folder=str(out / "runs" / variant / f"seed_{seed}"),
         )
@@ -392,7 +393,7 @@ def compare(
         "table": out / f"compare_{env_name}.md",
         "json": out / f"compare_{env_name}.json",
     }
-    paths["table"].write_text(markdown_table(rows, metric, budget))
+    paths["table"].write_text(markdown_table(rows, metric, budget, eval_every))
     machine = f"{platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}"
     report = {
         "env_id": env_id,

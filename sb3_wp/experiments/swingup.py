@@ -351,3 +351,22 @@ def mean_curve(study: dict[str, Any], key: str = "returns") -> tuple[np.ndarray,
     length = min(len(run[key]) for run in runs)
     values = np.array([run[key][:length] for run in runs])
     return np.array(runs[0]["timesteps"][:length]), values.mean(axis=0), values.std(axis=0)
+
+
+def plot_studies(studies: dict[str, dict[str, Any]], path: str | Path) -> Path:
+    """
+    Mean return over seeds vs env steps, one curve per study, into a PNG.
+
+    :param studies: label -> output of :func:`learning_curves`
+    :param path: output file
+    :return: the path written
+    """
+    from sb3_wp.plotting import plot_scalars
+
+    curves = {}
+    for label, study in studies.items():
+        steps, mean, _ = mean_curve(study)
+        curves[f"{label} ({len(study['runs'])} seeds)"] = (steps, mean)
+    return plot_scalars(
+        curves, path, xlabel="env steps", ylabel="mean return of the current policy", title="Cart-pole swing-up"
+    )
