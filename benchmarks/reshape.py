@@ -3,7 +3,8 @@
 *Solvers*: time of one SNR-optimal variance solve (``sb3_wp.reshaping``) at a random gradient
 estimate, SLSQP (the paper's method, dense QP subproblems) beside the structured KKT solver, and the
 SNR each reaches. *Training overhead*: the same training run with ``noise="gaussian"`` vs
-``noise="reshaped"`` and without vs with ``SNRCallback()`` (default settings), on the quadratic bowl
+``noise="reshaped"`` (reshaping from the first update) and without vs with ``SNRCallback()``
+(default settings), on the quadratic bowl
 (``LinearPolicy``, N = 10, one sub-env, 8 perturbations) and the cart-pole swing-up
 (``BarycentricPolicy``, N = 1 800, ``SWINGUP_CONFIG``). Two measures: the wall-time ratio of
 interleaved runs (median of the per-repeat ratios), and the time spent inside the reshaping solve or
@@ -24,7 +25,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from benchmarks.common import interleaved, machine, median, update_doc_section, write_json
 from sb3_wp import WeightPerturbation
 from sb3_wp.callbacks import SNRCallback
-from sb3_wp.experiments.swingup import make_model
+from sb3_wp.experiments.swingup import SWINGUP_CONFIG, make_model
 from sb3_wp.reshaping import solve_slsqp, solve_structured
 from sb3_wp.snr import anisotropic_snr
 
@@ -80,15 +81,23 @@ class Stopwatch:
         setattr(owner, name, timed)
 
 
+def noise_kwargs(noise: str, sigma: float) -> dict:
+    # Reshape from the first update on, so that every timed update pays for a solve.
+    return {"sigma": sigma, "start_after": 0} if noise == "reshaped" else {"sigma": sigma}
+
+
 def bowl_model(noise: str) -> WeightPerturbation:
     env = make_vec_env("sb3_wp/QuadraticBowl-v0", n_envs=1, seed=0, env_kwargs=dict(n_params=10))
-    return WeightPerturbation("LinearPolicy", env, noise=noise, noise_kwargs=dict(sigma=0.05), seed=0)
+    return WeightPerturbation("LinearPolicy", env, noise=noise, noise_kwargs=noise_kwargs(noise, 0.05), seed=0)
 
 
 def cartpole_model(noise: str) -> WeightPerturbation:
-    from sb3_wp.experiments.swingup import SWINGUP_CONFIG
-
-    return make_model(seed=0, config={**SWINGUP_CONFIG, "noise": noise})
+    config = {
+        **SWINGUP_CONFIG,
+        "noise": noise,
+        "noise_kwargs": noise_kwargs(noise, SWINGUP_CONFIG["noise_kwargs"]["sigma"]),
+    }
+    return make_model(seed=0, config=config)
 
 
 def training_run(build: Callable[[str], WeightPerturbation], steps: int, noise: str, with_callback: bool):
@@ -189,8 +198,9 @@ def main(argv: list[str] | None = None) -> dict:
     cores, cpu = result["machine"]["cores"], result["machine"]["cpu"]
     table = f"""
 `python -m benchmarks.reshape --repeats {args.repeats} --solver-repeats {args.solver_repeats} \
---slsqp-max {args.slsqp_max}` ({cores}-core {cpu}, torch {result["machine"]["torch"]}; medians of
-interleaved repeats; the whole run took {result["wall_seconds"] / 60:.0f} min).
+--slsqp-max {args.slsqp_max}`
+({cores}-core {cpu}, torch {result["machine"]["torch"]}; medians of interleaved repeats;
+the whole run took {result["wall_seconds"] / 60:.0f} min).
 One solve at a random gradient estimate, trace N, floor 0.05:
 
 | N | SLSQP s | SLSQP SNR | structured s | structured SNR | isotropic SNR |

@@ -300,7 +300,8 @@ class ReshapedGaussianPerturbation(PerturbationDistribution):
     .. math:: \hat g \leftarrow \beta\, \hat g + (1 - \beta)\, \Delta w,
 
     or a fixed vector given by the user. The first ``start_after`` updates sample isotropically while
-    the average settles (the paper starts reshaping at the 8th trial). Since ``E[Δw] = η Σ ∇R`` with
+    the average settles; update ``start_after + 1`` is the first reshaped one (the paper's reshaping
+    "began on the eighth trial", which is ``start_after=7``). Since ``E[Δw] = η Σ ∇R`` with
     ``Σ = diag(x)``, the update follows the natural gradient of the sampling distribution.
 
     Because Eq. 16 is scale-free, the state keeps the relative variances ``x / σ₀²`` (mean 1): a

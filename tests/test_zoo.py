@@ -201,12 +201,17 @@ def test_packaged_config_builds_a_model(tmp_path, algo, env_id):
 
 
 @pytest.mark.parametrize(
-    "module_name, config_name",
-    [("sb3_wp.experiments.swingup", "SWINGUP_CONFIG"), ("sb3_wp.experiments.plate", "PLATE_CONFIG")],
+    "algo, module_name, config_name, wrapper",
+    [
+        ("wp", "sb3_wp.experiments.swingup", "SWINGUP_CONFIG", None),
+        ("wp", "sb3_wp.experiments.plate", "PLATE_CONFIG", None),
+        ("ppo", "sb3_wp.experiments.swingup", "PPO_SWINGUP_CONFIG", "sb3_wp.experiments.swingup.angle_as_cos_sin"),
+    ],
 )
-def test_wp_entries_match_the_experiments_configs(module_name, config_name):
+def test_entries_match_the_experiments_configs(algo, module_name, config_name, wrapper):
     module = importlib.import_module(module_name)
-    entry = yaml.safe_load((CONFIG_DIR / "wp.yml").read_text())[module.ENV_ID]
+    entry = yaml.safe_load((CONFIG_DIR / f"{algo}.yml").read_text())[module.ENV_ID]
+    assert entry.pop("env_wrapper", None) == wrapper
     # rl_zoo3 evaluates these strings, with numpy in scope.
     entry = {key: eval(value, {"np": np}) if key.endswith("_kwargs") else value for key, value in entry.items()}
     expected = getattr(module, config_name)

@@ -1,7 +1,7 @@
 # PPO baselines on sb3_wp's envs, in rl_zoo3's format: `sb3-wp train --algo ppo --env ENV`. Each entry
 # is rl_zoo3's own (2.9.2 hyperparams/ppo.yml) for the most similar task it tunes, with n_timesteps set
-# to the WP entry's budget so that `sb3-wp compare` trains both for the same number of env steps.
-# Other envs fall back to rl_zoo3's file.
+# to the WP entry's budget unless said otherwise (`sb3-wp compare` trains every algorithm for one
+# --budget, by default the WP entry's). Other envs fall back to rl_zoo3's file.
 
 # A one-step bandit: SB3's PPO defaults, with short rollouts (every episode is one step).
 sb3_wp/QuadraticBowl-v0:
@@ -13,20 +13,24 @@ sb3_wp/QuadraticBowl-v0:
   n_steps: 64
   batch_size: 64
 
-# rl_zoo3's InvertedPendulumSwingupBulletEnv-v0 entry: the same cart-pole swing-up task in PyBullet.
+# PPO_SWINGUP_CONFIG of sb3_wp/experiments/swingup.py (docs/RESULTS.md, "Cart-pole swing-up"):
+# rl_zoo3's Pendulum-v1 entry (its closest swing-up task, 200-step episodes too) and its budget, with
+# gamma 0.98 instead of 0.9 to keep a horizon near 1 s at this env's 50 Hz; the pole angle is given to
+# the network as (cos, sin).
 sb3_wp/CartPoleSwingUp-v0:
-  normalize: true
-  n_envs: 8
-  n_timesteps: !!float 1e6
+  n_envs: 4
+  n_timesteps: !!float 1e5
   policy: MlpPolicy
-  n_steps: 2048
-  batch_size: 64
+  env_wrapper: sb3_wp.experiments.swingup.angle_as_cos_sin
+  n_steps: 1024
   gae_lambda: 0.95
-  gamma: 0.99
+  gamma: 0.98
   n_epochs: 10
   ent_coef: 0.0
-  learning_rate: !!float 2.5e-4
+  learning_rate: !!float 1e-3
   clip_range: 0.2
+  use_sde: true
+  sde_sample_freq: 4
 
 # rl_zoo3's Swimmer-v4 entry (its MuJoCo defaults plus Swimmer's tuning): propulsion through a viscous
 # fluid; gamma = 0.9999 also carries the plate's single end-of-episode reward back over its 600 steps.
