@@ -220,6 +220,14 @@ included); *inside* is the time spent in the reshaping solve or the callback's h
 {chr(10).join(training_rows)}
 
 Target for the callback: < 10 % of training time.
+
+SLSQP's QP subproblems are dense over all N bounds, so its time grows roughly as N³ and misses the
+0.5 s target at N = 1000 by more than two orders of magnitude; the structured solver stays in the
+millisecond range up to N = 2000. On the bowl an update is nine one-step rollouts (a few ms), so even
+a sub-millisecond solve is a visible fraction of it; on the cart-pole (200-step episodes) it is lost
+in the noise. The machine was shared with other jobs while this ran (load average about 10 on 2
+cores): single timings move by up to 10× between runs, and the *inside* fractions are the robust
+numbers.
 """
     update_doc_section(HEADING, table)
     print(table)

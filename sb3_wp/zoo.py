@@ -36,6 +36,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 
 from sb3_wp.algorithm import BASELINES, WeightPerturbation
 from sb3_wp.distributions import NOISE_REGISTRY
+from sb3_wp.experiments.reproduce import _Parser
 
 ALGO = "wp"
 CONFIG_DIR = Path(__file__).with_name("zoo_configs")
@@ -305,9 +306,7 @@ def plot(argv: list[str]) -> int:
     :param argv: command-line arguments (see ``sb3-wp plot --help``)
     :return: exit code
     """
-    parser = argparse.ArgumentParser(
-        prog="sb3-wp plot", description="Plot learning curves of runs saved by `sb3-wp train` into a PNG."
-    )
+    parser = _Parser(prog="sb3-wp plot", description="Plot learning curves of runs saved by `sb3-wp train` into a PNG.")
     parser.add_argument("--env", required=True, help="environment id")
     parser.add_argument("--algo", nargs="+", default=None, help="algorithms to include (default: all found)")
     parser.add_argument("-f", "--log-folder", default=DEFAULT_LOG_FOLDER, help="log folder given to `train -f`")
