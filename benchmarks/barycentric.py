@@ -10,6 +10,7 @@ same K outputs from K calls with one candidate each. Runs are interleaved; media
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 import torch as th
@@ -49,6 +50,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--calls", type=int, default=2_000, help="batched calls per run")
     args = parser.parse_args(argv)
+    start = time.perf_counter()
 
     policy = make_policy()
     generator = th.Generator().manual_seed(0)
@@ -96,6 +98,7 @@ parameters, float32, {result["machine"]["torch_threads"]} torch threads; median 
 |---|---|---|---|---|
 {rows}
 """
+    table += f"\nWall time of this benchmark: {time.perf_counter() - start:.0f} s.\n"
     result["markdown"] = table.strip() + "\n"
     write_json("barycentric", result)
     update_section()

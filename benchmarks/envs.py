@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import time
 
 import gymnasium as gym
 import mujoco
@@ -71,6 +72,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--steps", type=int, default=20_000, help="control steps per run")
     args = parser.parse_args(argv)
+    start = time.perf_counter()
 
     envs = {env_id: make_unwrapped(env_id) for env_id in ENVS}
     runs = {}
@@ -143,6 +145,7 @@ whose physics step is slower. A `SubprocVecEnv` step is a pipe round trip per wo
 more than this env's physics; two workers only approach 2× when two cores are free, which a loaded
 machine does not give them.
 """
+    table += f"\nWall time of this benchmark: {time.perf_counter() - start:.0f} s.\n"
     result["markdown"] = table.strip() + "\n"
     write_json("envs", result)
     update_section()
