@@ -118,3 +118,13 @@ def test_bad_policy_arguments():
         LinearPolicy(OBS, DISCRETE, squash_output=True)
     with pytest.raises(ValueError, match="finite action bounds"):
         LinearPolicy(OBS, spaces.Box(-np.inf, np.inf, (2,)), squash_output=True)
+
+
+def test_linear_initial_weight_sets_every_weight_and_round_trips(tmp_path):
+    policy = LinearPolicy(OBS, BOX, bias=True, initial_weight=1.5)
+    weight, bias = policy.unflatten(policy.flat_parameters()[None])
+    assert th.all(weight == 1.5) and th.all(bias == 0)
+    policy.save(tmp_path / "policy.pth")
+    assert LinearPolicy.load(tmp_path / "policy.pth").initial_weight == 1.5
+    with pytest.raises(ValueError, match="initial_weight must be a finite number"):
+        LinearPolicy(OBS, BOX, initial_weight=float("nan"))

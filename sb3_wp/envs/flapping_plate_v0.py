@@ -78,10 +78,12 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
     measured over a steady window that starts after `warmup_periods` heave periods, ``t_w``, so that
     coasting on the initial spin earns nothing. Negative power (water pushing the plate back) is not
     recovered, as with a real motor. The energy integral is a left Riemann sum over the 0.5 ms physics
-    steps. Zero energy input gives reward 0 (not NaN). ``info`` holds ``spin_rate`` (rad/s),
-    ``heave_power`` (W, mean over the step), ``energy`` (J, in the window so far) and
-    ``displacement`` (rad, in the window so far); the last step's ``info`` also holds ``efficiency``
-    (the reward).
+    steps. Zero energy input gives reward 0 (not NaN). With evaluation noise on, the reward is this
+    ratio times a random measurement factor (see Evaluation Noise). ``info`` holds ``spin_rate``
+    (rad/s), ``heave_power`` (W, mean over the step), ``energy`` (J, in the window so far) and
+    ``displacement`` (rad, in the window so far), all simulated values without measurement noise; the
+    last step's ``info`` also holds ``measurement_factor`` and ``efficiency`` (the reward, noise
+    included).
 
     ## Starting State
 
@@ -96,9 +98,24 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
 
     ## Evaluation Noise
 
-    Residual currents in the tank are modelled as a random torque on the spin axis, redrawn every
-    control step from ``N(0, noise_std²)`` (N·m) and applied through MuJoCo's actuator ``disturbance``.
-    ``noise_std=0`` gives the deterministic system.
+    The rig's trial-to-trial variability is modelled as measurement noise on the score, not as a
+    force: the physics is deterministic, and each episode's efficiency is multiplied by one log-normal
+    factor ``exp(noise_std · z − noise_std² / 2)``, ``z ~ N(0, 1)``, drawn from the env's generator
+    when the episode ends (displacement and energy measured with relative errors; their product is one
+    log-normal factor). The factor's mean is 1, so the expected reward is the noise-free efficiency,
+    and its relative standard deviation is ``≈ noise_std``. Because the noise only scales the score,
+    it cannot create reward: a plate that does not turn scores 0 whatever the draw. (A random torque
+    on the spin axis could: it turns a plate that barely heaves, below the friction threshold, for
+    almost no energy, and the efficiency of that trial explodes.) ``noise_std=0`` gives the
+    deterministic system and draws nothing.
+
+    The default, 0.07, puts the reward noise at the size of the learning signal where the paper's
+    learning starts: at the smoothed square wave (1.92 rad/J) the efficiency's gradient with respect
+    to the five free spline knots has norm ≈ 2.7 rad/J (central differences, noise off), so a
+    perturbation of the paper's size ``σ = 0.05`` changes the score by ``σ |∇R| ≈ 0.13`` rad/J, 7 %
+    of the score. With ``noise_std = 0.07`` one trial's noise has that standard deviation, i.e. the
+    noise-to-signal ratio of the SNR analysis is of order 1: the regime in which the sampling
+    distribution's handling of noise matters, as on the real rig, without swamping the gradient.
 
     ## Arguments
 
@@ -109,7 +126,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
     | `n_periods` | int | 6 | episode length in heave periods |
     | `warmup_periods` | int | 2 | periods before the reward window opens, in [0, `n_periods`) |
     | `initial_spin_range` | tuple | (0.4, 0.6) | range (rad/s) of the initial spin's magnitude |
-    | `noise_std` | float | 1e-3 | standard deviation (N·m) of the disturbance torque |
+    | `noise_std` | float | 0.07 | standard deviation of the log of the score's measurement factor |
     | `frame_skip` | int | 20 | physics steps per control step (control_dt = 10 ms) |
     | `n_rollout_threads` | int or None | None | threads of :meth:`simulate_actions` (None: all cores) |
     | `render_mode` | str or None | None | ``"human"``, ``"rgb_array"`` or ``"depth_array"`` |
@@ -117,7 +134,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
 
     ## Version History
 
-    * v0: initial version.
+    * v0: initial version; evaluation noise is multiplicative measurement noise on the score.
     """
 
     # render_fps depends on frame_skip, so each instance adds it to its own copy.
@@ -130,7 +147,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         n_periods: int = 6,
         warmup_periods: int = 2,
         initial_spin_range: tuple[float, float] = (0.4, 0.6),
-        noise_std: float = 1e-3,
+        noise_std: float = 0.07,
         frame_skip: int = 20,
         n_rollout_threads: int | None = None,
         render_mode: str | None = None,
@@ -249,11 +266,13 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         magnitude = self.np_random.uniform(low, high)
         return float(magnitude if self.np_random.random() < 0.5 else -magnitude)
 
-    def _disturbances(self, n_steps: int) -> np.ndarray:
-        # No draw when the noise is off, so that noise-free episodes leave the generator untouched.
+    def _measurement_factor(self) -> float:
+        # One draw per episode, at its end, whatever the score (so the draw order does not depend on
+        # the physics); none when the noise is off, so that noise-free episodes leave the generator
+        # untouched.
         if self.noise_std == 0:
-            return np.zeros(n_steps)
-        return self.noise_std * self.np_random.standard_normal(n_steps)
+            return 1.0
+        return float(np.exp(self.noise_std * self.np_random.standard_normal() - 0.5 * self.noise_std**2))
 
     @staticmethod
     def efficiency(displacement: float | np.ndarray, energy: float | np.ndarray) -> float | np.ndarray:
@@ -279,7 +298,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         heave_target = self.amplitude * np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -1.0, 1.0)
-        self.data.ctrl[:] = (heave_target, self._disturbances(1)[0])
+        self.data.ctrl[0] = heave_target
         power = np.empty(self.frame_skip)
         for substep in range(self.frame_skip):
             mujoco.mj_step(self.model, self.data)
@@ -300,7 +319,9 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         }
         reward = 0.0
         if terminated:
-            reward = self.efficiency(displacement, self._energy)
+            factor = self._measurement_factor()
+            reward = factor * self.efficiency(displacement, self._energy)
+            info["measurement_factor"] = factor
             info["efficiency"] = reward
         if self.render_mode == "human":
             self.render()
@@ -315,7 +336,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         Simulate whole episodes under given action sequences with ``mujoco.rollout`` (C threads).
 
         Each sequence is scored exactly as :meth:`step` scores an episode, and the episodes draw
-        their random initial spins and disturbances from this env's generator in the order that
+        their random initial spins and measurement factors from this env's generator in the order that
         back-to-back ``reset``/``step`` episodes would: with the same seed, ``simulate_actions`` on
         K sequences gives the returns of K consecutive step-API episodes. The env's own episode
         state is left untouched; its random generator advances.
@@ -337,11 +358,12 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         controls = np.empty((n_episodes, self.episode_steps, self.model.nu))
         scratch = mujoco.MjData(self.model)
         controls[:, :, 0] = self.amplitude * np.clip(actions[:, :, 0], -1.0, 1.0)
+        factors = np.empty(n_episodes)
         for episode in range(n_episodes):
             # The order of draws is that of reset() followed by episode_steps calls of step().
             scratch.qvel[self._spin_rate] = self._initial_spin()
             mujoco.mj_getState(self.model, scratch, initial_state[episode], state_spec)
-            controls[episode, :, 1] = self._disturbances(self.episode_steps)
+            factors[episode] = self._measurement_factor()
         states, sensordata = self._rollout_pool().rollout(
             self.model,
             self._rollout_data,
@@ -349,7 +371,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
             np.repeat(controls, self.frame_skip, axis=1),
             initial_warmstart=np.zeros((n_episodes, self.model.nv)),
         )
-        return self._score_rollouts(initial_state, states, sensordata)
+        return self._score_rollouts(initial_state, states, sensordata, factors)
 
     def _rollout_pool(self) -> mujoco.rollout.Rollout:
         if self._rollout is None:
@@ -358,7 +380,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         return self._rollout
 
     def _score_rollouts(
-        self, initial_state: np.ndarray, states: np.ndarray, sensordata: np.ndarray
+        self, initial_state: np.ndarray, states: np.ndarray, sensordata: np.ndarray, factors: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
         # Full-physics state layout: time, qpos, qvel, act, ...
         angle_column, rate_column = 1 + self._spin_angle, 1 + self.model.nq + self._spin_rate
@@ -367,7 +389,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         displacement = states[:, -1, angle_column] - start_angle
         power = sensordata[:, :, self._heave_force] * sensordata[:, :, self._heave_velocity]
         energy = self.physics_dt * np.maximum(power[:, window_start:], 0.0).sum(axis=1)
-        returns = np.asarray(self.efficiency(displacement, energy), dtype=np.float64).reshape(-1)
+        returns = factors * np.asarray(self.efficiency(displacement, energy), dtype=np.float64).reshape(-1)
         spin_rate = states[:, -1, rate_column]
         clock = np.broadcast_to(self._clock(self.episode_steps), (len(spin_rate), 2))
         final_observations = np.concatenate([clock, spin_rate[:, None]], axis=1)
@@ -378,6 +400,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
                 "heave_power": float(final_power[k]),
                 "energy": float(energy[k]),
                 "displacement": float(displacement[k]),
+                "measurement_factor": float(factors[k]),
                 "efficiency": float(returns[k]),
             }
             for k in range(len(returns))

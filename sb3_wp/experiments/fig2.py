@@ -13,7 +13,8 @@ from sb3_wp.experiments.swingup import SIGMA, SWINGUP_CONFIG, LearningCurveCallb
 EPISODE_STEPS = 200
 #: Updates per run. The paper does not state its number of trials; the costs fall steeply for ~6
 #: updates and then slowly, so 40 (32 of them reshaped) covers the learning phase. The swing-up
-#: config's own budget, 294 updates per run, would take ~6 h for 2 × 50 seeds on the 2-core machine.
+#: config's own budget, 294 updates per run, would take ~4 h for 2 × 50 seeds on the 2-core machine
+#: (40 updates took 31 min with 2 workers).
 N_UPDATES = 40
 #: The paper's reshaping "began on the eighth trial": 7 isotropic updates, the 8th is reshaped.
 FIRST_RESHAPED_UPDATE = 8

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import torch as th
 from gymnasium import spaces
 
@@ -12,7 +13,8 @@ from sb3_wp.policies.base import PerturbablePolicy
 
 class LinearPolicy(PerturbablePolicy):
     """
-    Linear map from the flattened observation to the outputs, initialised to zero.
+    Linear map from the flattened observation to the outputs, every weight initialised to ``initial_weight``
+    (zero by default, the usual start of random-search methods) and the bias to zero.
 
     Without a bias the parameter vector is exactly the weight matrix ``W`` (row-major, shape
     ``(output_dim, obs_dim)``): on :class:`~sb3_wp.envs.QuadraticBowlEnv`, whose observation is the
@@ -22,6 +24,7 @@ class LinearPolicy(PerturbablePolicy):
     :param action_space: action space (``Box`` or ``Discrete``)
     :param bias: add a bias ``b`` (after ``W`` in the parameter vector)
     :param squash_output: squash ``Box`` actions with tanh and rescale them to the bounds
+    :param initial_weight: initial value of every entry of ``W`` (on the bowl, ``1.0`` is the paper's ``w₀ = 1``)
     """
 
     def __init__(
@@ -30,13 +33,22 @@ class LinearPolicy(PerturbablePolicy):
         action_space: spaces.Space,
         bias: bool = False,
         squash_output: bool = False,
+        initial_weight: float = 0.0,
     ) -> None:
         super().__init__(observation_space, action_space, squash_output=squash_output)
+        if (
+            isinstance(initial_weight, bool)
+            or not isinstance(initial_weight, (int, float))
+            or not np.isfinite(initial_weight)
+        ):
+            raise ValueError(f"initial_weight must be a finite number, got {initial_weight!r}")
         self.bias = bias
+        self.initial_weight = float(initial_weight)
         self.linear = th.nn.Linear(self.obs_dim, self.output_dim, bias=bias)
         with th.no_grad():
-            for parameter in self.linear.parameters():
-                parameter.zero_()
+            self.linear.weight.fill_(self.initial_weight)
+            if bias:
+                self.linear.bias.zero_()
 
     def forward_batch(self, obs: th.Tensor, params: th.Tensor) -> th.Tensor:
         weight, *bias = self.unflatten(params)
@@ -45,5 +57,5 @@ class LinearPolicy(PerturbablePolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(bias=self.bias)
+        data.update(bias=self.bias, initial_weight=self.initial_weight)
         return data

@@ -5,12 +5,14 @@
 # as `sigma` only, so that `-params noise:"'shell'"` (radius = the Gaussian's E|z|) and
 # `noise:"'reshaped'"` (same trace) compare the distributions at the same sampling size.
 
-# The paper's quadratic bowl (§4.1), N = 10: the configuration of `sb3-wp demo` (sb3_wp/demo.py).
-# The policy starts at w = 0, which is the bowl's minimum: a smoke test of the plumbing, not a task.
+# The paper's quadratic bowl (§4.1), N = 10, from w0 = 1: the configuration of the core bowl result in
+# docs/RESULTS.md ("Quadratic bowl (core)") and of tests/test_algorithm.py's 90 % cost-reduction test.
 sb3_wp/QuadraticBowl-v0:
   n_envs: 4
   n_timesteps: 4000
   policy: LinearPolicy
+  # initial_weight=1.0: the paper's w0 = 1 (J = 10); the default zero start is the bowl's minimum.
+  policy_kwargs: "dict(initial_weight=1.0)"
   env_kwargs:
     n_params: 10
   learning_rate: 10.0

@@ -51,8 +51,6 @@
     <!-- Heave drive: a stiff position servo on the carriage; its target is low-pass filtered so that
          piecewise-constant targets from the controller move the plate smoothly. -->
     <position name="heave" joint="heave" kp="2000" kv="40" timeconst="0.01" ctrlrange="-0.1 0.1"/>
-    <!-- Residual currents in the tank: a random torque on the spin axis (evaluation noise). -->
-    <motor name="disturbance" joint="spin" ctrllimited="false"/>
   </actuator>
 
   <sensor>
