@@ -5,6 +5,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
@@ -66,6 +67,25 @@ def test_below_threshold_earns_about_zero():
     above, _, _ = run_episode(env, sine(env, 1.0), seed=0)
     assert abs(rates[-1]) < 1e-3
     assert below < 1e-3 * above
+
+
+def test_noise_cannot_pay_a_plate_that_does_not_propel_itself():
+    # A heave below the start threshold, down to a barely moving plate, with the default noise on:
+    # the noise must not turn the plate for free (a random torque on the spin axis did, and a 1 mm
+    # heave then scored about as much as real propulsion).
+    env = FlappingPlateEnv()
+    assert env.noise_std > 0
+    propulsion = FlappingPlateEnv(noise_std=0.0).simulate_actions(sine(env, 1.0)[None], seed=0)[0][0]
+    amplitudes = (0.02, 0.1, 0.3, 0.5)
+    actions = np.stack([a * sine(env, 1.0) for a in amplitudes] * 5)
+    returns, _, infos = env.simulate_actions(actions, seed=0)
+    assert propulsion > 1.0
+    assert np.all(returns >= 0)
+    assert returns.max() < 1e-3 * propulsion
+    assert max(abs(info["displacement"]) for info in infos) < 1e-3
+    # The step API agrees, at the smallest heave.
+    reward, _, _ = run_episode(env, 0.02 * sine(env, 1.0), seed=1)
+    assert 0 <= reward < 1e-3 * propulsion
 
 
 def test_reward_independent_of_spin_direction():
@@ -145,16 +165,19 @@ def test_determinism_and_initial_state_randomisation():
     actions = sine(FlappingPlateEnv(), 0.7)[:120]
 
     def trajectory(seed):
-        env = FlappingPlateEnv()
+        env = FlappingPlateEnv(n_periods=2, warmup_periods=1)
         obs, _ = env.reset(seed=seed)
-        observations = [obs]
-        for action in actions:
-            observations.append(env.step(action)[0])
-        return np.array(observations)
+        observations, rewards = [obs], []
+        for action in np.resize(actions, (env.episode_steps, 1)):
+            obs, reward, *_ = env.step(action)
+            observations.append(obs)
+            rewards.append(reward)
+        return np.array(observations), np.array(rewards)
 
-    first, again, other = trajectory(3), trajectory(3), trajectory(4)
-    assert np.array_equal(first, again)
+    (first, first_rewards), (again, again_rewards), (other, other_rewards) = trajectory(3), trajectory(3), trajectory(4)
+    assert np.array_equal(first, again) and np.array_equal(first_rewards, again_rewards)
     assert not np.array_equal(first, other)
+    assert first_rewards[-1] != other_rewards[-1]
     spins = []
     for seed in range(40):
         obs, _ = FlappingPlateEnv(initial_spin_range=(0.4, 0.6)).reset(seed=seed)
@@ -168,18 +191,57 @@ def test_evaluation_noise_is_on_by_default():
     env = FlappingPlateEnv()
     assert env.noise_std > 0
     actions = np.repeat(sine(env, 1.0)[None], 4, axis=0)
-    noisy, _, _ = env.simulate_actions(actions, seed=0)
+    noisy, _, infos = env.simulate_actions(actions, seed=0)
     assert np.unique(noisy).size == 4
-    quiet, _, _ = FlappingPlateEnv(noise_std=0.0).simulate_actions(actions, seed=0)
+    quiet, _, quiet_infos = FlappingPlateEnv(noise_std=0.0).simulate_actions(actions, seed=0)
     # Without noise only the initial spin's magnitude differs, and the steady state forgets it.
     np.testing.assert_allclose(quiet, quiet[0], rtol=1e-6)
     assert np.ptp(noisy) > 100 * np.ptp(quiet)
+    # The physics is the same with the noise on: only the score is measured with an error.
+    for info, quiet_info in zip(infos, quiet_infos, strict=True):
+        assert info["displacement"] == quiet_info["displacement"] and info["energy"] == quiet_info["energy"]
+        assert quiet_info["measurement_factor"] == 1.0
+
+
+def test_noise_is_one_log_normal_factor_per_episode_in_documented_draw_order():
+    # Reference: the documented model replayed on a generator seeded as reset(seed=...) seeds the env's.
+    env = FlappingPlateEnv(noise_std=0.2)
+    actions = np.stack([sine(env, 1.0), sine(env, 0.8), sine(env, 1.0)])
+    noisy, _, _ = env.simulate_actions(actions, seed=11)
+    quiet, _, _ = FlappingPlateEnv(noise_std=0.0).simulate_actions(actions, seed=11)
+    rng, _ = seeding.np_random(11)
+    factors = []
+    for _ in actions:
+        rng.uniform(0.4, 0.6), rng.random()  # the initial spin's magnitude and sign
+        factors.append(np.exp(0.2 * rng.standard_normal() - 0.5 * 0.2**2))
+    np.testing.assert_allclose(noisy, np.array(factors) * quiet, rtol=1e-12)
+    reward, _, infos = run_episode(env, sine(env, 0.8), seed=11)
+    last = infos[-1]
+    assert last["measurement_factor"] == pytest.approx(factors[0], rel=1e-12)
+    assert reward == pytest.approx(last["measurement_factor"] * abs(last["displacement"]) / last["energy"], rel=1e-12)
+
+
+def test_measurement_factor_has_mean_one_and_the_documented_spread():
+    # Short episodes (one 0.1 s period, window from the start) to draw many factors cheaply.
+    env = FlappingPlateEnv(heave_period=0.1, n_periods=1, warmup_periods=0)
+    n = 4000
+    actions = np.repeat(sine(env, 1.0)[None], n, axis=0)
+    noisy, _, infos = env.simulate_actions(actions, seed=0)
+    factors = np.array([info["measurement_factor"] for info in infos])
+    quiet, _, _ = FlappingPlateEnv(heave_period=0.1, n_periods=1, warmup_periods=0, noise_std=0.0).simulate_actions(
+        actions, seed=0
+    )
+    np.testing.assert_allclose(noisy, factors * quiet, rtol=1e-12)
+    assert np.all(quiet > 0)
+    # E[factor] = 1 and std(log factor) = noise_std = 0.07: 5-sigma bands for n = 4000 draws.
+    assert abs(factors.mean() - 1.0) < 5 * 0.07 / np.sqrt(n)
+    assert abs(np.log(factors).std() - 0.07) < 5 * 0.07 / np.sqrt(2 * n)
 
 
 def test_pickle():
-    env = FlappingPlateEnv(amplitude=0.04, noise_std=2e-3)
+    env = FlappingPlateEnv(amplitude=0.04, noise_std=0.1)
     clone = pickle.loads(pickle.dumps(env))
-    assert clone.amplitude == 0.04 and clone.noise_std == 2e-3
+    assert clone.amplitude == 0.04 and clone.noise_std == 0.1
     for e in (env, clone):
         e.reset(seed=5)
     action = np.array([0.5], dtype=np.float32)

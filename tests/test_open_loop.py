@@ -50,7 +50,7 @@ def step_api_returns(batch: th.Tensor, n_episodes: int, noise_std: float, seed: 
     return returns
 
 
-@pytest.mark.parametrize("noise_std", [0.0, 1e-3])
+@pytest.mark.parametrize("noise_std", [0.0, 0.07])
 def test_fast_path_returns_equal_the_step_api(noise_std):
     env = plate_env(noise_std)
     policy = SplinePolicy(env.observation_space, env.action_space)
