@@ -136,7 +136,7 @@ class PerturbationDistribution(ABC):
     def noise_scale(self) -> float:
         """The distribution's scale (σ or radius) at the current progress, logged as ``train/noise_scale``."""
 
-    def update(
+    def update(  # noqa: B027  (a hook, deliberately a no-op: stateless distributions need not override it)
         self,
         update: th.Tensor,
         perturbations: th.Tensor,
@@ -289,7 +289,7 @@ __all__ = [
 ]
 
 
-class ReshapedGaussianPerturbation(PerturbationDistribution):
+class ReshapedGaussianPerturbation(GaussianPerturbation):
     r"""
     Anisotropic Gaussian ``z_i ~ N(0, x_i)`` whose variances maximise the SNR at a gradient estimate (paper §5.1).
 
@@ -326,8 +326,7 @@ class ReshapedGaussianPerturbation(PerturbationDistribution):
         solver: str = "structured",
         gradient_estimate: Any = None,
     ) -> None:
-        super().__init__()
-        self.sigma_schedule = as_schedule(sigma, "sigma")
+        super().__init__(sigma)
         if isinstance(momentum, bool) or not isinstance(momentum, (int, float)) or not 0 <= momentum < 1:
             raise ValueError(f"momentum must be a number in [0, 1), got {momentum!r}")
         if isinstance(start_after, bool) or not isinstance(start_after, int) or start_after < 0:
@@ -372,14 +371,6 @@ class ReshapedGaussianPerturbation(PerturbationDistribution):
         if estimate.shape != (n_params,) or not th.isfinite(estimate).all():
             raise ValueError(f"gradient_estimate must be a finite vector of shape ({n_params},), got {estimate}")
         self.gradient_estimate = estimate
-
-    @property
-    def sigma(self) -> float:
-        return self.sigma_schedule(self.progress_remaining)
-
-    @property
-    def noise_scale(self) -> float:
-        return self.sigma
 
     @property
     def reshaping(self) -> bool:

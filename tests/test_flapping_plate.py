@@ -197,9 +197,11 @@ def test_evaluation_noise_is_on_by_default():
     # Without noise only the initial spin's magnitude differs, and the steady state forgets it.
     np.testing.assert_allclose(quiet, quiet[0], rtol=1e-6)
     assert np.ptp(noisy) > 100 * np.ptp(quiet)
-    # The physics is the same with the noise on: only the score is measured with an error.
+    # The physics is the same with the noise on (up to the forgotten initial spins, which the noise
+    # draws shift): only the score is measured with an error.
     for info, quiet_info in zip(infos, quiet_infos, strict=True):
-        assert info["displacement"] == quiet_info["displacement"] and info["energy"] == quiet_info["energy"]
+        assert abs(info["displacement"]) == pytest.approx(abs(quiet_info["displacement"]), rel=1e-6)
+        assert info["energy"] == pytest.approx(quiet_info["energy"], rel=1e-6)
         assert quiet_info["measurement_factor"] == 1.0
 
 
@@ -207,14 +209,14 @@ def test_noise_is_one_log_normal_factor_per_episode_in_documented_draw_order():
     # Reference: the documented model replayed on a generator seeded as reset(seed=...) seeds the env's.
     env = FlappingPlateEnv(noise_std=0.2)
     actions = np.stack([sine(env, 1.0), sine(env, 0.8), sine(env, 1.0)])
-    noisy, _, _ = env.simulate_actions(actions, seed=11)
-    quiet, _, _ = FlappingPlateEnv(noise_std=0.0).simulate_actions(actions, seed=11)
+    noisy, _, infos = env.simulate_actions(actions, seed=11)
     rng, _ = seeding.np_random(11)
     factors = []
     for _ in actions:
         rng.uniform(0.4, 0.6), rng.random()  # the initial spin's magnitude and sign
         factors.append(np.exp(0.2 * rng.standard_normal() - 0.5 * 0.2**2))
-    np.testing.assert_allclose(noisy, np.array(factors) * quiet, rtol=1e-12)
+    ratios = np.array([abs(info["displacement"]) / info["energy"] for info in infos])
+    np.testing.assert_allclose(noisy, np.array(factors) * ratios, rtol=1e-12)
     reward, _, infos = run_episode(env, sine(env, 0.8), seed=11)
     last = infos[-1]
     assert last["measurement_factor"] == pytest.approx(factors[0], rel=1e-12)
@@ -228,11 +230,9 @@ def test_measurement_factor_has_mean_one_and_the_documented_spread():
     actions = np.repeat(sine(env, 1.0)[None], n, axis=0)
     noisy, _, infos = env.simulate_actions(actions, seed=0)
     factors = np.array([info["measurement_factor"] for info in infos])
-    quiet, _, _ = FlappingPlateEnv(heave_period=0.1, n_periods=1, warmup_periods=0, noise_std=0.0).simulate_actions(
-        actions, seed=0
-    )
-    np.testing.assert_allclose(noisy, factors * quiet, rtol=1e-12)
-    assert np.all(quiet > 0)
+    ratios = np.array([abs(info["displacement"]) / info["energy"] for info in infos])
+    assert np.all(ratios > 0)
+    np.testing.assert_allclose(noisy, factors * ratios, rtol=1e-12)
     # E[factor] = 1 and std(log factor) = noise_std = 0.07: 5-sigma bands for n = 4000 draws.
     assert abs(factors.mean() - 1.0) < 5 * 0.07 / np.sqrt(n)
     assert abs(np.log(factors).std() - 0.07) < 5 * 0.07 / np.sqrt(2 * n)

@@ -1,3 +1,5 @@
+import itertools
+
 import numpy as np
 import pytest
 import torch as th
@@ -28,7 +30,7 @@ def naive_mlp(obs, params, sizes, activation=np.tanh):
     outputs = []
     for o, p in zip(obs, params):
         hidden, offset = o, 0
-        for layer, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
+        for layer, (n_in, n_out) in enumerate(itertools.pairwise(sizes)):
             weight = p[offset : offset + n_in * n_out].reshape(n_out, n_in)
             offset += n_in * n_out
             bias = p[offset : offset + n_out]

@@ -2,7 +2,7 @@ r"""The quadratic bowl of the paper's §4.1: a one-step environment whose action
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -48,18 +48,20 @@ class QuadraticBowlEnv(gym.Env):
     | Parameter | Type | Default | Description |
     |-----------|------|---------|-------------|
     | `n_params` | int | 2 | dimension ``N`` |
-    | `matrix` | str or array | `"identity"` | ``"identity"``, ``"random"`` (``BᵀB/N``, ``B_ij ~ N(0, 1)`` drawn from `matrix_seed`), or a symmetric positive semi-definite ``(N, N)`` array |
+    | `matrix` | str or array | `"identity"` | ``"identity"``, ``"random"`` or a symmetric PSD ``(N, N)`` array |
     | `noise_std` | float | 0.0 | standard deviation of additive Gaussian reward noise |
     | `action_bound` | float | 10.0 | actions are clipped to ``[-action_bound, action_bound]`` per coordinate |
     | `matrix_seed` | int | 0 | seed of the random matrix |
-    | `render_mode` | str | None | ``"rgb_array"``: the cost over the first two coordinates around ``[-bound, bound]²``, the last action as a red dot |
+    | `render_mode` | str | None | ``"rgb_array"``: the cost over the first two coordinates, last action in red |
+
+    ``"random"`` is ``BᵀB/N`` with ``B_ij ~ N(0, 1)`` drawn from `matrix_seed` (the paper's random bowls).
 
     ## Version History
 
     * v0: initial version.
     """
 
-    metadata: dict[str, Any] = {"render_modes": ["rgb_array"]}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
 
     def __init__(
         self,

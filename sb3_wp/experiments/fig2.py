@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure, plot_band, run_tasks
+from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure, per_seed_rows, plot_band, run_tasks
 from sb3_wp.experiments.stats import mean_difference_ci
 from sb3_wp.experiments.swingup import SIGMA, SWINGUP_CONFIG, LearningCurveCallback, make_model
 
@@ -96,13 +96,7 @@ def fig2(options: RunOptions) -> FigureResult:
     )
     axes.grid(alpha=0.3)
     axes.legend(fontsize=8)
-    rows = [
-        dict(
-            update=int(update),
-            **{f"{noise}_seed{seed}": costs[noise][seed, update] for noise in NOISES for seed in range(n_seeds)},
-        )
-        for update in updates
-    ]
+    rows = per_seed_rows({noise: costs[noise] for noise in NOISES}, updates)
     summary = dict(
         protocol=dict(
             config={**SWINGUP_CONFIG, "noise": None, "noise_kwargs": None},

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure, plot_band, run_tasks
+from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure, per_seed_rows, plot_band, run_tasks
 from sb3_wp.experiments.plate import PLATE_CONFIG, learning_curve
 from sb3_wp.experiments.stats import mean_difference_ci
 
@@ -66,13 +66,7 @@ def fig4(options: RunOptions) -> FigureResult:
     )
     axes.grid(alpha=0.3)
     axes.legend(fontsize=8)
-    rows = [
-        dict(
-            update=int(update),
-            **{f"{noise}_seed{seed}": returns[noise][seed, update] for noise in NOISES for seed in range(n_seeds)},
-        )
-        for update in updates
-    ]
+    rows = per_seed_rows({noise: returns[noise] for noise in NOISES}, updates)
     summary = dict(
         protocol=dict(config={**PLATE_CONFIG, "noise": None}, noises=NOISES, n_updates=n_updates, n_seeds=n_seeds),
         final_return={

@@ -220,3 +220,25 @@ def plot_band(axes: Any, x: np.ndarray, curves: np.ndarray, label: str, color: s
     mean, std = mean_std(curves)
     axes.plot(x, mean, color=color, label=f"{label} (mean ± std, {len(curves)} runs)")
     axes.fill_between(x, mean - std, mean + std, color=color, alpha=0.25, linewidth=0)
+
+
+def per_seed_rows(curves: dict[str, np.ndarray], steps: np.ndarray, step_name: str = "update") -> list[dict[str, Any]]:
+    """
+    One CSV row per step with a column per curve and seed, ``{name}_seed{k}``.
+
+    :param curves: name -> values of shape ``(n_seeds, len(steps))``
+    :param steps: the x values
+    :param step_name: the name of the x column
+    :return: the rows
+    """
+    return [
+        {
+            step_name: int(step),
+            **{
+                f"{name}_seed{seed}": values[seed, index]
+                for name, values in curves.items()
+                for seed in range(len(values))
+            },
+        }
+        for index, step in enumerate(steps)
+    ]

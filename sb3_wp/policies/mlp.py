@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import torch as th
@@ -37,7 +38,7 @@ class MlpPolicy(PerturbablePolicy):
         self.activation_fn = activation_fn
         self.activation = activation_fn()
         sizes = [self.obs_dim, *self.net_arch, self.output_dim]
-        self.layers = th.nn.ModuleList(th.nn.Linear(n_in, n_out) for n_in, n_out in zip(sizes[:-1], sizes[1:]))
+        self.layers = th.nn.ModuleList(th.nn.Linear(n_in, n_out) for n_in, n_out in itertools.pairwise(sizes))
 
     def forward_batch(self, obs: th.Tensor, params: th.Tensor) -> th.Tensor:
         views = self.unflatten(params)
