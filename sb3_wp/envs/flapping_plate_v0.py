@@ -104,18 +104,18 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
     when the episode ends (displacement and energy measured with relative errors; their product is one
     log-normal factor). The factor's mean is 1, so the expected reward is the noise-free efficiency,
     and its relative standard deviation is ``≈ noise_std``. Because the noise only scales the score,
-    it cannot create reward: a plate that does not turn scores 0 whatever the draw. (A random torque
-    on the spin axis could: it turns a plate that barely heaves, below the friction threshold, for
-    almost no energy, and the efficiency of that trial explodes.) ``noise_std=0`` gives the
-    deterministic system and draws nothing.
+    it cannot create reward: a plate that does not turn scores 0 whatever the draw. (Noise acting on
+    the physics, such as a random torque on the spin axis, could: it would turn a plate that barely
+    heaves, below the friction threshold, for almost no energy, and pay that trial a huge
+    efficiency.) ``noise_std=0`` gives the deterministic system and draws nothing.
 
     The default, 0.07, puts the reward noise at the size of the learning signal where the paper's
     learning starts: at the smoothed square wave (1.92 rad/J) the efficiency's gradient with respect
-    to the five free spline knots has norm ≈ 2.7 rad/J (central differences, noise off), so a
-    perturbation of the paper's size ``σ = 0.05`` changes the score by ``σ |∇R| ≈ 0.13`` rad/J, 7 %
-    of the score. With ``noise_std = 0.07`` one trial's noise has that standard deviation, i.e. the
-    noise-to-signal ratio of the SNR analysis is of order 1: the regime in which the sampling
-    distribution's handling of noise matters, as on the real rig, without swamping the gradient.
+    to the five free spline knots has norm ≈ 2.7 rad/J per unit knot value (central differences,
+    noise off), so a perturbation of the paper's size ``σ = 0.05`` changes the score by
+    ``σ |∇R| ≈ 0.13`` rad/J, 7 % of the score. With ``noise_std = 0.07`` one trial's noise has that
+    standard deviation, i.e. the noise-to-signal ratio of the SNR analysis is of order 1: the regime
+    in which the sampling distribution's handling of noise matters, without swamping the gradient.
 
     ## Arguments
 
