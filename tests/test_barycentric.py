@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from sb3_wp import WeightPerturbation
-from sb3_wp.experiments.swingup import SWINGUP_CONFIG, evaluate_swingup
+from sb3_wp.experiments.swingup import FINE_GRID_CONFIG, SWINGUP_CONFIG, evaluate_swingup
 from sb3_wp.policies import BarycentricPolicy
 
 ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
@@ -249,7 +249,7 @@ def test_default_grid_represents_a_swingup_controller():
     # A hand-designed swing-up-and-balance controller sampled at the vertices of the documented grid
     # swings the pole up and balances it: the grid can express a solution (with vertex values far beyond ±1).
     model = WeightPerturbation(
-        "BarycentricPolicy", "sb3_wp/CartPoleSwingUp-v0", policy_kwargs=SWINGUP_CONFIG["policy_kwargs"], seed=0
+        "BarycentricPolicy", "sb3_wp/CartPoleSwingUp-v0", policy_kwargs=FINE_GRID_CONFIG["policy_kwargs"], seed=0
     )
     policy, gains = model.policy, upright_lqr_gains()
     axes = [

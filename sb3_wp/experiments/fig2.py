@@ -8,7 +8,9 @@ import numpy as np
 
 from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure, per_seed_rows, plot_band, run_tasks
 from sb3_wp.experiments.stats import mean_difference_ci
-from sb3_wp.experiments.swingup import SIGMA, SWINGUP_CONFIG, LearningCurveCallback, make_model
+from sb3_wp.experiments.swingup import FINE_GRID_CONFIG, LearningCurveCallback, make_model
+
+SIGMA = FINE_GRID_CONFIG["noise_kwargs"]["sigma"]
 
 EPISODE_STEPS = 200
 #: Updates per run. The paper does not state its number of trials; the costs fall steeply for ~6
@@ -26,7 +28,7 @@ NOISES: dict[str, dict[str, Any]] = {
 
 def fig2_run(seed: int, noise: str, n_updates: int) -> dict[str, Any]:
     """
-    One WP run of the swing-up's best configuration (:data:`~sb3_wp.experiments.swingup.SWINGUP_CONFIG`).
+    One WP run of the swing-up on the fine grid (:data:`~sb3_wp.experiments.swingup.FINE_GRID_CONFIG`).
 
     :param seed: seed of the run
     :param noise: ``"gaussian"`` or ``"reshaped"`` (same ``σ₀``, hence the same trace ``N σ₀²``)
@@ -34,7 +36,7 @@ def fig2_run(seed: int, noise: str, n_updates: int) -> dict[str, Any]:
     :return: the cost ``-R(w)`` before every update and after the last, and the final variances' trace
         relative to ``N σ₀²`` and their spread (max / min)
     """
-    model = make_model(seed, {**SWINGUP_CONFIG, "noise": noise, "noise_kwargs": NOISES[noise]})
+    model = make_model(seed, {**FINE_GRID_CONFIG, "noise": noise, "noise_kwargs": NOISES[noise]})
     steps_per_update = (model.n_candidates + 1) * model.n_eval_episodes * EPISODE_STEPS
     recorder = LearningCurveCallback(eval_freq=steps_per_update)
     model.learn(n_updates * steps_per_update, callback=recorder)
@@ -99,7 +101,7 @@ def fig2(options: RunOptions) -> FigureResult:
     rows = per_seed_rows({noise: costs[noise] for noise in NOISES}, updates)
     summary = dict(
         protocol=dict(
-            config={**SWINGUP_CONFIG, "noise": None, "noise_kwargs": None},
+            config={**FINE_GRID_CONFIG, "noise": None, "noise_kwargs": None},
             noises=NOISES,
             n_updates=n_updates,
             n_seeds=n_seeds,

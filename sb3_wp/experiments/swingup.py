@@ -24,17 +24,19 @@ from sb3_wp.algorithm import WeightPerturbation
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
 
-SIGMA = 0.5
+SIGMA = 0.3
 
 #: The best WP configuration found for ``sb3_wp/CartPoleSwingUp-v0`` (docs/RESULTS.md, "Cart-pole
 #: swing-up"): zoo-style keys, the environment's (``n_envs``, ``n_timesteps``) next to the algorithm's.
-#: The update has no 1/σ² factor: the rate is η / σ² with η = 0.15 (the expected step is η ∇R).
-#: 17 sub-envs run the 16 candidates and the unperturbed weights of an update side by side.
+#: The update has no 1/σ² factor: the rate is η / σ² with η = 0.05 (the expected step is η ∇R).
+#: 17 sub-envs run the 16 candidates and the unperturbed weights of an update side by side. The grid
+#: has two vertices on x and on ẋ, so the policy is linear in them and its 288 parameters resolve the
+#: angle and the angular velocity: fewer parameters, a higher SNR ((n + 2)/(N − 1), SPEC §2).
 SWINGUP_CONFIG: dict[str, Any] = {
     "n_envs": 17,
     "n_timesteps": 1_000_000,
     "policy": "BarycentricPolicy",
-    "learning_rate": 0.15 / SIGMA**2,
+    "learning_rate": 0.05 / SIGMA**2,
     "noise": "gaussian",
     "noise_kwargs": {"sigma": SIGMA},
     "n_perturbations": 16,
@@ -42,9 +44,19 @@ SWINGUP_CONFIG: dict[str, Any] = {
     "policy_kwargs": {
         "low": [-2.0, 0.0, -4.0, -10.0],
         "high": [2.0, 2 * math.pi, 4.0, 10.0],
-        "n_points": [5, 8, 5, 9],
+        "n_points": [2, 8, 2, 9],
         "periodic": [False, True, False, False],
     },
+}
+
+#: The first configuration studied, on a fine 5 × 8 × 5 × 9 grid (1 800 parameters), σ = 0.5,
+#: η = 0.15: it swings up but does not hold the pole within 1 M steps. Fig. 2 and the first learning
+#: study in docs/RESULTS.md use it.
+FINE_GRID_CONFIG: dict[str, Any] = {
+    **SWINGUP_CONFIG,
+    "learning_rate": 0.15 / 0.5**2,
+    "noise_kwargs": {"sigma": 0.5},
+    "policy_kwargs": {**SWINGUP_CONFIG["policy_kwargs"], "n_points": [5, 8, 5, 9]},
 }
 
 #: SB3 PPO beside it: rl_zoo3's hyperparameters and budget for Pendulum-v1 (the zoo's closest swing-up
@@ -303,7 +315,13 @@ def record_gif(
     return path
 
 
-def learning_curves(seeds: list[int], timesteps: int, eval_freq: int = 50_000, algorithm: str = "wp") -> dict[str, Any]:
+def learning_curves(
+    seeds: list[int],
+    timesteps: int,
+    eval_freq: int = 50_000,
+    algorithm: str = "wp",
+    config: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """
     Return and success of the current policy vs env steps, one training run per seed.
 
@@ -311,6 +329,7 @@ def learning_curves(seeds: list[int], timesteps: int, eval_freq: int = 50_000, a
     :param timesteps: training budget per run, in env steps
     :param eval_freq: env steps between evaluations
     :param algorithm: ``"wp"`` (:data:`SWINGUP_CONFIG`) or ``"ppo"`` (:data:`PPO_SWINGUP_CONFIG`)
+    :param config: for ``"wp"``, another configuration in the format of :data:`SWINGUP_CONFIG`
     :return: per seed, the curve (``timesteps``, ``returns``, ``success_rates``), the final evaluation and
         the training wall time in seconds
     """
@@ -321,7 +340,7 @@ def learning_curves(seeds: list[int], timesteps: int, eval_freq: int = 50_000, a
         curve = LearningCurveCallback(eval_freq, wrapper_class=angle_as_cos_sin if algorithm == "ppo" else None)
         start = time.perf_counter()
         if algorithm == "wp":
-            result = train_swingup(seed, timesteps, callback=curve)
+            result = train_swingup(seed, timesteps, config=config, callback=curve)
             final = (result.mean_return, result.success_rate)
         else:
             _, *final = train_ppo_swingup(seed, timesteps, callback=curve)

@@ -22,15 +22,16 @@ sb3_wp/QuadraticBowl-v0:
   baseline: value
 
 # SWINGUP_CONFIG of sb3_wp/experiments/swingup.py (docs/RESULTS.md, "Cart-pole swing-up"):
-# barycentric policy on a 5 x 8 x 5 x 9 grid, rate = 0.15 / sigma^2 (the update has no 1/sigma^2).
+# barycentric policy on a 2 x 8 x 2 x 9 grid (288 parameters), sigma = 0.3, rate = 0.05 / sigma^2 (the
+# update has no 1/sigma^2): the issue's calibration values, balanced in 10 of 10 seeds within 1e6 steps.
 sb3_wp/CartPoleSwingUp-v0:
   n_envs: 17
   n_timesteps: !!float 1e6
   policy: BarycentricPolicy
-  policy_kwargs: "dict(low=[-2.0, 0.0, -4.0, -10.0], high=[2.0, 2 * np.pi, 4.0, 10.0], n_points=[5, 8, 5, 9], periodic=[False, True, False, False])"
-  learning_rate: 0.6
+  policy_kwargs: "dict(low=[-2.0, 0.0, -4.0, -10.0], high=[2.0, 2 * np.pi, 4.0, 10.0], n_points=[2, 8, 2, 9], periodic=[False, True, False, False])"
+  learning_rate: 0.5555555555555556
   noise: gaussian
-  noise_kwargs: "dict(sigma=0.5)"
+  noise_kwargs: "dict(sigma=0.3)"
   n_perturbations: 16
   baseline: value
 
