@@ -29,8 +29,7 @@ sb3_wp/CartPoleSwingUp-v0:
 # rl_zoo3's Swimmer-v4 entry ("params closest to the original paper"): propulsion through a viscous fluid.
 # An Optuna search found nothing better: `sb3-wp train --algo ars --env sb3_wp/FlappingPlate-v0 -optimize
 # --n-trials 8 -n 60000 --n-evaluations 2 --eval-env-kwargs noise_std:0.0 --seed 0` scored 0 rad/J in
-# every trial, with the env's earlier noise model (a random torque on the spin axis, which paid a plate
-# that does not heave; docs/RESULTS.md, "WP vs PPO and ARS").
+# every trial, as it did with the evaluation noise left on (docs/RESULTS.md, "WP vs PPO and ARS").
 sb3_wp/FlappingPlate-v0:
   n_envs: 1
   n_timesteps: 60000
