@@ -204,7 +204,7 @@ def test_default_bounds_come_from_a_finite_observation_space():
 
 def test_wp_alias_and_save_load(tmp_path):
     model = WeightPerturbation(
-        "BarycentricPolicy", "sb3_wp/CartPoleSwingUp-v0", policy_kwargs=SWINGUP_CONFIG["policy_kwargs"], seed=0
+        "BarycentricPolicy", "sb3_wp/CartPoleSwingUp-v0", policy_kwargs=FINE_GRID_CONFIG["policy_kwargs"], seed=0
     )
     assert model.policy.n_params == 5 * 8 * 5 * 9
     model.policy.set_flat_parameters(th.arange(model.policy.n_params, dtype=th.float32) / 1000)
