@@ -199,7 +199,8 @@ class WeightPerturbation(BaseAlgorithm):
 
         def on_step(n_env_steps: int, step_locals: dict[str, Any]) -> bool:
             self.num_timesteps += n_env_steps
-            if self.ep_info_buffer is not None:
+            # Episode statistics exist only where an episode ended: skip the scan of every info otherwise.
+            if self.ep_info_buffer is not None and step_locals["dones"].any():
                 self._update_info_buffer(step_locals["infos"], step_locals["dones"])
             if callback is None:
                 return True
