@@ -13,7 +13,10 @@ sb3_wp/QuadraticBowl-v0:
   n_top: 2
   delta_std: 0.02
 
-# rl_zoo3's Pendulum-v1 entry (marked tuned there): a pendulum swing-up.
+# rl_zoo3's Pendulum-v1 entry (marked tuned there): a pendulum swing-up. An Optuna search found nothing
+# better: `sb3-wp train --algo ars --env sb3_wp/CartPoleSwingUp-v0 -optimize --n-trials 8 -n 200000
+# --n-evaluations 4 --eval-episodes 1 --seed 0 --no-optim-plots` ended at costs 20.1-39.4, this entry at
+# 13.9 after the same steps (docs/RESULTS.md, "WP vs PPO and ARS").
 sb3_wp/CartPoleSwingUp-v0:
   n_envs: 1
   n_timesteps: !!float 1e6

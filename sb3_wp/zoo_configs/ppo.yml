@@ -16,7 +16,10 @@ sb3_wp/QuadraticBowl-v0:
 # PPO_SWINGUP_CONFIG of sb3_wp/experiments/swingup.py (docs/RESULTS.md, "Cart-pole swing-up"):
 # rl_zoo3's Pendulum-v1 entry (its closest swing-up task, 200-step episodes too) and its budget, with
 # gamma 0.98 instead of 0.9 to keep a horizon near 1 s at this env's 50 Hz; the pole angle is given to
-# the network as (cos, sin).
+# the network as (cos, sin). An Optuna search found nothing better: `sb3-wp train --algo ppo --env
+# sb3_wp/CartPoleSwingUp-v0 -optimize --n-trials 6 -n 100000 --n-evaluations 2 --eval-episodes 1
+# --num-threads 1 --seed 0 --no-optim-plots` ended at costs 13.8-39.2, this entry at 6.7 after the same
+# steps (docs/RESULTS.md, "WP vs PPO and ARS").
 sb3_wp/CartPoleSwingUp-v0:
   n_envs: 4
   n_timesteps: !!float 1e5
@@ -32,15 +35,25 @@ sb3_wp/CartPoleSwingUp-v0:
   use_sde: true
   sde_sample_freq: 4
 
-# rl_zoo3's Swimmer-v4 entry (its MuJoCo defaults plus Swimmer's tuning): propulsion through a viscous
-# fluid; gamma = 0.9999 also carries the plate's single end-of-episode reward back over its 600 steps.
+# rl_zoo3's Swimmer-v4 entry (its MuJoCo defaults plus Swimmer's tuning: normalize, n_envs 4) with the
+# keys below replaced by the best of 6 Optuna trials, rl_zoo3's PPO sampler, values rounded to 3 digits:
+# `sb3-wp train --algo ppo --env sb3_wp/FlappingPlate-v0 -optimize --n-trials 6 -n 60000 --n-evaluations 2
+# --eval-episodes 2 --eval-env-kwargs noise_std:0.0 --num-threads 1 --seed 0 --no-optim-plots`. That trial
+# scored 1.68 rad/J with the evaluation noise off; rl_zoo3's Swimmer values (gamma 0.9999, n_steps 1024,
+# batch_size 256, learning_rate 6e-4, gae_lambda 0.98) and the other 5 trials scored 0 (docs/RESULTS.md,
+# "WP vs PPO and ARS").
 sb3_wp/FlappingPlate-v0:
   normalize: true
   n_envs: 4
   n_timesteps: 60000
   policy: MlpPolicy
-  gamma: 0.9999
-  n_steps: 1024
-  batch_size: 256
-  learning_rate: !!float 6e-4
-  gae_lambda: 0.98
+  gamma: 0.999856
+  n_steps: 256
+  batch_size: 16
+  learning_rate: !!float 2.01e-4
+  gae_lambda: 0.988
+  ent_coef: !!float 7.21e-7
+  clip_range: 0.4
+  n_epochs: 20
+  max_grad_norm: 0.792
+  policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
