@@ -13,7 +13,14 @@ from hypothesis import strategies as st
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from sb3_wp.envs import CartPoleSwingUpEnv
-from sb3_wp.experiments.swingup import SWINGUP_CONFIG, angle_as_cos_sin, learning_curves, make_model, train_swingup
+from sb3_wp.experiments.swingup import (
+    SWINGUP_CONFIG,
+    angle_as_cos_sin,
+    learning_curves,
+    make_model,
+    mean_curve,
+    train_swingup,
+)
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
 CART_MASS, POLE_MASS, LENGTH, GRAVITY = 10.0, 1.0, 0.5, 9.81
@@ -289,3 +296,16 @@ def test_cos_sin_wrapper_for_network_policies():
 def test_learning_curves_rejects_unknown_algorithm():
     with pytest.raises(ValueError, match="algorithm"):
         learning_curves([0], 1_000, algorithm="sac")
+
+
+def test_mean_curve_is_the_sample_mean_and_std_over_seeds_up_to_the_shortest_run():
+    # Runs of one study may stop at different evaluations: the curve is cut to the shortest.
+    rng = np.random.default_rng(0)
+    curves = [rng.normal(size=length) for length in (6, 5, 7)]
+    study = {"runs": [{"timesteps": list(range(0, 100 * len(c), 100)), "returns": list(c)} for c in curves]}
+    steps, mean, std = mean_curve(study)
+    np.testing.assert_array_equal(steps, [0, 100, 200, 300, 400])
+    for index in range(5):
+        values = [c[index] for c in curves]
+        assert mean[index] == pytest.approx(sum(values) / 3)
+        assert std[index] == pytest.approx((sum((v - mean[index]) ** 2 for v in values) / 2) ** 0.5)

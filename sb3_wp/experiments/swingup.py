@@ -21,6 +21,7 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_wp.algorithm import WeightPerturbation
+from sb3_wp.experiments.stats import mean_std
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
 
@@ -364,12 +365,12 @@ def mean_curve(study: dict[str, Any], key: str = "returns") -> tuple[np.ndarray,
 
     :param study: the output of :func:`learning_curves` (its runs evaluate at the same env steps)
     :param key: ``"returns"`` or ``"success_rates"``
-    :return: env steps, mean, standard deviation
+    :return: env steps, mean, standard deviation (``ddof=1``, as every band in the figures)
     """
     runs = study["runs"]
     length = min(len(run[key]) for run in runs)
-    values = np.array([run[key][:length] for run in runs])
-    return np.array(runs[0]["timesteps"][:length]), values.mean(axis=0), values.std(axis=0)
+    mean, std = mean_std(np.array([run[key][:length] for run in runs]))
+    return np.array(runs[0]["timesteps"][:length]), mean, std
 
 
 def plot_studies(studies: dict[str, dict[str, Any]], path: str | Path) -> Path:
