@@ -4,7 +4,7 @@ The same K spline candidates (one episode each, 600 control steps of 20 physics 
 
 - through the step API: :class:`~sb3_wp.evaluation.VecEnvEvaluator` on a DummyVecEnv with one
   sub-env per candidate (one batched policy forward per vector step);
-- through the fast path: :class:`~sb3_wp.open_loop.OpenLoopEvaluator` (one batched forward for all
+- through the fast path: :class:`~sb3_wp.evaluation.OpenLoopEvaluator` (one batched forward for all
   steps, then ``FlappingPlateEnv.simulate_actions``: initial states, noise, ``mujoco.rollout`` in C
   threads, scoring);
 - by ``mujoco.rollout`` alone on the control sequences the fast path builds (the floor: physics only),
@@ -28,8 +28,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from benchmarks.common import interleaved, machine, median, timed, update_doc_section, write_json
-from sb3_wp.evaluation import VecEnvEvaluator
-from sb3_wp.open_loop import OpenLoopEvaluator
+from sb3_wp.evaluation import OpenLoopEvaluator, VecEnvEvaluator
 from sb3_wp.policies import SplinePolicy, smoothed_square_wave
 
 ENV_ID = "sb3_wp/FlappingPlate-v0"

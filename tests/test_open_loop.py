@@ -6,8 +6,7 @@ from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import FlappingPlateEnv
-from sb3_wp.evaluation import VecEnvEvaluator, make_evaluator
-from sb3_wp.open_loop import OpenLoopEvaluator
+from sb3_wp.evaluation import OpenLoopEvaluator, VecEnvEvaluator, make_evaluator
 from sb3_wp.policies import LinearPolicy, SplinePolicy, smoothed_square_wave
 from tests.conftest import DriftEnv
 
@@ -123,3 +122,12 @@ def test_wp_learns_the_same_through_both_paths():
     assert not th.equal(fast.policy.flat_parameters(), th.tensor(smoothed_square_wave()))
     th.testing.assert_close(fast.policy.flat_parameters(), slow.policy.flat_parameters(), rtol=0, atol=1e-6)
     assert [info["r"] for info in fast.ep_info_buffer] == pytest.approx([info["r"] for info in slow.ep_info_buffer])
+
+
+def test_the_former_import_paths_still_work():
+    import sb3_wp.evaluation.open_loop
+    import sb3_wp.evaluation.vec_env
+    from sb3_wp.open_loop import OpenLoopEvaluator as FormerOpenLoop
+
+    assert FormerOpenLoop is sb3_wp.evaluation.open_loop.OpenLoopEvaluator
+    assert VecEnvEvaluator is sb3_wp.evaluation.vec_env.VecEnvEvaluator

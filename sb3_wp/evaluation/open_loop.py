@@ -1,0 +1,115 @@
+"""Fast path for open-loop policies: every candidate's whole episode at once, simulated in C threads.
+
+An open-loop policy (``PerturbablePolicy.open_loop``) acts on the clock alone, so its actions for a
+whole episode are known before the episode starts. Envs that can simulate given action sequences
+offer two methods, which know nothing of weight perturbation:
+
+- ``clock_observations() -> (episode_steps, obs_dim)``: the observations of one episode as an
+  open-loop policy reads them (the clock exact, state entries arbitrary);
+- ``simulate_actions(actions (K, episode_steps, act_dim), seed) -> (returns (K,), final_obs, final_infos)``:
+  the episodes' returns, scored exactly as ``step`` scores them (e.g.
+  :meth:`sb3_wp.envs.FlappingPlateEnv.simulate_actions`, which runs ``mujoco.rollout``).
+
+:class:`OpenLoopEvaluator` builds all candidates' action sequences with one batched policy forward
+and hands them to the env in one call; there is no Python in the simulation loop.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch as th
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+
+from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook
+from sb3_wp.policies.base import PerturbablePolicy
+
+SIMULATE_METHOD = "simulate_actions"
+CLOCK_METHOD = "clock_observations"
+
+
+def supports_open_loop(env: VecEnv, policy: PerturbablePolicy) -> bool:
+    """
+    Whether :class:`OpenLoopEvaluator` can stand in for the step API on this env and policy.
+
+    It can when the policy is open-loop and the VecEnv is a plain one (no ``VecEnvWrapper``, such
+    as ``VecNormalize``, that would change rewards or observations) whose envs offer the two methods.
+
+    :param env: the training environment
+    :param policy: the policy
+    """
+    if not policy.open_loop or isinstance(env, VecEnvWrapper):
+        return False
+    return all(env.has_attr(name) for name in (SIMULATE_METHOD, CLOCK_METHOD))
+
+
+class OpenLoopEvaluator(CandidateEvaluator):
+    """
+    Evaluates candidates of an open-loop policy through the env's ``simulate_actions`` (first sub-env).
+
+    The episodes (K candidates × ``n_episodes``) are ordered as :class:`~sb3_wp.evaluation.VecEnvEvaluator`
+    orders its jobs: episode ``j`` is episode ``j // K`` of candidate ``j % K``. They are simulated in
+    one call, with the env's generator reseeded with ``seed`` if given; with one sub-env the returns
+    are then those of the step API, bit for bit up to summation order.
+
+    Step counting: every episode counts its full length, ``K × n_episodes × episode_steps`` env steps
+    in all (no idle sub-envs). Once the batch has run, ``on_step`` is called once per episode, in job
+    order, with ``n_env_steps`` = the episode's length, ``dones = [True]``, the episode's final
+    observation and ``info`` (with a Monitor-style ``"episode"`` entry, so rollout statistics are
+    logged as with the step API) and ``rewards = [return]``. A callback returning False stops the
+    evaluation at that episode (the result is None), as it would stop the step API at that step.
+    The env's Monitor wrapper is bypassed, so these episodes do not appear in its files.
+
+    :param env: a plain VecEnv whose envs offer ``simulate_actions`` and ``clock_observations``
+    :param policy: an open-loop policy
+    """
+
+    def __init__(self, env: VecEnv, policy: PerturbablePolicy) -> None:
+        if not supports_open_loop(env, policy):
+            raise ValueError(
+                f"OpenLoopEvaluator needs an open-loop policy (got {type(policy).__name__}, "
+                f"open_loop={policy.open_loop}) and a plain VecEnv (not a VecEnvWrapper) whose envs offer "
+                f"{SIMULATE_METHOD}() and {CLOCK_METHOD}() (got {type(env).__name__})"
+            )
+        super().__init__(env, policy)
+        self._clock: np.ndarray | None = None
+
+    def action_sequences(self, candidates: th.Tensor) -> np.ndarray:
+        """
+        Every candidate's actions over one episode, from one batched forward pass.
+
+        :param candidates: parameter vectors, shape ``(K, n_params)``
+        :return: actions, shape ``(K, episode_steps, *action_shape)``
+        """
+        if self._clock is None:
+            self._clock = np.asarray(self.env.env_method(CLOCK_METHOD, indices=0)[0])
+        n_candidates, n_steps = len(candidates), len(self._clock)
+        observations = np.tile(self._clock, (n_candidates, 1))
+        params = candidates.repeat_interleave(n_steps, dim=0)
+        actions = self.policy.batched_actions(observations, params)
+        return actions.reshape(n_candidates, n_steps, *actions.shape[1:])
+
+    def evaluate(
+        self, candidates: th.Tensor, n_episodes: int, on_step: StepHook, seed: int | None = None
+    ) -> Evaluation | None:
+        start = time.time()
+        n_candidates = len(candidates)
+        sequences = self.action_sequences(candidates)
+        episode_steps = sequences.shape[1]
+        jobs = np.tile(sequences, (n_episodes,) + (1,) * (sequences.ndim - 1))
+        returns, final_observations, final_infos = self.env.env_method(SIMULATE_METHOD, jobs, seed=seed, indices=0)[0]
+        elapsed = round(time.time() - start, 6)
+        for job, (episode_return, info) in enumerate(zip(returns, final_infos, strict=True)):
+            info = {**info, "episode": {"r": float(episode_return), "l": episode_steps, "t": elapsed}}
+            step_locals = {
+                "dones": np.array([True]),
+                "infos": [info],
+                "rewards": np.array([episode_return]),
+                "new_obs": final_observations[job : job + 1],
+            }
+            if not on_step(episode_steps, step_locals):
+                return None
+        episode_returns = np.asarray(returns, dtype=np.float64).reshape(n_episodes, n_candidates).T
+        episode_lengths = np.full((n_candidates, n_episodes), episode_steps, dtype=np.int64)
+        return Evaluation(episode_returns, episode_lengths, n_candidates * n_episodes * episode_steps)
