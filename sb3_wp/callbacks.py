@@ -3,6 +3,8 @@ r"""SNR of the training updates, measured live and logged next to its closed for
 from __future__ import annotations
 
 import math
+from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -32,15 +34,19 @@ class SNRCallback(BaseCallback):
     For every scored update at weights ``w`` with reward gradient ``g = ∇R(w)`` it splits two kinds of
     vectors into their parts along and across ``g``: the update as applied, ``Δw / η`` (averaging the
     ``n`` perturbations), and each single-perturbation term ``(R_k - b) z_k`` (the paper's SNR). Over a
-    window of ``window`` scored updates it logs ratios of means (never means of ratios):
+    running window of the last ``window`` scored updates it logs ratios of means (never means of
+    ratios), every ``log_freq`` scored updates (the first value after ``min(log_freq, window)`` of
+    them, a partial window at the end of training if updates were scored since the last value):
 
     - ``snr/measured``, ``snr/theory``: the SNR of the updates as applied, beside its closed form for
       ``n`` averaged perturbations (``(n + 2)/(N - 1)`` for the noise-free isotropic Gaussian);
     - ``snr/measured_single``, ``snr/theory_single``: the single-perturbation SNR (paper Eqs. 4-5),
       beside Eq. 11 / Eq. 14 (isotropic Gaussian), the shell formula, or Eq. 16 (reshaped variances);
-    - ``snr/n_params``; where computable ``snr/measured_stderr`` and ``snr/measured_single_stderr``
-      (delta-method standard errors; the latter treats the pooled terms as independent, although
-      they share the update's baseline), ``snr/cos_update_grad`` (mean cosine between update and
+    - ``snr/window`` (the number of scored updates behind the value: fewer than ``window`` early in
+      training and at its end), ``snr/n_params``; ``snr/measured_stderr`` and ``snr/measured_single_stderr``
+      (exact and probe paths: delta-method standard errors, the latter treating the pooled terms as
+      independent, although they share the update's baseline; pairwise path: jackknife over the
+      window's updates), ``snr/cos_update_grad`` (mean cosine between update and
       ``g``), ``snr/phi`` (``s² / (σ² |g|²)`` with ``σ²`` the mean variance; exact path only),
       ``snr/probe_steps`` (env steps spent on probes so far; probe path only).
 
@@ -57,8 +63,10 @@ class SNRCallback(BaseCallback):
     otherwise, and ``σ_v²/2`` per antithetic pair.
 
     Without an exact gradient the noise is unknown and the theory is the noise-free closed form (an
-    upper bound for a noisy env). Two estimators then stand in for ``g``; ``"auto"`` takes the probe up
-    to :data:`PROBE_MAX_PARAMS` parameters and the pairwise statistic above that.
+    upper bound for a noisy env). Two estimators then stand in for ``g``. ``"auto"`` takes the probe up
+    to :data:`PROBE_MAX_PARAMS` parameters if the probe budget of the planned run (``learn``'s
+    ``total_timesteps``) buys at least ``min(log_freq, window)`` probes, so that a value can be logged,
+    and the pairwise statistic otherwise (the probe when ``n_perturbations < 3`` or ``eval_freq`` is given).
 
     **Gradient, pairwise path** (no extra rollouts). The ``n`` terms of one update are independent
     given ``w`` and ``E[t] = Σ g`` (linear regime; exact on a quadratic for Gaussian perturbations), so the
@@ -84,11 +92,14 @@ class SNRCallback(BaseCallback):
     to noise; on other returns third-order terms bias ``ĝ`` by ``O(σ_p²)``, and the ratio of the two
     unbiased forms has an ``O(1/m)`` bias for ``m`` probe pairs. *Cost*: ``n_probe`` rollouts per scored
     update (default ``4N + 8``); with ``eval_freq=None`` probes run only while their env steps stay
-    below ``probe_budget`` of the training steps, so the overhead is bounded by that fraction. The
+    below ``probe_budget`` of the training steps, except that until the first value is logged they may
+    spend that fraction of the whole planned run at once: the overhead is at most ``probe_budget``
+    times the larger of the steps trained and the steps planned. The
     probes count in ``num_timesteps`` and draw from the callback's own generator: they do not change
     which perturbations the training draws.
 
-    :param window: number of scored updates per logged value
+    :param window: number of scored updates in the running window behind each logged value
+    :param log_freq: log a value every this many scored updates
     :param gradient: ``"auto"`` (exact where available, else an estimator), ``"exact"``, ``"pairwise"`` or ``"probe"``
     :param eval_freq: probe path: probe every ``eval_freq`` updates; None to follow ``probe_budget``
     :param n_probe: probe path: probe rollouts per probe (even, ``> 2N``); None for ``4N + 8``
@@ -100,6 +111,7 @@ class SNRCallback(BaseCallback):
     def __init__(
         self,
         window: int = 50,
+        log_freq: int = 5,
         gradient: str = "auto",
         eval_freq: int | None = None,
         n_probe: int | None = None,
@@ -109,6 +121,7 @@ class SNRCallback(BaseCallback):
     ) -> None:
         super().__init__(verbose)
         _check_int(window, "window", minimum=1)
+        _check_int(log_freq, "log_freq", minimum=1)
         if gradient not in GRADIENT_SOURCES:
             raise ValueError(f"gradient must be one of {list(GRADIENT_SOURCES)}, got {gradient!r}")
         if eval_freq is not None:
@@ -122,21 +135,24 @@ class SNRCallback(BaseCallback):
         if seed is not None:
             _check_int(seed, "seed", minimum=0)
         self.window = window
+        self.log_freq = log_freq
         self.gradient = gradient
         self.eval_freq = eval_freq
         self.n_probe = n_probe
         self.probe_budget = float(probe_budget)
         self.seed = seed
-        #: every logged window, as a dict of the logged values
+        #: every logged value set, as a dict of the logged values (consecutive windows overlap)
         self.history: list[dict[str, float]] = []
-        #: the gradient source in use: ``"exact"``, ``"pairwise"`` or ``"probe"`` (None until training starts)
+        #: the gradient source in use: ``"exact"``, ``"pairwise"`` or ``"probe"`` (None until it is chosen)
         self.source: str | None = None
         self.probe_steps = 0
         self._noise_var = 0.0
         self._scale = np.zeros(0)
         self._probe: tuple[th.Tensor, np.ndarray, np.ndarray] | None = None
+        self._planned_steps = 0
         self._generator = th.Generator()
-        self._reset_window()
+        self._window: deque[ScoredUpdate] = deque(maxlen=window)
+        self._unlogged = 0
 
     def _init_callback(self) -> None:
         self.n_params = int(self.model.policy.n_params)
@@ -151,17 +167,23 @@ class SNRCallback(BaseCallback):
         n_units = self.model.n_perturbations
         if self.gradient == "pairwise" and n_units < 3:
             raise ValueError(f"gradient='pairwise' needs n_perturbations >= 3, the model has {n_units}")
-        if self.gradient == "auto":
-            pairwise = n_units >= 3 and self.n_params > PROBE_MAX_PARAMS
-            self.source = "exact" if available else ("pairwise" if pairwise else "probe")
-        else:
+        if self.gradient != "auto":
             self.source = self.gradient
+        elif available:
+            self.source = "exact"
+        elif n_units < 3 or self.eval_freq is not None:
+            self.source = "probe"
+        elif self.n_params > PROBE_MAX_PARAMS:
+            self.source = "pairwise"
+        else:
+            # Chosen after the first update, once the cost of a probe rollout is known.
+            self.source = None
         if self.source == "exact":
             env = self.training_env
             self._noise_var = (
                 float(env.get_attr("noise_std", indices=[0])[0]) ** 2 if env.has_attr("noise_std") else 0.0
             )
-        elif self.source == "probe":
+        elif self.source in ("probe", None):
             if self.n_probe is None:
                 self.n_probe = 4 * self.n_params + 8
             elif self.n_probe <= 2 * self.n_params:
@@ -169,6 +191,9 @@ class SNRCallback(BaseCallback):
             model_seed = getattr(self.model, "seed", None)
             seed = self.seed if self.seed is not None else (0 if model_seed is None else model_seed) + PROBE_SEED_OFFSET
             self._generator.manual_seed(seed)
+
+    def _on_training_start(self) -> None:
+        self._planned_steps = int(self.locals["total_timesteps"]) - self.model._num_timesteps_at_start
 
     @property
     def exact(self) -> bool:
@@ -186,20 +211,6 @@ class SNRCallback(BaseCallback):
         if not (env.has_attr("gradient") and env.has_attr("cost")):
             return False
         return int(np.prod(env.action_space.shape)) == policy.n_params
-
-    def _reset_window(self) -> None:
-        self._parallel: list[np.ndarray] = []
-        self._perpendicular: list[np.ndarray] = []
-        self._single_parallel: list[np.ndarray] = []
-        self._single_perpendicular: list[np.ndarray] = []
-        self._cosines: list[float] = []
-        self._n_scored = 0
-        # Pairwise path, per update: U-statistics of E[(gᵀt)²], |g|², |m|² and the mean of |t|².
-        self._pairwise: list[tuple[float, float, float, float]] = []
-        # Per scored update, what its theory needs; the moments are computed in one batch per window.
-        self._grads: list[np.ndarray] = []
-        self._scales: list[np.ndarray] = []
-        self._single_noise_vars: list[float] = []
 
     def _on_step(self) -> bool:
         return True
@@ -219,24 +230,35 @@ class SNRCallback(BaseCallback):
         update = self.locals["update"].numpy() / self.locals["learning_rate"]
         terms = advantages[:, None] * perturbations
 
+        if self.source is None:
+            affordable = self.probe_budget * self._planned_steps // self._probe_cost()
+            self.source = "probe" if affordable >= self._first_window else "pairwise"
+        scored: ScoredUpdate | None = None
         if self.source == "exact":
             w = weights.numpy()
             grad = -np.asarray(self.training_env.env_method("gradient", w, indices=[0])[0], dtype=np.float64)
-            if self._score(update, terms, grad, None):
-                self._add_theory_inputs(grad, self._single_noise_var(w))
+            scored = self._score(update, terms, grad, None, self._single_noise_var(w))
         elif self.source == "pairwise":
-            self._add_theory_inputs(self._score_pairwise(terms), 0.0)
+            scored = self._score_pairwise(terms)
         else:
             if self._probe is not None and th.equal(self._probe[0], weights):
                 _, grad, covariance = self._probe
-                if self._score(update, terms, grad, covariance):
-                    self._add_theory_inputs(grad, 0.0)
+                scored = self._score(update, terms, grad, covariance, 0.0)
             self._probe = None
             if self._probe_due():
                 self._probe = self._run_probe()
 
-        if self._n_scored >= self.window:
+        if scored is not None:
+            self._window.append(scored)
+            self._unlogged += 1
+            if self._unlogged >= (self.log_freq if self.history else self._first_window):
+                self._log_window()
+
+    def _on_training_end(self) -> None:
+        # The updates scored since the last value would otherwise never be seen.
+        if self._unlogged > 0:
             self._log_window()
+            self.logger.dump(self.num_timesteps)
 
     def _single_noise_var(self, w: np.ndarray) -> float:
         if self.model.baseline == "value":
@@ -244,8 +266,15 @@ class SNRCallback(BaseCallback):
         value = -float(self.training_env.env_method("cost", w, indices=[0])[0])
         return (value - self.locals["baseline"]) ** 2 + self._noise_var
 
-    def _score(self, update: np.ndarray, terms: np.ndarray, grad: np.ndarray, covariance: np.ndarray | None) -> bool:
-        """Add one update's parallel/perpendicular squares to the window; False if ``|g|²`` is not resolved."""
+    def _score(
+        self,
+        update: np.ndarray,
+        terms: np.ndarray,
+        grad: np.ndarray,
+        covariance: np.ndarray | None,
+        single_noise_var: float,
+    ) -> ScoredUpdate | None:
+        """One update's parallel/perpendicular squares; None if ``|g|²`` is not resolved."""
         vectors = np.vstack([update, terms])
         squared_norms = (vectors**2).sum(axis=1)
         projections = vectors @ grad
@@ -256,20 +285,20 @@ class SNRCallback(BaseCallback):
         else:
             projections_sq = projections**2
         if not grad_sq > 0:
-            return False
+            return None
         parallel = projections_sq / grad_sq
-        perpendicular = squared_norms - parallel
-        self._parallel.append(parallel[:1])
-        self._perpendicular.append(perpendicular[:1])
-        self._single_parallel.append(parallel[1:])
-        self._single_perpendicular.append(perpendicular[1:])
         norm = math.sqrt(squared_norms[0] * grad_sq)
-        self._cosines.append(float(projections[0] / norm) if norm > 0 else math.nan)
-        self._n_scored += 1
-        return True
+        return ScoredUpdate(
+            grad=grad,
+            scale=self._scale,
+            single_noise_var=single_noise_var,
+            parallel=parallel,
+            perpendicular=squared_norms - parallel,
+            cosine=float(projections[0] / norm) if norm > 0 else math.nan,
+        )
 
-    def _score_pairwise(self, terms: np.ndarray) -> np.ndarray:
-        """Add one update's U-statistics to the window; return its mean whitened term (a gradient estimate)."""
+    def _score_pairwise(self, terms: np.ndarray) -> ScoredUpdate:
+        """One update's U-statistics, scored against its mean whitened term (a gradient estimate)."""
         if self.model.antithetic:
             half = len(terms) // 2
             terms = (terms[:half] + terms[half:]) / 2
@@ -283,27 +312,22 @@ class SNRCallback(BaseCallback):
         gram = terms @ terms.T
         grad_gram = whitened @ whitened.T
         pairs = n_units * (n_units - 1)
-        self._pairwise.append(
-            (
+        statistics = np.array(
+            [
                 triples,
                 float(grad_gram.sum() - np.trace(grad_gram)) / pairs,
                 float(gram.sum() - np.trace(gram)) / pairs,
                 float(np.trace(gram)) / n_units,
-            )
+            ]
         )
-        self._n_scored += 1
-        return whitened.mean(axis=0)
-
-    def _add_theory_inputs(self, grad: np.ndarray, single_noise_var: float) -> None:
-        self._grads.append(grad)
-        self._scales.append(self._scale)
-        self._single_noise_vars.append(single_noise_var)
+        return ScoredUpdate(grad=whitened.mean(axis=0), scale=self._scale, single_noise_var=0.0, pairwise=statistics)
 
     def _theory(self) -> dict[str, float]:
         """The window's theory: ratios of expected squared norms, summed like the measured ones."""
         model = self.model
-        grads, scales = np.stack(self._grads), np.stack(self._scales)
-        single_noise_vars = np.asarray(self._single_noise_vars)
+        grads = np.stack([scored.grad for scored in self._window])
+        scales = np.stack([scored.scale for scored in self._window])
+        single_noise_vars = np.array([scored.single_noise_var for scored in self._window])
         update_noise_vars = (
             np.full_like(single_noise_vars, self._noise_var / 2) if model.antithetic else single_noise_vars
         )
@@ -327,13 +351,24 @@ class SNRCallback(BaseCallback):
             theory["snr/phi"] = float(np.mean(single_noise_vars / (mean_variances * (grads**2).sum(axis=1))))
         return theory
 
+    @property
+    def _first_window(self) -> int:
+        """Scored updates behind the first logged value."""
+        return min(self.log_freq, self.window)
+
+    def _probe_cost(self) -> float:
+        """Env steps of one probe, at the length of the last update's rollouts."""
+        evaluation = self.locals["evaluation"]
+        return self.n_probe * evaluation.n_steps / max(len(evaluation.returns), 1)
+
     def _probe_due(self) -> bool:
         if self.eval_freq is not None:
             return self.model._n_updates % self.eval_freq == 0
-        evaluation = self.locals["evaluation"]
-        steps_per_rollout = evaluation.n_steps / max(len(evaluation.returns), 1)
         training_steps = self.model.num_timesteps - self.model._num_timesteps_at_start - self.probe_steps
-        return self.probe_steps + self.n_probe * steps_per_rollout <= self.probe_budget * training_steps
+        # Until the first value is logged, probes may draw on the whole run's budget at once, so that the
+        # value comes early; after that they follow the training steps taken.
+        horizon = training_steps if self.history else max(training_steps, self._planned_steps)
+        return self.probe_steps + self._probe_cost() <= self.probe_budget * horizon
 
     def _run_probe(self) -> tuple[th.Tensor, np.ndarray, np.ndarray] | None:
         model = self.model
@@ -359,31 +394,44 @@ class SNRCallback(BaseCallback):
         return weights, grad, covariance
 
     def _measured(self) -> dict[str, float]:
-        measured = snr.ratio_of_means(np.concatenate(self._parallel), np.concatenate(self._perpendicular))
-        single = snr.ratio_of_means(np.concatenate(self._single_parallel), np.concatenate(self._single_perpendicular))
+        window = self._window
+        measured = snr.ratio_of_means(
+            np.array([scored.parallel[0] for scored in window]),
+            np.array([scored.perpendicular[0] for scored in window]),
+        )
+        single = snr.ratio_of_means(
+            np.concatenate([scored.parallel[1:] for scored in window]),
+            np.concatenate([scored.perpendicular[1:] for scored in window]),
+        )
         return {
             "snr/measured": float(measured),
             "snr/measured_stderr": measured.stderr,
             "snr/measured_single": float(single),
             "snr/measured_single_stderr": single.stderr,
-            "snr/cos_update_grad": float(np.nanmean(self._cosines)),
+            "snr/cos_update_grad": float(np.nanmean([scored.cosine for scored in window])),
         }
 
     def _measured_pairwise(self) -> dict[str, float]:
-        triples, grad_sq, mean_sq, total = np.asarray(self._pairwise).T
-        parallel = triples.sum() / grad_sq.sum()
-        perpendicular = total.mean() - parallel
+        statistics = np.stack([scored.pairwise for scored in self._window])
         n_units = self.model.n_perturbations
-        # Averaging identity of sb3_wp.snr with (ĝᵀm)² taken as |m|²: exact when m ∥ g (isotropic noise).
-        parallel_update = mean_sq.mean() + (parallel - mean_sq.mean()) / n_units
+
+        def update_level(rows: np.ndarray) -> float:
+            return _pairwise_snrs(rows, n_units)[0]
+
+        def single_level(rows: np.ndarray) -> float:
+            return _pairwise_snrs(rows, n_units)[1]
+
+        measured, single = _pairwise_snrs(statistics, n_units)
         return {
-            "snr/measured": float(parallel_update / (perpendicular / n_units)),
-            "snr/measured_single": float(parallel / perpendicular),
+            "snr/measured": measured,
+            "snr/measured_stderr": snr.jackknife_stderr(statistics, update_level),
+            "snr/measured_single": single,
+            "snr/measured_single_stderr": snr.jackknife_stderr(statistics, single_level),
         }
 
     def _log_window(self) -> None:
         values = self._measured_pairwise() if self.source == "pairwise" else self._measured()
-        values.update({"snr/n_params": float(self.n_params), **self._theory()})
+        values.update({"snr/window": float(len(self._window)), "snr/n_params": float(self.n_params), **self._theory()})
         if self.source == "probe":
             values["snr/probe_steps"] = float(self.probe_steps)
         for key, value in values.items():
@@ -392,7 +440,41 @@ class SNRCallback(BaseCallback):
         self.history.append(values)
         if self.verbose >= 1:
             print(", ".join(f"{key}={value:.4g}" for key, value in values.items()))
-        self._reset_window()
+        self._unlogged = 0
+
+
+@dataclass(frozen=True)
+class ScoredUpdate:
+    """
+    What one scored update contributes to the window: its squares for the measured SNR, the inputs
+    of its theory.
+
+    :param grad: the gradient it was scored against (exact or estimated)
+    :param scale: the distribution's variances (or the shell's radius) when it was drawn
+    :param single_noise_var: the noise term ``s²`` of one perturbation's return (0 where unknown)
+    :param parallel: exact and probe paths: ``|·_∥|²`` of the update, then of each single term
+    :param perpendicular: exact and probe paths: ``|·_⊥|²`` likewise
+    :param cosine: exact and probe paths: cosine between the update and the gradient
+    :param pairwise: pairwise path: U-statistics of ``E[(gᵀt)²]``, ``|g|²``, ``|m|²`` and the mean ``|t|²``
+    """
+
+    grad: np.ndarray
+    scale: np.ndarray
+    single_noise_var: float
+    parallel: np.ndarray | None = None
+    perpendicular: np.ndarray | None = None
+    cosine: float = math.nan
+    pairwise: np.ndarray | None = None
+
+
+def _pairwise_snrs(statistics: np.ndarray, n_units: int) -> tuple[float, float]:
+    """Update-level and single-perturbation SNRs from the pooled pairwise U-statistics of some updates."""
+    triples, grad_sq, mean_sq, total = statistics.T
+    parallel = triples.sum() / grad_sq.sum()
+    perpendicular = total.mean() - parallel
+    # Averaging identity of sb3_wp.snr with (ĝᵀm)² taken as |m|²: exact when m ∥ g (isotropic noise).
+    parallel_update = mean_sq.mean() + (parallel - mean_sq.mean()) / n_units
+    return float(parallel_update / (perpendicular / n_units)), float(parallel / perpendicular)
 
 
 def _check_int(value: Any, name: str, minimum: int) -> None:

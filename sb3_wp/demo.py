@@ -1,20 +1,82 @@
-"""``sb3-wp demo``: WP learns the cart-pole swing-up, with TensorBoard logs, a learning curve and a GIF."""
+"""``sb3-wp demo``: WP learns the cart-pole swing-up, with its SNR measured live, TensorBoard logs, a plot and a GIF."""
 
 from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+import numpy as np
+
+from sb3_wp import snr
+from sb3_wp.callbacks import SNRCallback
 from sb3_wp.experiments.swingup import SWINGUP_CONFIG, LearningCurveCallback, record_gif, train_swingup
-from sb3_wp.plotting import plot_scalars, read_scalars
+from sb3_wp.plotting import Curve, Panel, plot_panels, read_scalars
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 HANGING_RETURN = -39.48
 
 
+def learning_curve_figure(run_dir: str | Path, path: str | Path) -> Figure:
+    """
+    The demo's picture from its TensorBoard run: the return of the current weights, and below it the
+    SNR of the updates (measured, with its standard-error band, beside the closed form) against env steps.
+
+    :param run_dir: the TensorBoard run (``model.logger.dir``)
+    :param path: the PNG to write
+    :return: the figure written
+    """
+    steps, returns = read_scalars(run_dir, "train/baseline")
+    hanging = Curve("hanging still", steps[[0, -1]], [HANGING_RETURN] * 2, linestyle=":")
+    return_panel = Panel([Curve("return of the current weights w", steps, returns), hanging], "episode return")
+    snr_steps, measured = read_scalars(run_dir, "snr/measured")
+    # A window of one update has no standard error (nothing is logged for it): leave a gap in the band.
+    stderr_at = dict(zip(*read_scalars(run_dir, "snr/measured_stderr"), strict=True))
+    stderr = np.array([stderr_at.get(step, np.nan) for step in snr_steps])
+    theory_steps, theory = read_scalars(run_dir, "snr/theory")
+    _, n_params = read_scalars(run_dir, "snr/n_params")
+    # Eq. 14 as the noise grows: whatever the number of perturbations averaged, the SNR falls to 1/(N − 1).
+    random_walk = snr.random_walk_snr(int(n_params[-1]))
+    snr_panel = Panel(
+        [
+            Curve("measured (update as applied)", snr_steps, measured, stderr=stderr),
+            Curve("theory: linear, noise-free (upper bound)", theory_steps, theory, linestyle="--"),
+            Curve("random walk 1/(N − 1): noise-dominated", snr_steps[[0, -1]], [random_walk] * 2, linestyle=":"),
+        ],
+        "SNR  E|Δw∥|² / E|Δw⊥|²",
+        yscale=None,
+    )
+    return plot_panels(
+        [return_panel, snr_panel], path, xlabel="env steps", title="WP, barycentric policy, cart-pole swing-up"
+    )
+
+
+def snr_summary(callback: SNRCallback) -> str:
+    """
+    The last logged SNR window beside its theory, as the demo prints it.
+
+    :param callback: the callback that measured the run
+    :return: one line per SNR (update as applied, single perturbation)
+    """
+    if not callback.history:
+        return "SNR of the updates: no update was scored"
+    last = callback.history[-1]
+    header = f"SNR of the updates (last {int(last['snr/window'])} updates, {callback.source} gradient estimate):"
+
+    def line(kind: str, suffix: str) -> str:
+        measured, stderr = last[f"snr/measured{suffix}"], last.get(f"snr/measured{suffix}_stderr", float("nan"))
+        return f"  {kind:<20} measured {measured:.4f} ± {stderr:.4f}, theory {last[f'snr/theory{suffix}']:.4f}"
+
+    return "\n".join([header, line("as applied:", ""), line("single perturbation:", "_single")])
+
+
 def main(argv: list[str] | None = None) -> int:
     """
-    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v0`` from the zero policy, then
-    evaluate it, plot its learning curve and render a GIF of one episode.
+    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v0`` from the zero policy, measuring
+    the SNR of its updates as it goes, then evaluate it, plot its learning curve and SNR and render a
+    GIF of one episode.
 
     :param argv: command-line arguments (``--out``, ``--timesteps``, ``--seed``)
     :return: exit code
@@ -29,31 +91,26 @@ def main(argv: list[str] | None = None) -> int:
     if args.timesteps < 1:
         parser.error(f"--timesteps must be >= 1, got {args.timesteps}")
 
-    curve = LearningCurveCallback(eval_freq=50_000)
+    snr_callback = SNRCallback()
     result = train_swingup(
         seed=args.seed,
         timesteps=args.timesteps,
-        callback=curve,
+        callback=[LearningCurveCallback(eval_freq=50_000), snr_callback],
         tensorboard_log=str(args.out / "tb"),
         progress_bar=True,
     )
     model = result.model
     run_dir = Path(model.logger.dir)
     model.save(args.out / "model.zip")
-    steps, returns = read_scalars(run_dir, "train/baseline")
-    figure = plot_scalars(
-        {"return of the current weights w": (steps, returns)},
-        args.out / "learning_curve.png",
-        xlabel="env steps",
-        ylabel="episode return (−∫ cost dt)",
-        title="WP, barycentric policy, cart-pole swing-up",
-    )
+    figure_path = args.out / "learning_curve.png"
+    learning_curve_figure(run_dir, figure_path)
     print(
         f"final policy: return {result.mean_return:.2f} (hanging still: {HANGING_RETURN}), "
         f"swung up and balanced: {'yes' if result.success_rate > 0 else 'no'}, after {result.timesteps} env steps"
     )
+    print(snr_summary(snr_callback))
     print(f"TensorBoard run: {run_dir}  (tensorboard --logdir {args.out / 'tb'})")
-    print(f"learning curve:  {figure}")
+    print(f"learning curve:  {figure_path}")
     print(f"model:           {args.out / 'model.zip'}")
     try:
         print(f"animation:       {record_gif(model, args.out / 'swingup.gif')}")

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 
 def read_scalars(run_dir: str | Path, tag: str) -> tuple[np.ndarray, np.ndarray]:
@@ -26,6 +31,106 @@ def read_scalars(run_dir: str | Path, tag: str) -> tuple[np.ndarray, np.ndarray]
     return np.array([event.step for event in events]), np.array([event.value for event in events])
 
 
+@dataclass(frozen=True)
+class Curve:
+    """
+    One curve of a panel.
+
+    :param label: legend entry
+    :param x: abscissae
+    :param y: values
+    :param stderr: if given, a ±1 standard-error band around ``y``
+    :param linestyle: matplotlib line style (e.g. ``"--"`` for a theory curve)
+    """
+
+    label: str
+    x: np.ndarray
+    y: np.ndarray
+    stderr: np.ndarray | None = None
+    linestyle: str = "-"
+
+
+@dataclass(frozen=True)
+class Panel:
+    """
+    One set of axes of a figure.
+
+    :param curves: what it shows
+    :param ylabel: y-axis label
+    :param yscale: ``"linear"``, ``"log"``, ``"symlog"``, or None to choose from the values: ``"log"`` when
+        all are positive and span more than a decade, ``"symlog"`` (linear within the smallest magnitude
+        shown) when they also reach zero or below, ``"linear"`` otherwise
+    """
+
+    curves: Sequence[Curve]
+    ylabel: str
+    yscale: str | None = "linear"
+
+    def _values(self, with_bands: bool) -> np.ndarray:
+        parts = [np.asarray(curve.y, dtype=np.float64) for curve in self.curves]
+        if with_bands:
+            banded = [curve for curve in self.curves if curve.stderr is not None]
+            parts += [curve.y + sign * curve.stderr for curve in banded for sign in (-1, 1)]
+        values = np.concatenate(parts)
+        return values[np.isfinite(values)]
+
+    def scale(self) -> tuple[str, dict[str, float]]:
+        """The y axis' scale and its matplotlib keyword arguments."""
+        if self.yscale is not None:
+            return self.yscale, {}
+        values = self._values(with_bands=True)
+        magnitudes = np.abs(self._values(with_bands=False))
+        magnitudes = magnitudes[magnitudes > 0]
+        if len(magnitudes) == 0 or np.abs(values).max() <= 10 * magnitudes.min():
+            return "linear", {}
+        if values.min() > 0:
+            return "log", {}
+        return "symlog", {"linthresh": float(magnitudes.min())}
+
+
+def plot_panels(panels: Sequence[Panel], path: str | Path, xlabel: str, title: str) -> Figure:
+    """
+    Plot panels stacked over a shared x axis into a PNG.
+
+    :param panels: the panels, top to bottom
+    :param path: output file
+    :param xlabel: x-axis label (of the bottom panel)
+    :param title: figure title
+    :return: the figure written (closed: inspect it, do not draw on it)
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    figure, axes_list = plt.subplots(len(panels), 1, figsize=(6, 1 + 3 * len(panels)), sharex=True, squeeze=False)
+    for axes, panel in zip(axes_list[:, 0], panels, strict=True):
+        for curve in panel.curves:
+            (line,) = axes.plot(curve.x, curve.y, curve.linestyle, label=curve.label)
+            if curve.stderr is not None:
+                axes.fill_between(
+                    curve.x,
+                    curve.y - curve.stderr,
+                    curve.y + curve.stderr,
+                    color=line.get_color(),
+                    alpha=0.2,
+                    label=f"{curve.label} ± 1 s.e.",
+                )
+        scale, scale_kwargs = panel.scale()
+        axes.set_yscale(scale, **scale_kwargs)
+        axes.set_ylabel(panel.ylabel)
+        axes.grid(alpha=0.3)
+        axes.legend(fontsize="small")
+    axes_list[0, 0].set_title(title)
+    axes_list[-1, 0].set_xlabel(xlabel)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return figure
+
+
 def plot_scalars(
     curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
     path: str | Path,
@@ -35,7 +140,7 @@ def plot_scalars(
     log_y: bool = False,
 ) -> Path:
     """
-    Plot named ``(x, y)`` curves into a PNG.
+    Plot named ``(x, y)`` curves on one set of axes into a PNG.
 
     :param curves: label -> (x, y)
     :param path: output file
@@ -45,22 +150,6 @@ def plot_scalars(
     :param log_y: logarithmic y axis
     :return: the path written
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    figure, axes = plt.subplots(figsize=(6, 4))
-    for label, (x, y) in curves.items():
-        axes.plot(x, y, label=label)
-    axes.set(xlabel=xlabel, ylabel=ylabel, title=title)
-    if log_y:
-        axes.set_yscale("log")
-    axes.grid(alpha=0.3)
-    axes.legend()
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
-    return path
+    panel = Panel([Curve(label, x, y) for label, (x, y) in curves.items()], ylabel, "log" if log_y else "linear")
+    plot_panels([panel], path, xlabel, title)
+    return Path(path)

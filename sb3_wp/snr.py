@@ -341,6 +341,27 @@ def ratio_of_means(parallel: np.ndarray, perpendicular: np.ndarray) -> SNREstima
     return SNREstimate(ratio, stderr, count)
 
 
+def jackknife_stderr(samples: Any, statistic: Callable[[np.ndarray], float]) -> float:
+    r"""
+    Leave-one-out jackknife standard error of a statistic of independent samples.
+
+    .. math:: \mathrm{se}^2 = \frac{M - 1}{M} \sum_i \big(\theta_{(i)} - \bar\theta_{(\cdot)}\big)^2
+
+    with ``θ_(i)`` the statistic without sample ``i``. For smooth statistics (ratios of pooled means
+    such as the SNR estimators) it agrees with the delta method without its derivative.
+
+    :param samples: one row per independent sample, shape ``(M, ...)``
+    :param statistic: maps a stack of rows to a number
+    :return: the standard error (NaN for fewer than 2 samples)
+    """
+    rows = np.asarray(samples, dtype=np.float64)
+    count = len(rows)
+    if count < 2:
+        return math.nan
+    leave_one_out = np.array([statistic(np.delete(rows, index, axis=0)) for index in range(count)])
+    return math.sqrt((count - 1) / count * float(((leave_one_out - leave_one_out.mean()) ** 2).sum()))
+
+
 def update_snr(updates: Any, grad: Any) -> SNREstimate:
     r"""
     Empirical SNR of a batch of updates against the true gradient: mean over mean (Eqs. 4-5).
@@ -479,6 +500,7 @@ __all__ = [
     "anisotropic_snr",
     "gaussian_sampler",
     "gaussian_snr",
+    "jackknife_stderr",
     "monte_carlo_snr",
     "noise_ratio",
     "noisy_gaussian_snr",

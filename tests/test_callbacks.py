@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch as th
 from rl_zoo3.utils import get_callback_list
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
@@ -142,7 +143,9 @@ def test_probe_budget_bounds_the_probe_steps():
     callback = SNRCallback(window=5, gradient="probe", probe_budget=0.1)
     model.learn(3000, callback=callback)
     training_steps = model.num_timesteps - callback.probe_steps
-    assert 0 < callback.probe_steps <= 0.1 * training_steps
+    # Before the first value the probes may spend the planned run's budget early (3000 steps planned).
+    assert 0 < callback.probe_steps <= 0.1 * max(training_steps, 3000)
+    assert callback.history, "the probes gave no value within the run"
 
 
 def scalars(log_dir):
@@ -154,7 +157,7 @@ def scalars(log_dir):
 
 def test_tensorboard_event_files_hold_the_snr_scalars(tmp_path):
     model, steps = bowl_model(3, 16, noise_std=0.03, tensorboard_log=str(tmp_path / "exact"))
-    model.learn(60 * steps, callback=SNRCallback(window=20))
+    model.learn(60 * steps, callback=SNRCallback(window=20, log_freq=20))
     logged = scalars(tmp_path / "exact")
     for tag in ("measured", "theory", "measured_single", "theory_single", "phi", "cos_update_grad"):
         values = logged[f"snr/{tag}"]
@@ -198,6 +201,7 @@ def test_gradient_source_requested_where_it_is_unavailable():
     ("kwargs", "match"),
     [
         (dict(window=0), "window"),
+        (dict(log_freq=0), "log_freq"),
         (dict(gradient="true"), "gradient"),
         (dict(eval_freq=0), "eval_freq"),
         (dict(n_probe=7), "n_probe"),
@@ -208,3 +212,74 @@ def test_gradient_source_requested_where_it_is_unavailable():
 def test_bad_arguments_are_rejected(kwargs, match):
     with pytest.raises(ValueError, match=match):
         SNRCallback(**kwargs)
+
+
+class SNRHistoryWatcher(BaseCallback):
+    """Records, after every update, the update and its weights and how many values the SNR callback has logged."""
+
+    def __init__(self, snr_callback):
+        super().__init__()
+        self.snr_callback = snr_callback
+        self.updates, self.weights, self.logged_values = [], [], []
+
+    def _on_step(self):
+        return True
+
+    def _on_rollout_end(self):
+        self.updates.append(self.locals["update"].numpy().copy())
+        self.weights.append(self.locals["weights"].numpy().copy())
+        self.logged_values.append(len(self.snr_callback.history))
+
+
+def test_a_short_run_logs_online_and_flushes_its_last_partial_window(tmp_path):
+    # Pendulum with 16 updates: far fewer than the default window of 50 scored updates.
+    env = make_vec_env("Pendulum-v1", n_envs=9, seed=0)
+    model = WeightPerturbation("LinearPolicy", env, seed=0, tensorboard_log=str(tmp_path))
+    callback = SNRCallback()
+    model.learn(16 * 9 * 200, callback=callback)
+    assert model._n_updates == 16
+    # Probes of 4N + 8 rollouts do not fit 5% of a 16-update run: the rollout-free estimator is used.
+    assert callback.source == "pairwise"
+    assert [values["snr/window"] for values in callback.history] == [5, 10, 15, 16]
+    logged = scalars(tmp_path)
+    assert len(logged["snr/measured"]) == 4 and logged["snr/window"] == [5.0, 10.0, 15.0, 16.0]
+    assert all(math.isfinite(value) and value > 0 for value in logged["snr/measured_stderr"])
+    (run,) = [path for path in tmp_path.iterdir() if path.is_dir()]
+    accumulator = EventAccumulator(str(run))
+    accumulator.Reload()
+    assert accumulator.Scalars("snr/measured")[-1].step == model.num_timesteps
+
+
+def test_the_running_window_holds_the_last_window_scored_updates():
+    n_params, n_perturbations, window, log_freq, n_updates = 4, 8, 10, 5, 30
+    model, steps = bowl_model(n_params, n_perturbations, noise_std=0.01, matrix="random")
+    callback = SNRCallback(window=window, log_freq=log_freq)
+    watcher = SNRHistoryWatcher(callback)
+    model.learn(n_updates * steps, callback=[callback, watcher])
+    matrix = model.env.get_attr("matrix", indices=[0])[0]
+    # The reward is −wᵀAw: its gradient, computed here, not read from the env.
+    grads = -2 * np.stack(watcher.weights) @ matrix
+    updates = np.stack(watcher.updates)
+    assert [values["snr/window"] for values in callback.history] == [5, 10, 10, 10, 10, 10]
+    for k, values in enumerate(callback.history):
+        end = (k + 1) * log_freq
+        start = max(0, end - window)
+        reference = snr.update_snr(updates[start:end], grads[start:end])
+        assert values["snr/measured"] == pytest.approx(float(reference), rel=1e-9)
+        assert values["snr/measured_stderr"] == pytest.approx(reference.stderr, rel=1e-9)
+
+
+def test_the_probe_path_logs_its_first_value_within_a_few_updates():
+    # An MlpPolicy hides the bowl's gradient; with few parameters and a long planned run, "auto" probes.
+    env = make_vec_env("sb3_wp/QuadraticBowl-v0", n_envs=9, seed=0, env_kwargs=dict(n_params=2))
+    model = WeightPerturbation("MlpPolicy", env, policy_kwargs=dict(net_arch=[2]), seed=0)
+    steps = 9
+    callback = SNRCallback()
+    watcher = SNRHistoryWatcher(callback)
+    model.learn(1000 * steps, callback=[callback, watcher])
+    assert callback.source == "probe"
+    # A probe, then the update it scores, five times over: the first value after update 6.
+    first = watcher.logged_values.index(1) + 1
+    assert first <= 6, first
+    training_steps = model.num_timesteps - callback.probe_steps
+    assert callback.probe_steps <= 0.05 * max(training_steps, 1000 * steps)

@@ -3,8 +3,13 @@
 import subprocess
 import sys
 
+import numpy as np
+from matplotlib.image import imread
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
 from sb3_wp import WeightPerturbation
 from sb3_wp.cli import SUBCOMMANDS, main
+from sb3_wp.demo import learning_curve_figure
 
 
 def test_help_lists_every_subcommand(capsys):
@@ -30,12 +35,35 @@ def test_console_script_is_installed():
 
 
 def test_demo_writes_tensorboard_run_plot_and_model(tmp_path, capsys):
-    assert main(["demo", "--out", str(tmp_path), "--timesteps", "3000"]) == 0
-    assert (tmp_path / "learning_curve.png").stat().st_size > 0
-    assert list((tmp_path / "tb" / "WeightPerturbation_1").glob("events.out.tfevents.*"))
+    # Six updates of 17 episodes of 200 steps: enough for the SNR callback's first values.
+    assert main(["demo", "--out", str(tmp_path), "--timesteps", "20000"]) == 0
+    run_dir = tmp_path / "tb" / "WeightPerturbation_1"
+    assert list(run_dir.glob("events.out.tfevents.*"))
+    accumulator = EventAccumulator(str(run_dir))
+    accumulator.Reload()
+    tags = set(accumulator.Tags()["scalars"])
+    assert {"snr/measured", "snr/theory", "snr/measured_single", "snr/theory_single", "snr/window"} <= tags
     model = WeightPerturbation.load(tmp_path / "model.zip")
-    assert model.num_timesteps >= 3000
-    assert "final policy: return" in capsys.readouterr().out
+    assert model.num_timesteps >= 20000
+    out = capsys.readouterr().out
+    assert "final policy: return" in out
+    theory = accumulator.Scalars("snr/theory")[-1].value
+    assert f"theory {theory:.4f}" in out and "SNR of the updates (last 6 updates" in out
+
+    # The picture the demo wrote: two panels, the return above the SNR, drawn from the event file.
+    figure = learning_curve_figure(run_dir, tmp_path / "again.png")
+    returns_axes, snr_axes = figure.axes
+    (return_line, _) = returns_axes.get_lines()
+    np.testing.assert_allclose(
+        return_line.get_ydata(), [event.value for event in accumulator.Scalars("train/baseline")]
+    )
+    labels = [line.get_label() for line in snr_axes.get_lines()]
+    assert labels[0].startswith("measured") and labels[1].startswith("theory")
+    np.testing.assert_allclose(
+        snr_axes.get_lines()[0].get_ydata(), [e.value for e in accumulator.Scalars("snr/measured")]
+    )
+    height, width = imread(tmp_path / "learning_curve.png").shape[:2]
+    assert (width, height) == tuple(round(size * 120) for size in figure.get_size_inches())
 
 
 def test_bench_rejects_unknown_names(tmp_path, capsys):

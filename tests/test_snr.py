@@ -5,6 +5,8 @@ import time
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from sb3_wp import snr
 
@@ -214,3 +216,19 @@ def test_monte_carlo_snr_is_fast_and_deterministic():
 def test_bad_input_is_rejected_with_the_parameter_named(call, match):
     with pytest.raises(ValueError, match=match):
         call()
+
+
+@given(st.lists(st.floats(-1e3, 1e3), min_size=2, max_size=40))
+def test_the_jackknife_of_a_mean_is_its_textbook_standard_error(values):
+    samples = np.asarray(values)
+    expected = samples.std(ddof=1) / math.sqrt(len(samples))
+    assert snr.jackknife_stderr(samples, np.mean) == pytest.approx(expected, rel=1e-9, abs=1e-9)
+
+
+def test_the_jackknife_of_a_ratio_of_means_agrees_with_the_delta_method():
+    rng = np.random.default_rng(0)
+    rows = np.column_stack([rng.gamma(2.0, size=4000), rng.gamma(5.0, size=4000)])
+    delta = snr.ratio_of_means(rows[:, 0], rows[:, 1])
+    jackknife = snr.jackknife_stderr(rows, lambda kept: kept[:, 0].sum() / kept[:, 1].sum())
+    assert jackknife == pytest.approx(delta.stderr, rel=0.02)
+    assert math.isnan(snr.jackknife_stderr(rows[:1], np.mean))
