@@ -10,7 +10,13 @@ import numpy as np
 
 from sb3_wp import snr
 from sb3_wp.callbacks import SNRCallback
-from sb3_wp.experiments.swingup import SWINGUP_CONFIG, LearningCurveCallback, record_gif, train_swingup
+from sb3_wp.experiments.swingup import (
+    SWINGUP_CONFIG,
+    LearningCurveCallback,
+    SwingUpResult,
+    record_gif,
+    train_swingup,
+)
 from sb3_wp.plotting import Curve, Panel, plot_panels, read_scalars
 
 if TYPE_CHECKING:
@@ -72,6 +78,28 @@ def snr_summary(callback: SNRCallback) -> str:
     return "\n".join([header, line("as applied:", ""), line("single perturbation:", "_single")])
 
 
+def train_demo(
+    out: Path, timesteps: int, seed: int = 0, measure_snr: bool = True, progress_bar: bool = True
+) -> tuple[SwingUpResult, SNRCallback | None]:
+    """
+    The demo's training run: WP on the swing-up with its learning-curve evaluations and, by default, the
+    SNR callback, logging to ``out / "tb"``.
+
+    :param out: output folder
+    :param timesteps: training budget in env steps
+    :param seed: seed of the run
+    :param measure_snr: train with :class:`~sb3_wp.callbacks.SNRCallback` (the demo does; off to time it)
+    :param progress_bar: show SB3's progress bar
+    :return: the training result and the SNR callback (None without it)
+    """
+    snr_callback = SNRCallback() if measure_snr else None
+    callbacks = [LearningCurveCallback(eval_freq=50_000)] + ([snr_callback] if snr_callback else [])
+    result = train_swingup(
+        seed=seed, timesteps=timesteps, callback=callbacks, tensorboard_log=str(out / "tb"), progress_bar=progress_bar
+    )
+    return result, snr_callback
+
+
 def main(argv: list[str] | None = None) -> int:
     """
     Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v0`` from the zero policy, measuring
@@ -91,14 +119,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.timesteps < 1:
         parser.error(f"--timesteps must be >= 1, got {args.timesteps}")
 
-    snr_callback = SNRCallback()
-    result = train_swingup(
-        seed=args.seed,
-        timesteps=args.timesteps,
-        callback=[LearningCurveCallback(eval_freq=50_000), snr_callback],
-        tensorboard_log=str(args.out / "tb"),
-        progress_bar=True,
-    )
+    result, snr_callback = train_demo(args.out, args.timesteps, args.seed)
     model = result.model
     run_dir = Path(model.logger.dir)
     model.save(args.out / "model.zip")
@@ -108,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         f"final policy: return {result.mean_return:.2f} (hanging still: {HANGING_RETURN}), "
         f"swung up and balanced: {'yes' if result.success_rate > 0 else 'no'}, after {result.timesteps} env steps"
     )
+    assert snr_callback is not None
     print(snr_summary(snr_callback))
     print(f"TensorBoard run: {run_dir}  (tensorboard --logdir {args.out / 'tb'})")
     print(f"learning curve:  {figure_path}")
