@@ -9,6 +9,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
+from scipy.stats import rankdata
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
@@ -23,6 +24,7 @@ from sb3_wp.rng import TorchRNG
 SelfWeightPerturbation = TypeVar("SelfWeightPerturbation", bound="WeightPerturbation")
 
 BASELINES = ("value", "moving_average", "none")
+FITNESS_SHAPINGS = ("none", "std", "centered_ranks")
 
 
 class NonFiniteReturnError(RuntimeError):
@@ -59,6 +61,25 @@ class WeightPerturbation(BaseAlgorithm):
     :param baseline_momentum: weight of the past in the moving-average baseline, in [0, 1)
     :param antithetic: evaluate each perturbation in both signs, ``w ± z`` (``2 n_perturbations``
         candidates); the baseline then cancels from the update exactly
+    :param fitness_shaping: what the update weighs the perturbations by, beyond the paper's Eq. 1 (SPEC §6):
+
+        - ``"none"``: ``R_i - b`` (Eq. 1);
+        - ``"std"``: ``(R_i - b) / σ_R``, ``σ_R`` the standard deviation of the returns that enter the
+          update (ARS). Each update keeps Eq. 1's direction, so its SNR is unchanged; only its length
+          is rescaled, an adaptive step size that makes one ``learning_rate`` work across reward scales
+          (``σ_R`` comes from the same batch, so the step is not exactly linear in the returns; a batch
+          of equal returns gives a zero step);
+        - ``"centered_ranks"``: the returns' ranks mapped linearly onto ``[-0.5, 0.5]`` (ties share their
+          mean rank; evolution strategies). Symmetric about 0, so the baseline plays no part (with
+          ``baseline="value"`` its rollout is spent for nothing: prefer ``"none"``). In the linear regime
+          with symmetric perturbations the expected update stays along ``Σ ∇R``, scaled by a factor that
+          depends on the batch; outliers lose their weight, which raises the SNR where heavy-tailed
+          evaluation noise dominates the perpendicular part.
+    :param n_top: with ``antithetic=True``, update on the ``n_top`` pairs ``w ± z`` with the largest
+        ``max(R(w + z), R(w - z))`` only (ARS's V1-t/V2-t), None for all pairs; ``"std"`` shaping then uses
+        the standard deviation of the selected pairs' returns. A biased estimator that spends the update
+        on the most informative directions; its SNR has no closed form (measure it with
+        :class:`~sb3_wp.callbacks.SNRCallback`)
     :param n_eval_episodes: episodes per candidate; a candidate's return is their mean
     :param evaluator_class: back-end that runs the candidates (default: chosen for the env and policy)
     :param stats_window_size: window size for the rollout logging, number of episodes to average
@@ -89,6 +110,8 @@ class WeightPerturbation(BaseAlgorithm):
         baseline: str = "value",
         baseline_momentum: float = 0.9,
         antithetic: bool = False,
+        fitness_shaping: str = "none",
+        n_top: int | None = None,
         n_eval_episodes: int = 1,
         evaluator_class: type[CandidateEvaluator] | None = None,
         stats_window_size: int = 100,
@@ -111,6 +134,14 @@ class WeightPerturbation(BaseAlgorithm):
             raise ValueError(f"baseline_momentum must be a number in [0, 1), got {baseline_momentum!r}")
         if not isinstance(antithetic, bool):
             raise ValueError(f"antithetic must be a bool, got {antithetic!r}")
+        if fitness_shaping not in FITNESS_SHAPINGS:
+            raise ValueError(f"fitness_shaping must be one of {list(FITNESS_SHAPINGS)}, got {fitness_shaping!r}")
+        if n_top is not None:
+            if not antithetic:
+                raise ValueError("n_top selects antithetic pairs: it needs antithetic=True")
+            _check_positive_int(n_top, "n_top")
+            if n_top > n_perturbations:
+                raise ValueError(f"n_top must be at most n_perturbations = {n_perturbations}, got {n_top}")
         if noise_kwargs is not None and not isinstance(noise_kwargs, dict):
             raise ValueError(f"noise_kwargs must be a dict or None, got {noise_kwargs!r}")
 
@@ -133,6 +164,8 @@ class WeightPerturbation(BaseAlgorithm):
         self.baseline = baseline
         self.baseline_momentum = float(baseline_momentum)
         self.antithetic = antithetic
+        self.fitness_shaping = fitness_shaping
+        self.n_top = n_top
         self.n_eval_episodes = n_eval_episodes
         self.evaluator_class = evaluator_class
         self._moving_average_return: float | None = None
@@ -229,6 +262,29 @@ class WeightPerturbation(BaseAlgorithm):
         self._moving_average_return = momentum * baseline + (1 - momentum) * float(returns.mean())
         return baseline
 
+    def _select_top(self, perturbations: th.Tensor, returns: np.ndarray) -> tuple[th.Tensor, np.ndarray]:
+        """The antithetic pairs the update uses: all of them, or the ``n_top`` with the best ``max(R+, R-)``."""
+        if self.n_top is None:
+            return perturbations, returns
+        n_pairs = len(returns) // 2
+        best = np.maximum(returns[:n_pairs], returns[n_pairs:])
+        # A stable sort breaks ties by draw order, so the selection is a function of the returns alone.
+        pairs = np.sort(np.argsort(-best, kind="stable")[: self.n_top])
+        keep = np.concatenate([pairs, pairs + n_pairs])
+        return perturbations[th.as_tensor(keep)], returns[keep]
+
+    def _shape_fitness(self, returns: np.ndarray, baseline: float) -> np.ndarray:
+        """The weights of the perturbations in the update (see ``fitness_shaping``)."""
+        if self.fitness_shaping == "centered_ranks":
+            if len(returns) == 1:
+                return np.zeros(1)
+            return (rankdata(returns) - 1) / (len(returns) - 1) - 0.5
+        advantages = returns - baseline
+        if self.fitness_shaping == "std":
+            spread = returns.std()
+            return advantages / spread if spread > 0 else np.zeros_like(advantages)
+        return advantages
+
     def _check_finite(self, returns: np.ndarray, has_value: bool) -> None:
         bad = np.flatnonzero(~np.isfinite(returns))
         if len(bad) == 0:
@@ -263,7 +319,8 @@ class WeightPerturbation(BaseAlgorithm):
         baseline = self._compute_baseline(returns, float(all_returns[0]) if has_value else None)
 
         learning_rate = self.lr_schedule(progress)
-        advantages = th.as_tensor(returns - baseline, dtype=th.float64)
+        perturbations, returns = self._select_top(perturbations, returns)
+        advantages = th.as_tensor(self._shape_fitness(returns, baseline), dtype=th.float64)
         update = learning_rate * (advantages @ perturbations) / len(perturbations)
         self.policy.set_flat_parameters(weights + update)
         self.distribution.update(update, perturbations, th.as_tensor(returns), baseline)
@@ -287,6 +344,7 @@ class WeightPerturbation(BaseAlgorithm):
                 "perturbations": perturbations,
                 "returns": returns,
                 "baseline": baseline,
+                "advantages": advantages.numpy(),
                 "update": update,
                 "learning_rate": learning_rate,
                 "n_updates": self._n_updates,

@@ -226,7 +226,7 @@ class SNRCallback(BaseCallback):
     def _on_rollout_end(self) -> None:
         weights = self.locals["weights"]
         perturbations = self.locals["perturbations"].numpy()
-        advantages = np.asarray(self.locals["returns"], dtype=np.float64) - self.locals["baseline"]
+        advantages = np.asarray(self.locals["advantages"], dtype=np.float64)
         update = self.locals["update"].numpy() / self.locals["learning_rate"]
         terms = advantages[:, None] * perturbations
 
