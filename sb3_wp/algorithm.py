@@ -15,6 +15,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedule
 from stable_baselines3.common.utils import safe_mean
+from stable_baselines3.common.vec_env import VecEnv, unwrap_vec_normalize
 
 from sb3_wp.distributions import PerturbationDistribution, check_positive, make_distribution
 from sb3_wp.evaluation import CandidateEvaluator, Evaluation, make_evaluator
@@ -80,6 +81,14 @@ class WeightPerturbation(BaseAlgorithm):
         the standard deviation of the selected pairs' returns. A biased estimator that spends the update
         on the most informative directions; its SNR has no closed form (measure it with
         :class:`~sb3_wp.callbacks.SNRCallback`)
+    :param normalize_observations: the policy acts on observations normalised by per-coordinate running
+        statistics that stay frozen during an update, so that every candidate of one update is judged by
+        the same function of ``w``, and are refreshed between updates from every state the update's
+        rollouts visited (ARS V2). A refresh reparametrises the policy: the SNR of the update is that of
+        Eq. 1 in the normalised coordinates. The statistics are buffers of the policy, saved with it
+        and applied by ``predict``. Needs a policy that takes ``normalize_observations`` (``LinearPolicy``,
+        ``MlpPolicy``) and an env that is not a ``VecNormalize`` with ``norm_obs=True`` (which would
+        normalise twice, and update its statistics in the middle of an update)
     :param n_eval_episodes: episodes per candidate; a candidate's return is their mean
     :param evaluator_class: back-end that runs the candidates (default: chosen for the env and policy)
     :param stats_window_size: window size for the rollout logging, number of episodes to average
@@ -112,6 +121,7 @@ class WeightPerturbation(BaseAlgorithm):
         antithetic: bool = False,
         fitness_shaping: str = "none",
         n_top: int | None = None,
+        normalize_observations: bool = False,
         n_eval_episodes: int = 1,
         evaluator_class: type[CandidateEvaluator] | None = None,
         stats_window_size: int = 100,
@@ -142,6 +152,8 @@ class WeightPerturbation(BaseAlgorithm):
             _check_positive_int(n_top, "n_top")
             if n_top > n_perturbations:
                 raise ValueError(f"n_top must be at most n_perturbations = {n_perturbations}, got {n_top}")
+        if not isinstance(normalize_observations, bool):
+            raise ValueError(f"normalize_observations must be a bool, got {normalize_observations!r}")
         if noise_kwargs is not None and not isinstance(noise_kwargs, dict):
             raise ValueError(f"noise_kwargs must be a dict or None, got {noise_kwargs!r}")
 
@@ -166,6 +178,7 @@ class WeightPerturbation(BaseAlgorithm):
         self.antithetic = antithetic
         self.fitness_shaping = fitness_shaping
         self.n_top = n_top
+        self.normalize_observations = normalize_observations
         self.n_eval_episodes = n_eval_episodes
         self.evaluator_class = evaluator_class
         self._moving_average_return: float | None = None
@@ -178,8 +191,14 @@ class WeightPerturbation(BaseAlgorithm):
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self._check_policy_kwargs()
-        self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
+        normalization = {"normalize_observations": True} if self.normalize_observations else {}
+        self.policy = self.policy_class(
+            self.observation_space, self.action_space, **self.policy_kwargs, **normalization
+        )
         self.policy = self.policy.to(self.device)
+        if self.normalize_observations:
+            self._check_single_normalisation(self.env)
+            self._visited = VisitedStates(self.policy.obs_dim)
         self.distribution = make_distribution(self.noise, self.noise_kwargs)
         self.distribution.setup(self.policy.n_params)
         self.rng = TorchRNG(self.seed)
@@ -196,6 +215,11 @@ class WeightPerturbation(BaseAlgorithm):
             "observation_space",
             "action_space",
         }
+        if self.normalize_observations and "normalize_observations" not in accepted:
+            raise ValueError(
+                f"normalize_observations=True needs a policy that takes normalize_observations (LinearPolicy, "
+                f"MlpPolicy); {self.policy_class.__name__} acts on raw observations"
+            )
         unknown = sorted(set(self.policy_kwargs) - accepted)
         if unknown:
             raise ValueError(
@@ -229,9 +253,16 @@ class WeightPerturbation(BaseAlgorithm):
                 if evaluator_class is None
                 else evaluator_class(self.env, self.policy)
             )
+            if self.normalize_observations and not self.evaluator.reports_every_step:
+                raise ValueError(
+                    f"normalize_observations=True needs every state the candidates visit; "
+                    f"{type(self.evaluator).__name__} reports finished episodes only"
+                )
 
         def on_step(n_env_steps: int, step_locals: dict[str, Any]) -> bool:
             self.num_timesteps += n_env_steps
+            if self.normalize_observations:
+                self._visited.add(step_locals["new_obs"])
             # Episode statistics exist only where an episode ended: skip the scan of every info otherwise.
             if self.ep_info_buffer is not None and step_locals["dones"].any():
                 self._update_info_buffer(step_locals["infos"], step_locals["dones"])
@@ -246,7 +277,28 @@ class WeightPerturbation(BaseAlgorithm):
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         super().set_env(env, force_reset=force_reset)
+        if self.normalize_observations:
+            self._check_single_normalisation(self.env)
         self.evaluator = None
+
+    @staticmethod
+    def _check_single_normalisation(env: VecEnv | None) -> None:
+        normalizer = None if env is None else unwrap_vec_normalize(env)
+        if normalizer is not None and normalizer.norm_obs:
+            raise ValueError(
+                "normalize_observations=True on a VecNormalize with norm_obs=True would normalise the observations "
+                "twice: use one of them (VecNormalize(norm_obs=False, norm_reward=...) is fine)"
+            )
+
+    def _refresh_observation_statistics(self) -> None:
+        """Between updates: fold the states the last rollouts visited into the policy's normalisation."""
+        count, mean, var = self._visited.moments()
+        if count == 0:
+            return
+        statistics = self.policy.observation_statistics()
+        statistics.update_from_moments(mean, var, count)
+        self.policy.set_observation_statistics(statistics)
+        self._visited = VisitedStates(self.policy.obs_dim)
 
     def _compute_baseline(self, returns: np.ndarray, value: float | None) -> float:
         if self.baseline == "value":
@@ -323,6 +375,8 @@ class WeightPerturbation(BaseAlgorithm):
         advantages = th.as_tensor(self._shape_fitness(returns, baseline), dtype=th.float64)
         update = learning_rate * (advantages @ perturbations) / len(perturbations)
         self.policy.set_flat_parameters(weights + update)
+        if self.normalize_observations:
+            self._refresh_observation_statistics()
         self.distribution.update(update, perturbations, th.as_tensor(returns), baseline)
         self._n_updates += 1
 
@@ -411,6 +465,33 @@ class WeightPerturbation(BaseAlgorithm):
 
     def _get_torch_save_params(self) -> tuple[list[str], list[str]]:
         return ["policy", "distribution", "rng"], []
+
+
+class VisitedStates:
+    """
+    Sums of the observations seen during an update, for the normalisation statistics of the next.
+
+    :param obs_dim: size of a flattened observation
+    """
+
+    def __init__(self, obs_dim: int) -> None:
+        self.count = 0
+        self.sum = np.zeros(obs_dim)
+        self.sum_of_squares = np.zeros(obs_dim)
+
+    def add(self, observations: np.ndarray) -> None:
+        """:param observations: a batch of observations, shape ``(batch, *obs_shape)``"""
+        flat = np.asarray(observations, dtype=np.float64).reshape(len(observations), -1)
+        self.count += len(flat)
+        self.sum += flat.sum(axis=0)
+        self.sum_of_squares += (flat**2).sum(axis=0)
+
+    def moments(self) -> tuple[int, np.ndarray, np.ndarray]:
+        """:return: count, mean and (population) variance of the observations added"""
+        if self.count == 0:
+            return 0, self.sum, self.sum_of_squares
+        mean = self.sum / self.count
+        return self.count, mean, np.maximum(self.sum_of_squares / self.count - mean**2, 0.0)
 
 
 def _check_positive_int(value: Any, name: str) -> None:

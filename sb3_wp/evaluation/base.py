@@ -11,7 +11,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
@@ -51,6 +51,10 @@ class CandidateEvaluator(ABC):
     :param env: the environment
     :param policy: the policy whose parameter vectors the candidates are
     """
+
+    #: Whether ``on_step`` sees every vector step (its ``new_obs`` the observations the policies act on),
+    #: rather than one call per finished episode.
+    reports_every_step: ClassVar[bool] = True
 
     def __init__(self, env: VecEnv, policy: PerturbablePolicy) -> None:
         self.env = env

@@ -17,6 +17,7 @@ and hands them to the env in one call; there is no Python in the simulation loop
 from __future__ import annotations
 
 import time
+from typing import ClassVar
 
 import numpy as np
 import torch as th
@@ -64,6 +65,8 @@ class OpenLoopEvaluator(CandidateEvaluator):
     :param env: a plain VecEnv whose envs offer ``simulate_actions`` and ``clock_observations``
     :param policy: an open-loop policy
     """
+
+    reports_every_step: ClassVar[bool] = False
 
     def __init__(self, env: VecEnv, policy: PerturbablePolicy) -> None:
         if not supports_open_loop(env, policy):

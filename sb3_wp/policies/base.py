@@ -9,6 +9,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 
 
 class PerturbablePolicy(BasePolicy):
@@ -24,13 +25,20 @@ class PerturbablePolicy(BasePolicy):
     :param action_space: action space of the environment
     :param squash_output: for ``Box`` actions, squash the output with tanh and rescale it to the bounds
         instead of clipping it
+    :param normalize_observations: act on ``(o - μ) / sqrt(v + 1e-8)`` with per-coordinate statistics
+        ``μ, v`` held as buffers (saved with the policy, not perturbed; the identity until
+        :meth:`set_observation_statistics` sets them), as random search's V2 does
     """
 
     #: True when the action depends on time only, not on the state (enables open-loop fast paths).
     open_loop: ClassVar[bool] = False
 
     def __init__(
-        self, observation_space: spaces.Space, action_space: spaces.Space, squash_output: bool = False
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        squash_output: bool = False,
+        normalize_observations: bool = False,
     ) -> None:
         if not isinstance(observation_space, spaces.Box):
             raise ValueError(
@@ -44,7 +52,40 @@ class PerturbablePolicy(BasePolicy):
             raise ValueError("squash_output=True needs a Box action_space")
         if squash_output and not np.all(np.isfinite(action_space.low) & np.isfinite(action_space.high)):
             raise ValueError("squash_output=True needs finite action bounds")
+        if not isinstance(normalize_observations, bool):
+            raise ValueError(f"normalize_observations must be a bool, got {normalize_observations!r}")
         super().__init__(observation_space, action_space, squash_output=squash_output)
+        self.normalize_observations = normalize_observations
+        if normalize_observations:
+            # float64, and never cast with the parameters: the statistics accumulate over a whole run.
+            # The count starts where SB3's RunningMeanStd starts, at a tiny weight on the identity.
+            self.register_buffer("observation_mean", th.zeros(self.obs_dim, dtype=th.float64))
+            self.register_buffer("observation_var", th.ones(self.obs_dim, dtype=th.float64))
+            self.register_buffer("observation_count", th.tensor(1e-4, dtype=th.float64))
+
+    def observation_statistics(self) -> RunningMeanStd:
+        """:return: a copy of the normalisation statistics (mean, variance and the count behind them)"""
+        if not self.normalize_observations:
+            raise ValueError(f"this {type(self).__name__} was built with normalize_observations=False")
+        statistics = RunningMeanStd(shape=(self.obs_dim,))
+        statistics.mean = self.observation_mean.cpu().numpy().copy()
+        statistics.var = self.observation_var.cpu().numpy().copy()
+        statistics.count = float(self.observation_count)
+        return statistics
+
+    def set_observation_statistics(self, statistics: RunningMeanStd) -> None:
+        """:param statistics: per-coordinate mean, variance and count of the observations to normalise by"""
+        if not self.normalize_observations:
+            raise ValueError(f"this {type(self).__name__} was built with normalize_observations=False")
+        with th.no_grad():
+            self.observation_mean.copy_(th.as_tensor(np.reshape(statistics.mean, -1)))
+            self.observation_var.copy_(th.as_tensor(np.reshape(statistics.var, -1)))
+            self.observation_count.fill_(float(statistics.count))
+
+    def _normalize(self, obs: th.Tensor) -> th.Tensor:
+        if not self.normalize_observations:
+            return obs
+        return (obs - self.observation_mean.to(obs.dtype)) / th.sqrt(self.observation_var.to(obs.dtype) + 1e-8)
 
     @property
     def obs_dim(self) -> int:
@@ -104,7 +145,7 @@ class PerturbablePolicy(BasePolicy):
 
     def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
         """:return: raw outputs of the policy with its own weights, shape ``(batch, output_dim)``"""
-        obs = obs.reshape(obs.shape[0], -1).to(self.dtype)
+        obs = self._normalize(obs.reshape(obs.shape[0], -1).to(self.dtype))
         params = th.nn.utils.parameters_to_vector(self.parameters())
         return self.forward_batch(obs, params.expand(obs.shape[0], -1))
 
@@ -133,7 +174,7 @@ class PerturbablePolicy(BasePolicy):
         """
         with th.inference_mode():
             obs_tensor = th.from_numpy(np.asarray(obs, dtype=np.float32)).to(params.device, params.dtype)
-            obs_tensor = obs_tensor.reshape(len(obs), -1)
+            obs_tensor = self._normalize(obs_tensor.reshape(len(obs), -1))
             actions = self.outputs_to_actions(self.forward_batch(obs_tensor, params)).cpu().numpy()
         if isinstance(self.action_space, spaces.Discrete):
             return actions

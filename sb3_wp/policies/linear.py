@@ -25,6 +25,7 @@ class LinearPolicy(PerturbablePolicy):
     :param bias: add a bias ``b`` (after ``W`` in the parameter vector)
     :param squash_output: squash ``Box`` actions with tanh and rescale them to the bounds
     :param initial_weight: initial value of every entry of ``W`` (on the bowl, ``1.0`` is the paper's ``w₀ = 1``)
+    :param normalize_observations: act on normalised observations (see :class:`PerturbablePolicy`)
     """
 
     def __init__(
@@ -34,8 +35,11 @@ class LinearPolicy(PerturbablePolicy):
         bias: bool = False,
         squash_output: bool = False,
         initial_weight: float = 0.0,
+        normalize_observations: bool = False,
     ) -> None:
-        super().__init__(observation_space, action_space, squash_output=squash_output)
+        super().__init__(
+            observation_space, action_space, squash_output=squash_output, normalize_observations=normalize_observations
+        )
         if (
             isinstance(initial_weight, bool)
             or not isinstance(initial_weight, (int, float))
@@ -57,5 +61,7 @@ class LinearPolicy(PerturbablePolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(bias=self.bias, initial_weight=self.initial_weight)
+        data.update(
+            bias=self.bias, initial_weight=self.initial_weight, normalize_observations=self.normalize_observations
+        )
         return data

@@ -21,6 +21,7 @@ class MlpPolicy(PerturbablePolicy):
     :param net_arch: sizes of the hidden layers
     :param activation_fn: activation after each hidden layer
     :param squash_output: squash ``Box`` actions with tanh and rescale them to the bounds
+    :param normalize_observations: act on normalised observations (see :class:`PerturbablePolicy`)
     """
 
     def __init__(
@@ -30,8 +31,11 @@ class MlpPolicy(PerturbablePolicy):
         net_arch: list[int] | None = None,
         activation_fn: type[th.nn.Module] = th.nn.Tanh,
         squash_output: bool = False,
+        normalize_observations: bool = False,
     ) -> None:
-        super().__init__(observation_space, action_space, squash_output=squash_output)
+        super().__init__(
+            observation_space, action_space, squash_output=squash_output, normalize_observations=normalize_observations
+        )
         self.net_arch = [64, 64] if net_arch is None else list(net_arch)
         if not all(isinstance(size, int) and size > 0 for size in self.net_arch):
             raise ValueError(f"net_arch must be a list of positive integers, got {net_arch!r}")
@@ -51,5 +55,9 @@ class MlpPolicy(PerturbablePolicy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(net_arch=self.net_arch, activation_fn=self.activation_fn)
+        data.update(
+            net_arch=self.net_arch,
+            activation_fn=self.activation_fn,
+            normalize_observations=self.normalize_observations,
+        )
         return data

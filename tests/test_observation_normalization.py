@@ -1,0 +1,123 @@
+"""Observation normalisation frozen during an update and refreshed between updates (ARS V2)."""
+
+import numpy as np
+import pytest
+import torch as th
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_wp import WeightPerturbation
+from sb3_wp.zoo import train
+
+
+def pendulum(n_envs=5):
+    return make_vec_env("Pendulum-v1", n_envs=n_envs, seed=0)
+
+
+def normalized_model(env=None, **kwargs):
+    kwargs = {"normalize_observations": True, "n_perturbations": 4, "learning_rate": 0.05, "seed": 0, **kwargs}
+    return WeightPerturbation("LinearPolicy", env or pendulum(), **kwargs)
+
+
+class StatisticsSpy(BaseCallback):
+    """
+    Per update (5 candidates on 5 sub-envs: 1 000 steps), the statistics in force at every vector step;
+    and every observation the steps returned.
+    """
+
+    def __init__(self):
+        super().__init__()
+        self.seen_per_update, self.observations = [[]], []
+
+    def _on_step(self):
+        policy = self.model.policy
+        self.seen_per_update[-1].append((policy.observation_mean.clone(), policy.observation_var.clone()))
+        self.observations.append(np.array(self.locals["new_obs"], dtype=np.float64))
+        return True
+
+    def _on_rollout_end(self):
+        self.seen_per_update.append([])
+
+
+def test_every_candidate_of_an_update_sees_the_same_statistics():
+    model, spy = normalized_model(), StatisticsSpy()
+    model.learn(5 * 5 * 200, callback=spy)
+    per_update = [steps for steps in spy.seen_per_update if steps]
+    assert len(per_update) == model._n_updates >= 4
+    for steps in per_update:
+        first_mean, first_var = steps[0]
+        assert all(th.equal(mean, first_mean) and th.equal(var, first_var) for mean, var in steps)
+    # ... and they are refreshed between updates.
+    assert not th.equal(per_update[0][0][0], per_update[1][0][0])
+
+
+def test_the_statistics_are_those_of_every_state_visited():
+    model, spy = normalized_model(), StatisticsSpy()
+    model.learn(4 * 5 * 200, callback=spy)
+    visited = np.concatenate(spy.observations)
+    policy = model.policy
+    # The identity prior weighs 1e-4 observations against thousands: invisible at this tolerance.
+    np.testing.assert_allclose(policy.observation_mean.numpy(), visited.mean(axis=0), rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(policy.observation_var.numpy(), visited.var(axis=0), rtol=1e-6)
+    assert float(policy.observation_count) == pytest.approx(len(visited) + 1e-4)
+
+
+def test_predict_after_load_normalises_identically(tmp_path):
+    model = normalized_model()
+    model.learn(3 * 5 * 200)
+    model.save(tmp_path / "model.zip")
+    loaded = WeightPerturbation.load(tmp_path / "model.zip")
+    obs = np.random.default_rng(0).uniform(-1, 1, size=(16, 3)).astype(np.float32)
+    np.testing.assert_array_equal(loaded.predict(obs)[0], model.predict(obs)[0])
+    # The action by hand: W (o - μ) / sqrt(v + 1e-8), clipped to the action bounds.
+    mean, var = model.policy.observation_mean.numpy(), model.policy.observation_var.numpy()
+    weight = model.policy.linear.weight.detach().double().numpy()
+    expected = np.clip((obs - mean) / np.sqrt(var + 1e-8) @ weight.T, -2.0, 2.0)
+    np.testing.assert_allclose(loaded.predict(obs)[0], expected, rtol=1e-5, atol=1e-5)
+    assert not np.allclose(mean, 0.0)
+
+
+def test_resume_with_normalisation_is_bitwise(tmp_path):
+    straight = normalized_model()
+    straight.learn(6 * 5 * 200)
+    first = normalized_model()
+    first.learn(2 * 5 * 200)
+    first.save(tmp_path / "half.zip")
+    resumed = WeightPerturbation.load(tmp_path / "half.zip", env=pendulum())
+    resumed.learn(4 * 5 * 200, reset_num_timesteps=False)
+    assert resumed.num_timesteps == straight.num_timesteps
+    np.testing.assert_array_equal(resumed.policy.parameters_to_vector(), straight.policy.parameters_to_vector())
+    np.testing.assert_array_equal(resumed.policy.observation_var.numpy(), straight.policy.observation_var.numpy())
+
+
+def test_double_normalisation_and_raw_coordinate_policies_are_refused():
+    with pytest.raises(ValueError, match="normalise the observations twice"):
+        normalized_model(VecNormalize(pendulum(), norm_obs=True))
+    normalized_model(VecNormalize(pendulum(), norm_obs=False, norm_reward=True))
+    with pytest.raises(ValueError, match="normalize_observations=True needs a policy that takes"):
+        WeightPerturbation(
+            "BarycentricPolicy",
+            pendulum(),
+            normalize_observations=True,
+            policy_kwargs=dict(low=[-1, -1, -8], high=[1, 1, 8], n_points=[2, 2, 2]),
+        )
+    with pytest.raises(ValueError, match="normalize_observations must be a bool"):
+        normalized_model(normalize_observations="yes")
+    with pytest.raises(ValueError, match="normalize_observations=True on a VecNormalize"):
+        normalized_model().set_env(VecNormalize(pendulum()))
+    assert not WeightPerturbation("LinearPolicy", pendulum()).policy.normalize_observations
+
+
+def test_zoo_yaml_turns_it_on(tmp_path):
+    entry = {"n_envs": 3, "n_timesteps": 3000, "policy": "LinearPolicy", "normalize_observations": True}
+    config = tmp_path / "wp.yml"
+    config.write_text(yaml.safe_dump({"Pendulum-v1": entry}))
+    code = train(
+        ["--env", "Pendulum-v1", "-conf", str(config), "-f", str(tmp_path / "logs"), "--seed", "0",
+         "--eval-freq", "-1", "--verbose", "0"]
+    )  # fmt: skip
+    assert code == 0
+    model = WeightPerturbation.load(tmp_path / "logs" / "wp" / "Pendulum-v1_1" / "Pendulum-v1.zip")
+    assert model.normalize_observations and float(model.policy.observation_count) > 1000
