@@ -3,6 +3,7 @@
 import gymnasium
 
 from sb3_wp.envs.cartpole_swingup_v0 import CartPoleSwingUpEnv
+from sb3_wp.envs.cartpole_swingup_v1 import EPISODE_STEPS, CartPoleSwingUpV1Env
 from sb3_wp.envs.flapping_plate_v0 import FlappingPlateEnv
 from sb3_wp.envs.quadratic_bowl_v0 import QuadraticBowlEnv
 
@@ -10,7 +11,10 @@ _ENVS = {
     "sb3_wp/QuadraticBowl-v0": dict(entry_point="sb3_wp.envs.quadratic_bowl_v0:QuadraticBowlEnv"),
     "sb3_wp/FlappingPlate-v0": dict(entry_point="sb3_wp.envs.flapping_plate_v0:FlappingPlateEnv"),
     "sb3_wp/CartPoleSwingUp-v0": dict(
-        entry_point="sb3_wp.envs.cartpole_swingup_v0:CartPoleSwingUpEnv", max_episode_steps=200
+        entry_point="sb3_wp.envs.cartpole_swingup_v0:CartPoleSwingUpEnv", max_episode_steps=EPISODE_STEPS
+    ),
+    "sb3_wp/CartPoleSwingUp-v1": dict(
+        entry_point="sb3_wp.envs.cartpole_swingup_v1:CartPoleSwingUpV1Env", max_episode_steps=EPISODE_STEPS
     ),
 }
 
@@ -22,4 +26,4 @@ def register_envs() -> None:
             gymnasium.register(id=env_id, **kwargs)
 
 
-__all__ = ["CartPoleSwingUpEnv", "FlappingPlateEnv", "QuadraticBowlEnv", "register_envs"]
+__all__ = ["CartPoleSwingUpEnv", "CartPoleSwingUpV1Env", "FlappingPlateEnv", "QuadraticBowlEnv", "register_envs"]

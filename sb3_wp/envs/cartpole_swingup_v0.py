@@ -25,6 +25,19 @@ _INSTABILITY_WARNINGS = tuple(
 )
 
 
+def touching_stop(cart_positions: np.ndarray | float, stop_position: float) -> np.ndarray:
+    """
+    Whether the cart is pressed into an end stop (the slider's joint limit is active there).
+
+    A function of arrays, so that one state, a batch of states or the physics steps of a rollout are checked alike.
+
+    :param cart_positions: cart positions ``x`` (m), any shape
+    :param stop_position: the stops' distance from the centre of the track (m)
+    :return: booleans of the same shape, True where ``|x| >= stop_position``
+    """
+    return np.abs(cart_positions) >= stop_position
+
+
 class CartPolePhysics:
     """
     Named accessors to the cart-pole's MuJoCo state (the physics side; the task lives in the env).
@@ -48,6 +61,10 @@ class CartPolePhysics:
     def angle_from_upright(self) -> float:
         """Signed angle between the pole and the upward vertical (rad), in ``[-π, π)``."""
         return float(self.data.qpos[1] % (2 * np.pi) - np.pi)
+
+    def stop_position(self) -> float:
+        """Distance of the end stops from the centre of the track (m): the slider's joint limit."""
+        return float(self.model.jnt_range[0, 1])
 
     def state(self) -> np.ndarray:
         """A copy of ``(x, θ, ẋ, θ̇)``, with ``θ`` wrapped as in :meth:`pole_angle`."""
@@ -131,6 +148,10 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
       after which it resets its state), the episode is truncated and ``info["physics_unstable"]`` is
       True.
     * There is no termination: the end stops keep the cart on the track.
+
+    ``info["touching_stop"]`` is True if the cart was pressed into an end stop (``|x| >= 2 m``) at any physics
+    step of the control step. In this version the stops are part of the task: a policy may push against
+    them (``sb3_wp/CartPoleSwingUp-v1`` ends the episode there instead).
 
     ``info["is_success"]`` is True once the pole has been within `upright_tolerance` of upright at every
     control step of the last `success_duration` seconds; at the end of an episode it says whether
@@ -226,12 +247,24 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         self.data.ctrl[:] = ctrl
         mujoco.mj_step(self.model, self.data, nstep=n_frames)
 
+    def _advance(self, control: float) -> np.ndarray:
+        """One control step, a physics step at a time (as ``mj_step(nstep=frame_skip)`` does, bitwise).
+
+        :return: the cart position after each physics step, so that a stop touched between two control
+            steps is seen
+        """
+        positions = np.empty(self.frame_skip)
+        for frame in range(self.frame_skip):
+            self._step_mujoco_simulation(control, 1)
+            positions[frame] = self.data.qpos[0]
+        return positions
+
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if np.shape(action) != (1,):
             raise ValueError(f"action must have shape (1,), got {np.shape(action)}")
         control = min(max(float(action[0]), -1.0), 1.0)
         instabilities = self.physics.instability_count()
-        self._step_mujoco_simulation(control, self.frame_skip)
+        positions = self._advance(control)
         unstable = self.physics.instability_count() > instabilities
 
         dt = self.dt
@@ -248,6 +281,7 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
             "cost_control": cost_control,
             "is_success": self._upright_steps >= self._success_steps,
             "physics_unstable": unstable,
+            "touching_stop": bool(touching_stop(positions, self.physics.stop_position()).any()),
         }
         if self.render_mode == "human":
             self.render()

@@ -73,6 +73,8 @@ class Metric:
 METRICS: dict[str, Metric] = {
     # Hanging still costs 4π² ≈ 39.5 (the env's docstring); a swing-up held to the end costs far less.
     "sb3_wp/CartPoleSwingUp-v0": Metric("episode cost", sign=-1.0, threshold=15.0),
+    # v1 charges a stop touch as hanging for the time left: the same scale, the same mark.
+    "sb3_wp/CartPoleSwingUp-v1": Metric("episode cost", sign=-1.0, threshold=15.0),
     # The starting smoothed square wave scores about 1.9 rad/J with the noise off: twice that is the mark.
     "sb3_wp/FlappingPlate-v0": Metric("efficiency (rad/J)", threshold=4.0, eval_env_kwargs={"noise_std": 0.0}),
     "sb3_wp/QuadraticBowl-v0": Metric("cost J(w)", sign=-1.0),
@@ -109,6 +111,8 @@ class LearningCurveRecorder(BaseCallback):
         self.seconds: list[float] = []
         self.returns: list[float] = []
         self.success_rates: list[float] = []
+        #: per evaluation, how many of its episodes touched an end stop (None: the env does not report it)
+        self.stop_episodes: list[int | None] = []
 
     def _on_training_start(self) -> None:
         self._clock = time.perf_counter()
@@ -131,10 +135,20 @@ class LearningCurveRecorder(BaseCallback):
         self.seconds.append(started - self._clock - self._eval_seconds)
         sync_envs_normalization(self.training_env, self.eval_env)
         successes: list[bool] = []
+        # Per sub-env: None until the env reports end-stop contact, then whether this episode touched a stop.
+        touching: list[bool | None] = [None] * self.eval_env.num_envs
+        touched_episodes: list[bool] = []
 
         def record_success(step_locals: dict[str, Any], _: dict[str, Any]) -> None:
-            if step_locals["done"] and "is_success" in step_locals["info"]:
-                successes.append(bool(step_locals["info"]["is_success"]))
+            env_index, info = step_locals["i"], step_locals["info"]
+            if "touching_stop" in info:
+                touching[env_index] = bool(touching[env_index]) or bool(info["touching_stop"])
+            if step_locals["done"]:
+                if "is_success" in info:
+                    successes.append(bool(info["is_success"]))
+                if touching[env_index] is not None:
+                    touched_episodes.append(bool(touching[env_index]))
+                    touching[env_index] = False
 
         returns, _ = evaluate_policy(
             self.model,
@@ -146,6 +160,7 @@ class LearningCurveRecorder(BaseCallback):
         )
         self.returns.append(float(np.mean(returns)))
         self.success_rates.append(float(np.mean(successes)) if successes else math.nan)
+        self.stop_episodes.append(sum(touched_episodes) if touched_episodes else None)
         self._eval_seconds += time.perf_counter() - started
 
 
@@ -203,6 +218,8 @@ def train_and_evaluate(
         "seconds": recorder.seconds,
         "returns": recorder.returns,
         "success_rates": recorder.success_rates,
+        "stop_episodes": recorder.stop_episodes,
+        "n_eval_episodes": n_eval_episodes,
     }
 
 
@@ -240,7 +257,7 @@ def _mean_std_text(values: list[float], digits: int = 3) -> str:
 
 def summarize(runs: list[dict[str, Any]], metric: Metric) -> list[dict[str, Any]]:
     """
-    One table row per variant: final score, env steps to the threshold, success rate, wall-clock.
+    One table row per variant: final score, env steps to the threshold, success rate, end-stop contact, wall-clock.
 
     :param runs: results of :func:`train_and_evaluate`
     :param metric: how the runs are scored
@@ -256,6 +273,12 @@ def summarize(runs: list[dict[str, Any]], metric: Metric) -> list[dict[str, Any]
             "seeds": len(mine),
             "final": finals,
             "success_rate": [run["success_rates"][-1] for run in mine],
+            # Final evaluation: (episodes that touched an end stop, episodes), for envs that report it.
+            "stop_episodes": [
+                (run["stop_episodes"][-1], run["n_eval_episodes"])
+                for run in mine
+                if run.get("stop_episodes") and run["stop_episodes"][-1] is not None
+            ],
             "seconds_per_100k_steps": per_100k,
         }
         if metric.threshold is not None:
@@ -279,8 +302,11 @@ def markdown_table(rows: list[dict[str, Any]], metric: Metric, budget: int, eval
     header = ["algorithm", "seeds", f"final {metric.name}"]
     if metric.threshold is not None:
         header.append(f"env steps to {metric.name} {'≥' if metric.higher_is_better else '≤'} {metric.threshold:g}")
+    has_stops = any(row["stop_episodes"] for row in rows)
     if has_success:
         header.append("final success rate")
+    if has_stops:
+        header.append("episodes that touched a stop")
     header.append("wall-clock s / 100k steps")
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for row in rows:
@@ -290,12 +316,16 @@ def markdown_table(rows: list[dict[str, Any]], metric: Metric, budget: int, eval
             cells.append(f"{_mean_std_text(reached)} ({len(reached)}/{row['seeds']} reached)")
         if has_success:
             cells.append(_mean_std_text(row["success_rate"], digits=2))
+        if has_stops:
+            touched, episodes = np.sum(row["stop_episodes"], axis=0, dtype=int) if row["stop_episodes"] else (0, 0)
+            cells.append(f"{touched}/{episodes}")
         cells.append(_mean_std_text(row["seconds_per_100k_steps"]))
         lines.append("| " + " | ".join(cells) + " |")
+    stops_note = "episodes that touched a stop: at the final evaluation, over all seeds; " if has_stops else ""
     lines.append("")
     lines.append(
         f"Budget {budget:g} env steps per run; final = last deterministic evaluation; mean ± std over seeds; "
-        f"evaluations every {eval_every:g} env steps, so steps to the threshold are resolved to that; "
+        f"evaluations every {eval_every:g} env steps, so steps to the threshold are resolved to that; {stops_note}"
         "wall-clock is training only (evaluations excluded)."
     )
     return "\n".join(lines) + "\n"

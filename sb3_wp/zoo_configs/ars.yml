@@ -17,7 +17,7 @@ sb3_wp/QuadraticBowl-v0:
 # better: `sb3-wp train --algo ars --env sb3_wp/CartPoleSwingUp-v0 -optimize --n-trials 8 -n 200000
 # --n-evaluations 4 --eval-episodes 1 --seed 0 --no-optim-plots` ended at costs 20.1-39.4, this entry at
 # 13.9 after the same steps (docs/RESULTS.md, "WP vs PPO and ARS").
-sb3_wp/CartPoleSwingUp-v0:
+sb3_wp/CartPoleSwingUp-v0: &cartpole_swingup
   n_envs: 1
   n_timesteps: !!float 1e6
   policy: MlpPolicy
@@ -28,6 +28,9 @@ sb3_wp/CartPoleSwingUp-v0:
   delta_std: 0.1
   policy_kwargs: "dict(net_arch=[16])"
   zero_policy: false
+
+# The same task with the end stops ending the episode: v0's entry, unchanged.
+sb3_wp/CartPoleSwingUp-v1: *cartpole_swingup
 
 # rl_zoo3's Swimmer-v4 entry ("params closest to the original paper"): propulsion through a viscous fluid.
 # An Optuna search found nothing better: `sb3-wp train --algo ars --env sb3_wp/FlappingPlate-v0 -optimize

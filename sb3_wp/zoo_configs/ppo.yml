@@ -20,7 +20,7 @@ sb3_wp/QuadraticBowl-v0:
 # sb3_wp/CartPoleSwingUp-v0 -optimize --n-trials 6 -n 100000 --n-evaluations 2 --eval-episodes 1
 # --num-threads 1 --seed 0 --no-optim-plots` ended at costs 13.8-39.2, this entry at 6.7 after the same
 # steps (docs/RESULTS.md, "WP vs PPO and ARS").
-sb3_wp/CartPoleSwingUp-v0:
+sb3_wp/CartPoleSwingUp-v0: &cartpole_swingup
   n_envs: 4
   n_timesteps: !!float 1e5
   policy: MlpPolicy
@@ -34,6 +34,9 @@ sb3_wp/CartPoleSwingUp-v0:
   clip_range: 0.2
   use_sde: true
   sde_sample_freq: 4
+
+# The same task with the end stops ending the episode: v0's entry, unchanged.
+sb3_wp/CartPoleSwingUp-v1: *cartpole_swingup
 
 # rl_zoo3's Swimmer-v4 entry (its MuJoCo defaults plus Swimmer's tuning: normalize, n_envs 4) with the
 # keys below replaced by the best of 6 Optuna trials, rl_zoo3's PPO sampler, values rounded to 3 digits:

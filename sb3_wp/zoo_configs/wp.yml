@@ -24,7 +24,7 @@ sb3_wp/QuadraticBowl-v0:
 # SWINGUP_CONFIG of sb3_wp/experiments/swingup.py (docs/RESULTS.md, "Cart-pole swing-up"):
 # barycentric policy on a 2 x 8 x 2 x 9 grid (288 parameters), sigma = 0.3, rate = 0.05 / sigma^2 (the
 # update has no 1/sigma^2): the issue's calibration values, balanced in 10 of 10 seeds within 1e6 steps.
-sb3_wp/CartPoleSwingUp-v0:
+sb3_wp/CartPoleSwingUp-v0: &cartpole_swingup
   n_envs: 17
   n_timesteps: !!float 1e6
   policy: BarycentricPolicy
@@ -34,6 +34,8 @@ sb3_wp/CartPoleSwingUp-v0:
   noise_kwargs: "dict(sigma=0.3)"
   n_perturbations: 16
   baseline: value
+
+sb3_wp/CartPoleSwingUp-v1: *cartpole_swingup
 
 # PLATE_CONFIG of sb3_wp/experiments/plate.py (docs/RESULTS.md, "Flapping plate"): the paper's 5-parameter
 # spline from the smoothed square wave, 20 updates of 4 perturbations + the value rollout (600 steps
