@@ -145,6 +145,9 @@ class WeightPerturbation(BaseAlgorithm):
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
         self._check_policy_kwargs()
+        if self.env is not None:
+            # Stored with the user's kwargs, so that a saved model rebuilds the same policy without its env.
+            self.policy_kwargs = {**self.policy_class.kwargs_from_env(self.env), **self.policy_kwargs}
         self.policy = self.policy_class(self.observation_space, self.action_space, **self.policy_kwargs)
         self.policy = self.policy.to(self.device)
         self.distribution = make_distribution(self.noise, self.noise_kwargs)

@@ -1,17 +1,21 @@
 import itertools
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
 from gymnasium import spaces
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_wp import WeightPerturbation
-from sb3_wp.experiments.swingup import FINE_GRID_CONFIG, SWINGUP_CONFIG, evaluate_swingup
+from sb3_wp.experiments.swingup import FINE_GRID_CONFIG, SWINGUP_CONFIG, angle_as_cos_sin, evaluate_swingup
 from sb3_wp.policies import BarycentricPolicy
 
 ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
+CARTPOLE = "sb3_wp/CartPoleSwingUp-v0"
 
 
 def make_policy(low, high, n_points, periodic=None, output_dim=1):
@@ -262,3 +266,54 @@ def test_default_grid_represents_a_swingup_controller():
     assert success_rate == 1.0
     assert np.abs(values).max() > 5.0
     assert mean_return > -8.0
+
+
+def test_the_cartpole_declares_its_grid_and_wp_uses_it_by_default(tmp_path):
+    # The observation space is unbounded in x, ẋ and θ̇; the env's observation_grid bounds the grid.
+    env = gym.make(CARTPOLE)
+    assert not np.all(np.isfinite(env.observation_space.high))
+    model = WeightPerturbation("BarycentricPolicy", CARTPOLE, seed=0)
+    grid = env.unwrapped.observation_grid
+    assert (model.policy.low, model.policy.high, model.policy.periodic) == (grid["low"], grid["high"], grid["periodic"])
+    # The declared box lies in the observation space, periodic exactly where the angle wraps.
+    assert env.observation_space.contains(np.array(grid["low"])) and env.observation_space.contains(np.array(grid["high"]))
+    assert grid["periodic"] == [False, True, False, False]
+    # The user's kwargs win over the declaration; a saved model rebuilds the grid without an env.
+    narrow = WeightPerturbation("BarycentricPolicy", CARTPOLE, policy_kwargs=dict(high=[1.0, 2 * np.pi, 3.0, 8.0]))
+    assert narrow.policy.high == [1.0, 2 * np.pi, 3.0, 8.0] and narrow.policy.low == grid["low"]
+    model.save(tmp_path / "model.zip")
+    loaded = WeightPerturbation.load(tmp_path / "model.zip")
+    assert (loaded.policy.low, loaded.policy.high, loaded.policy.periodic) == (grid["low"], grid["high"], grid["periodic"])
+
+
+@pytest.mark.parametrize(
+    "make_env",
+    [
+        lambda: "InvertedPendulum-v5",  # unbounded, declares nothing
+        lambda: make_vec_env(CARTPOLE, wrapper_class=angle_as_cos_sin),  # the declaration is for 4 dims, not 5
+        lambda: VecNormalize(make_vec_env(CARTPOLE)),  # the declaration is in raw units, not normalised ones
+    ],
+)
+def test_without_a_grid_that_fits_the_observations_low_and_high_are_required(make_env):
+    with pytest.raises(ValueError, match="low must be finite .*declares no observation_grid"):
+        WeightPerturbation("BarycentricPolicy", make_env())
+
+
+def test_the_default_grid_learns_to_swing_the_pole_up():
+    # WP's swing-up hyperparameters, the policy's defaults: 5 vertices per dimension (625 parameters) over the
+    # declared grid. Within 8 updates (27 200 steps; every one of seeds 0-6 did) the unperturbed policy
+    # swings the pole from hanging to within the env's upright tolerance.
+    hyperparameters = {key: SWINGUP_CONFIG[key] for key in ("learning_rate", "noise_kwargs", "n_perturbations")}
+    env = make_vec_env(CARTPOLE, n_envs=SWINGUP_CONFIG["n_envs"], seed=0)
+    model = WeightPerturbation("BarycentricPolicy", env, seed=0, **hyperparameters)
+    assert model.policy.n_points == [5, 5, 5, 5]
+    model.learn(25_000)
+    eval_env = gym.make(CARTPOLE)
+    obs, _ = eval_env.reset(seed=0)
+    angles_from_upright, episode_return = [], 0.0
+    for _ in range(eval_env.spec.max_episode_steps):
+        obs, reward, _, _, _ = eval_env.step(model.predict(obs, deterministic=True)[0])
+        angles_from_upright.append(abs(obs[1] - np.pi))
+        episode_return += reward
+    assert min(angles_from_upright) < eval_env.unwrapped.upright_tolerance
+    assert episode_return > -20.0  # hanging still scores -39.5

@@ -11,11 +11,23 @@ import numpy as np
 import pytest
 import rl_zoo3
 import yaml
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from sb3_wp import WeightPerturbation
 from sb3_wp.distributions import ShellPerturbation
-from sb3_wp.zoo import CONFIG_DIR, ZooExperimentManager, enjoy, plot, register, train, zoo_config
+from sb3_wp.zoo import (
+    CONFIG_DIR,
+    ZooExperimentManager,
+    config_entries,
+    enjoy,
+    learning_curves,
+    plot,
+    register,
+    train,
+    zoo_config,
+)
 
 PENDULUM_STEPS = 200  # Pendulum-v1's episode length, fixed by its TimeLimit
 PENDULUM_CONFIG = {
@@ -226,3 +238,35 @@ def test_default_config_is_ours_where_we_have_an_entry_else_rl_zoo3s():
     assert zoo_config("ppo", "sb3_wp/CartPoleSwingUp-v0") == CONFIG_DIR / "ppo.yml"
     assert zoo_config("ppo", "CartPole-v1") == rl_zoo3_dir / "ppo.yml"
     assert zoo_config("sac", "sb3_wp/CartPoleSwingUp-v0") == rl_zoo3_dir / "sac.yml"
+
+
+def test_open_loop_episodes_reach_the_monitor_files_and_the_train_plot(tmp_path):
+    # The plate's spline policy is open-loop: its candidates run through mujoco.rollout, past the Monitor.
+    env_id, episode_steps, n_updates = "sb3_wp/FlappingPlate-v0", 600, 2
+    entry = config_entries(zoo_config("wp", env_id))[env_id]
+    logs = tmp_path / "logs"
+    budget = n_updates * (entry["n_perturbations"] + 1) * episode_steps
+    code = train(
+        ["--env", env_id, "-f", str(logs), "-n", str(budget), "--seed", "0", "--verbose", "0",
+         "--env-kwargs", "noise_std:0.0"]
+    )  # fmt: skip
+    assert code == 0
+    run = logs / "wp" / "sb3_wp-FlappingPlate-v0_1"
+    with open(run / "0.monitor.csv") as file:
+        header, rows = file.readline(), list(csv.DictReader(file))
+    assert header.startswith("#") and '"env_id": "sb3_wp/FlappingPlate-v0"' in header
+    # Every episode of every update: the value rollout and the candidates, each the full 600 steps.
+    assert len(rows) == n_updates * (entry["n_perturbations"] + 1)
+    assert all(int(row["l"]) == episode_steps for row in rows)
+    times = [float(row["t"]) for row in rows]
+    assert times == sorted(times)
+    # The first episode is the value rollout of the starting weights: the step API scores it the same.
+    start = WeightPerturbation("SplinePolicy", env_id, policy_kwargs=eval(entry["policy_kwargs"]))
+    eval_env = make_vec_env(env_id, n_envs=1, env_kwargs={"noise_std": 0.0})
+    (stepped_return,), _ = evaluate_policy(start, eval_env, n_eval_episodes=1, return_episode_rewards=True)
+    assert float(rows[0]["r"]) == pytest.approx(stepped_return, rel=1e-6)
+    curves = learning_curves(logs, env_id, ["wp"], "train", "steps", window=1)
+    steps, returns = curves["wp/sb3_wp-FlappingPlate-v0_1"]
+    np.testing.assert_array_equal(steps, episode_steps * np.arange(1, len(rows) + 1))
+    np.testing.assert_allclose(returns, [float(row["r"]) for row in rows])
+    assert plot(["--env", env_id, "-f", str(logs), "-y", "train", "-w", "1", "-o", str(tmp_path / "train.png")]) == 0

@@ -120,6 +120,13 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
     The wrap puts the target in the middle of the range and the discontinuity at hanging down.
     Agents that prefer a continuous encoding can map ``θ`` to ``(cos θ, sin θ)`` with an observation wrapper.
 
+    The velocities are unbounded (nothing in the physics bounds them), so the env declares the region
+    a grid policy should cover in the attribute ``observation_grid``: ``low = (-2, 0, -4, -10)``,
+    ``high = (2, 2π, 4, 10)``, ``periodic = (False, True, False, False)`` — the track between its stops,
+    every angle (wrapping), and the velocities a swing-up reaches (the pole passes upright at ≈ 8.9 rad/s
+    when it swings through from hanging at rest). ``WeightPerturbation`` passes it to
+    ``BarycentricPolicy`` as the default grid.
+
     ## Rewards
 
     The paper's cost, weighted actuation plus squared distance from upright, integrated over the
@@ -178,6 +185,11 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
     """
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
+    observation_grid: ClassVar[dict[str, list[Any]]] = {
+        "low": [-2.0, 0.0, -4.0, -10.0],
+        "high": [2.0, 2 * np.pi, 4.0, 10.0],
+        "periodic": [False, True, False, False],
+    }
 
     def __init__(
         self,

@@ -18,9 +18,11 @@ from __future__ import annotations
 
 import time
 
+import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook
 from sb3_wp.policies.base import PerturbablePolicy
@@ -44,6 +46,47 @@ def supports_open_loop(env: VecEnv, policy: PerturbablePolicy) -> bool:
     return all(env.has_attr(name) for name in (SIMULATE_METHOD, CLOCK_METHOD))
 
 
+def find_monitor(env: VecEnv, index: int = 0) -> Monitor | None:
+    """
+    The ``Monitor`` wrapper of one sub-env, if it lives in this process.
+
+    :param env: a VecEnv
+    :param index: the sub-env
+    :return: its Monitor, or None (no Monitor, or the sub-env runs in another process, as in ``SubprocVecEnv``)
+    """
+    wrapped = env.envs[index] if isinstance(env, DummyVecEnv) else None
+    while isinstance(wrapped, gym.Wrapper):
+        if isinstance(wrapped, Monitor):
+            return wrapped
+        wrapped = wrapped.env
+    return None
+
+
+def record_episode(monitor: Monitor, episode_return: float, episode_length: int, info: dict) -> dict:
+    """
+    Book an episode that ran past the Monitor (simulated in one call) as Monitor books the episodes it sees.
+
+    The same statistics (``get_episode_rewards`` etc.) and the same row through its ``ResultsWriter``
+    (``r``, ``l``, ``t`` and its ``info_keywords``), so ``load_results`` and rl_zoo3's plots read them.
+
+    :param monitor: the sub-env's Monitor
+    :param episode_return: the episode's return
+    :param episode_length: its length in env steps
+    :param info: the episode's final ``info``
+    :return: the Monitor-style ``"episode"`` entry
+    """
+    elapsed = time.time() - monitor.t_start
+    episode = {"r": round(episode_return, 6), "l": episode_length, "t": round(elapsed, 6)}
+    episode.update({key: info[key] for key in monitor.info_keywords})
+    monitor.episode_returns.append(episode_return)
+    monitor.episode_lengths.append(episode_length)
+    monitor.episode_times.append(elapsed)
+    monitor.total_steps += episode_length
+    if monitor.results_writer is not None:
+        monitor.results_writer.write_row(episode)
+    return episode
+
+
 class OpenLoopEvaluator(CandidateEvaluator):
     """
     Evaluates candidates of an open-loop policy through the env's ``simulate_actions`` (first sub-env).
@@ -59,7 +102,10 @@ class OpenLoopEvaluator(CandidateEvaluator):
     observation and ``info`` (with a Monitor-style ``"episode"`` entry, so rollout statistics are
     logged as with the step API) and ``rewards = [return]``. A callback returning False stops the
     evaluation at that episode (the result is None), as it would stop the step API at that step.
-    The env's Monitor wrapper is bypassed, so these episodes do not appear in its files.
+    The simulation runs past the sub-env's ``Monitor`` wrapper, so each episode is booked into it
+    afterwards (:func:`record_episode`): it appears in the Monitor's file (``*.monitor.csv``, read by
+    ``sb3-wp plot -y train``) as a stepped episode would. With a ``SubprocVecEnv`` the Monitor lives in
+    another process and the episodes are not in its file.
 
     :param env: a plain VecEnv whose envs offer ``simulate_actions`` and ``clock_observations``
     :param policy: an open-loop policy
@@ -74,6 +120,7 @@ class OpenLoopEvaluator(CandidateEvaluator):
             )
         super().__init__(env, policy)
         self._clock: np.ndarray | None = None
+        self._monitor = find_monitor(env)
 
     def action_sequences(self, candidates: th.Tensor) -> np.ndarray:
         """
@@ -101,7 +148,11 @@ class OpenLoopEvaluator(CandidateEvaluator):
         returns, final_observations, final_infos = self.env.env_method(SIMULATE_METHOD, jobs, seed=seed, indices=0)[0]
         elapsed = round(time.time() - start, 6)
         for job, (episode_return, info) in enumerate(zip(returns, final_infos, strict=True)):
-            info = {**info, "episode": {"r": float(episode_return), "l": episode_steps, "t": elapsed}}
+            if self._monitor is None:
+                episode = {"r": float(episode_return), "l": episode_steps, "t": elapsed}
+            else:
+                episode = record_episode(self._monitor, float(episode_return), episode_steps, info)
+            info = {**info, "episode": episode}
             step_locals = {
                 "dones": np.array([True]),
                 "infos": [info],

@@ -53,8 +53,8 @@ class Check:
     :param claim: what should hold, e.g. ``"measured SNR within 3% of 3/(N-1)"``
     :param passed: whether it held
     :param detail: the measured numbers
-    :param required: whether a failure fails the figure; False for a claim the run is too small to
-        resolve (a paper claim in a quick run with a handful of seeds), which is then only reported
+    :param required: whether a failure counts under ``reproduce --strict``; False for a claim the run is too
+        small to resolve (a paper claim in a quick run with a handful of seeds), which is then only reported
     """
 
     claim: str
@@ -63,8 +63,8 @@ class Check:
     required: bool = True
 
     def __str__(self) -> str:
-        verdict = "PASS" if self.passed else "FAIL"
-        return f"[{verdict if self.required else verdict.lower() + ', not required'}] {self.claim}: {self.detail}"
+        verdict = "holds" if self.passed else "does not hold"
+        return f"[{verdict if self.required else verdict + ', not required'}] {self.claim}: {self.detail}"
 
 
 @dataclass

@@ -73,10 +73,16 @@ def reproduce(name: str, options: RunOptions, out: Path) -> FigureResult:
 
 def main(argv: list[str] | None = None) -> int:
     """
-    ``sb3-wp reproduce FIG [--quick] [--seeds N] [--out DIR] [--workers K]``.
+    ``sb3-wp reproduce FIG [--quick] [--seeds N] [--out DIR] [--workers K] [--strict]``.
+
+    A figure that was produced is a success, whatever its checks say: a paper claim that does not hold
+    in our setting is a finding (docs/RESULTS.md reports several), printed as such. ``--strict`` turns
+    a required check that does not hold into a failure, for runs where a claim is expected to hold.
+    An error while making a figure ends the command with a traceback and exit code 1.
 
     :param argv: arguments after ``reproduce``
-    :return: 0 if every check passed, 1 if one failed, 2 for bad arguments
+    :return: 0 once every figure was written; 1 under ``--strict`` if a required check does not hold;
+        2 for bad arguments
     """
     parser = _Parser(
         prog="sb3-wp reproduce",
@@ -91,12 +97,18 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     parser.add_argument("--workers", type=_int_at_least(1), default=1, help="worker processes")
+    parser.add_argument(
+        "--strict", action="store_true", help="exit with code 1 if a required paper-claim check does not hold"
+    )
     args = parser.parse_args(argv)
 
     options = RunOptions(quick=args.quick, seeds=args.seeds, workers=args.workers)
     names = list(FIGURES) if args.figure == "all" else [args.figure]
-    failed = [name for name in names if not reproduce(name, options, args.out).passed]
-    if failed:
-        print(f"checks failed for: {', '.join(failed)}", file=sys.stderr)
+    not_holding = [name for name in names if not reproduce(name, options, args.out).passed]
+    if not not_holding:
+        return 0
+    if args.strict:
+        print(f"--strict: checks do not hold for: {', '.join(not_holding)}", file=sys.stderr)
         return 1
+    print(f"checks that do not hold (reported, not an error; --strict makes them one): {', '.join(not_holding)}")
     return 0

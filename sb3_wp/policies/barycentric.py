@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_wrapper
 
 from sb3_wp.policies.base import PerturbablePolicy
 
@@ -45,11 +46,13 @@ class BarycentricPolicy(PerturbablePolicy):
 
     :param observation_space: observation space (``Box``), flattened to ``d`` dimensions
     :param action_space: action space (``Box`` or ``Discrete``)
-    :param low: lower grid bound per dimension (default: the observation space's, which must be finite)
-    :param high: upper grid bound per dimension (default: the observation space's, which must be finite)
+    :param low: lower grid bound per dimension (default: the observation space's, which must be finite;
+        ``WeightPerturbation`` passes the env's ``observation_grid`` where it declares one, see
+        :meth:`kwargs_from_env`)
+    :param high: upper grid bound per dimension (default: as for ``low``)
     :param n_points: vertices per dimension, one number for all or one per dimension; at least 2
         for a bounded dimension, at least 3 for a periodic one
-    :param periodic: which dimensions wrap around (default: none)
+    :param periodic: which dimensions wrap around (default: none, or the env's ``observation_grid``)
     :param squash_output: squash ``Box`` actions with tanh and rescale them to the bounds
     """
 
@@ -94,13 +97,40 @@ class BarycentricPolicy(PerturbablePolicy):
         self.register_buffer("_strides", th.as_tensor(strides, dtype=th.int64), persistent=False)
         self.vertex_values = th.nn.Parameter(th.zeros(self.n_vertices, self.output_dim))
 
+    @classmethod
+    def kwargs_from_env(cls, env: VecEnv) -> dict[str, Any]:
+        """
+        The grid the env declares in its ``observation_grid`` attribute (``low``, ``high``, ``periodic``).
+
+        An observation space is unbounded where the physics does not bound it (velocities), yet a grid
+        must stop somewhere; an env that knows the region its task visits declares it there. The
+        declaration describes the env's own observations, so it is not used when a wrapper changed their
+        shape or a ``VecNormalize`` rescales them: then ``low`` and ``high`` must be given.
+
+        :param env: the training env
+        :return: ``low``, ``high`` and ``periodic`` as declared, or nothing
+        """
+        if not env.has_attr("observation_grid"):
+            return {}
+        normalize = unwrap_vec_wrapper(env, VecNormalize)
+        if normalize is not None and normalize.norm_obs:
+            return {}
+        grid = env.get_attr("observation_grid", indices=[0])[0]
+        if any(len(grid[key]) != int(np.prod(env.observation_space.shape)) for key in ("low", "high", "periodic")):
+            return {}
+        return {key: list(grid[key]) for key in ("low", "high", "periodic")}
+
     @staticmethod
     def _bound(value: list[float] | None, space_bound: np.ndarray, name: str, dims: int) -> np.ndarray:
         array = np.asarray(space_bound, dtype=np.float64).reshape(-1) if value is None else np.asarray(value, float)
         if array.shape != (dims,):
             raise ValueError(f"{name} must be a list of {dims} numbers, got {value!r}")
         if not np.all(np.isfinite(array)):
-            source = "the observation space's bounds are not" if value is None else "it is not"
+            source = (
+                "the observation space's bounds are not, and the env declares no observation_grid"
+                if value is None
+                else "it is not"
+            )
             raise ValueError(f"{name} must be finite ({source}): pass {dims} finite numbers, got {array.tolist()}")
         return array
 

@@ -9,6 +9,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.vec_env import VecEnv
 
 
 class PerturbablePolicy(BasePolicy):
@@ -45,6 +46,20 @@ class PerturbablePolicy(BasePolicy):
         if squash_output and not np.all(np.isfinite(action_space.low) & np.isfinite(action_space.high)):
             raise ValueError("squash_output=True needs finite action bounds")
         super().__init__(observation_space, action_space, squash_output=squash_output)
+
+    @classmethod
+    def kwargs_from_env(cls, env: VecEnv) -> dict[str, Any]:
+        """
+        Defaults for this policy's arguments that the environment declares, beyond its spaces.
+
+        The policy is built from the spaces alone (SB3's ``policy_class(observation_space, action_space,
+        **policy_kwargs)``), so it can be loaded without an env; the algorithm calls this once, before
+        building it, and the user's ``policy_kwargs`` take precedence.
+
+        :param env: the training env
+        :return: keyword arguments (none by default)
+        """
+        return {}
 
     @property
     def obs_dim(self) -> int:
