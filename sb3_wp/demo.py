@@ -10,10 +10,13 @@ from sb3_wp.plotting import plot_scalars, read_scalars
 
 HANGING_RETURN = -39.48
 
+#: The version whose end stops end the episode: the learned swing-up must stay on the track by itself.
+ENV_ID = "sb3_wp/CartPoleSwingUp-v1"
+
 
 def main(argv: list[str] | None = None) -> int:
     """
-    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v0`` from the zero policy, then
+    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v1`` from the zero policy, then
     evaluate it, plot its learning curve and render a GIF of one episode.
 
     :param argv: command-line arguments (``--out``, ``--timesteps``, ``--seed``)
@@ -29,13 +32,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.timesteps < 1:
         parser.error(f"--timesteps must be >= 1, got {args.timesteps}")
 
-    curve = LearningCurveCallback(eval_freq=50_000)
+    curve = LearningCurveCallback(eval_freq=50_000, env_id=ENV_ID)
     result = train_swingup(
         seed=args.seed,
         timesteps=args.timesteps,
         callback=curve,
         tensorboard_log=str(args.out / "tb"),
         progress_bar=True,
+        env_id=ENV_ID,
     )
     model = result.model
     run_dir = Path(model.logger.dir)
@@ -50,13 +54,14 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         f"final policy: return {result.mean_return:.2f} (hanging still: {HANGING_RETURN}), "
-        f"swung up and balanced: {'yes' if result.success_rate > 0 else 'no'}, after {result.timesteps} env steps"
+        f"swung up and balanced: {'yes' if result.success_rate > 0 else 'no'}, "
+        f"touched an end stop: {'yes' if result.stop_rate > 0 else 'no'}, after {result.timesteps} env steps"
     )
     print(f"TensorBoard run: {run_dir}  (tensorboard --logdir {args.out / 'tb'})")
     print(f"learning curve:  {figure}")
     print(f"model:           {args.out / 'model.zip'}")
     try:
-        print(f"animation:       {record_gif(model, args.out / 'swingup.gif')}")
+        print(f"animation:       {record_gif(model, args.out / 'swingup.gif', env_id=ENV_ID)}")
     except RuntimeError as error:
         print(f"animation:       skipped, {error}")
     return 0

@@ -262,7 +262,7 @@ def test_default_grid_represents_a_swingup_controller():
     ]
     values = np.array([swingup_controller(vertex, gains) for vertex in itertools.product(*axes)])
     policy.set_flat_parameters(th.as_tensor(values, dtype=th.float32))
-    mean_return, success_rate = evaluate_swingup(model)
+    mean_return, success_rate, _ = evaluate_swingup(model)
     assert success_rate == 1.0
     assert np.abs(values).max() > 5.0
     assert mean_return > -8.0
@@ -274,16 +274,18 @@ def test_the_cartpole_declares_its_grid_and_wp_uses_it_by_default(tmp_path):
     assert not np.all(np.isfinite(env.observation_space.high))
     model = WeightPerturbation("BarycentricPolicy", CARTPOLE, seed=0)
     grid = env.unwrapped.observation_grid
-    assert (model.policy.low, model.policy.high, model.policy.periodic) == (grid["low"], grid["high"], grid["periodic"])
+    declared = (grid["low"], grid["high"], grid["periodic"])
+    assert (model.policy.low, model.policy.high, model.policy.periodic) == declared
     # The declared box lies in the observation space, periodic exactly where the angle wraps.
-    assert env.observation_space.contains(np.array(grid["low"])) and env.observation_space.contains(np.array(grid["high"]))
+    assert env.observation_space.contains(np.array(grid["low"]))
+    assert env.observation_space.contains(np.array(grid["high"]))
     assert grid["periodic"] == [False, True, False, False]
     # The user's kwargs win over the declaration; a saved model rebuilds the grid without an env.
     narrow = WeightPerturbation("BarycentricPolicy", CARTPOLE, policy_kwargs=dict(high=[1.0, 2 * np.pi, 3.0, 8.0]))
     assert narrow.policy.high == [1.0, 2 * np.pi, 3.0, 8.0] and narrow.policy.low == grid["low"]
     model.save(tmp_path / "model.zip")
     loaded = WeightPerturbation.load(tmp_path / "model.zip")
-    assert (loaded.policy.low, loaded.policy.high, loaded.policy.periodic) == (grid["low"], grid["high"], grid["periodic"])
+    assert (loaded.policy.low, loaded.policy.high, loaded.policy.periodic) == declared
 
 
 @pytest.mark.parametrize(
@@ -295,7 +297,7 @@ def test_the_cartpole_declares_its_grid_and_wp_uses_it_by_default(tmp_path):
     ],
 )
 def test_without_a_grid_that_fits_the_observations_low_and_high_are_required(make_env):
-    with pytest.raises(ValueError, match="low must be finite .*declares no observation_grid"):
+    with pytest.raises(ValueError, match=r"low must be finite .*declares no observation_grid"):
         WeightPerturbation("BarycentricPolicy", make_env())
 
 

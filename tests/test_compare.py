@@ -5,10 +5,20 @@ import math
 
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_wp import WeightPerturbation
-from sb3_wp.experiments.compare import VARIANTS, Metric, band, main, markdown_table, steps_to_threshold, summarize
+from sb3_wp.experiments.compare import (
+    VARIANTS,
+    LearningCurveRecorder,
+    Metric,
+    band,
+    main,
+    markdown_table,
+    steps_to_threshold,
+    summarize,
+)
 
 BOWL = "sb3_wp/QuadraticBowl-v0"
 BUDGET = 200
@@ -115,3 +125,35 @@ def test_bad_arguments_give_one_line_error(tmp_path, capsys, argv, message):
     errors = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert len(errors) == 1
     assert message in errors[0]
+
+
+@pytest.mark.parametrize("push, touched", [(0.0, 0), (1.0, 3)])
+def test_recorder_counts_the_evaluation_episodes_that_touched_a_stop(push, touched):
+    # A constant push of +1 (the bias; the weights are 0) drives the cart into the stop within 2 s; 0 never moves it.
+    env = make_vec_env("sb3_wp/CartPoleSwingUp-v0", n_envs=2, seed=0)
+    model = WeightPerturbation("LinearPolicy", env, policy_kwargs=dict(bias=True), n_perturbations=1, seed=0)
+    model.policy.set_flat_parameters(th.tensor([0.0, 0.0, 0.0, 0.0, push]))
+    recorder = LearningCurveRecorder(make_vec_env("sb3_wp/CartPoleSwingUp-v0", n_envs=2), 10**9, n_eval_episodes=3)
+    recorder.init_callback(model)
+    recorder.on_training_start({}, {})
+    assert recorder.stop_episodes == [touched]
+    eval_env = make_vec_env("sb3_wp/CartPoleSwingUp-v0", n_envs=1)
+    eval_env.reset()
+    positions = [eval_env.step(np.array([[push]]))[0][0, 0] for _ in range(200)]
+    assert (max(positions) >= 2.0) == (touched > 0)
+
+
+def test_table_counts_final_episodes_that_touched_a_stop_over_seeds():
+    runs = [
+        {"variant": "ppo", "seed": seed, "steps": [0, 100], "seconds": [0.0, 1.0], "returns": [-9.0, -1.0],
+         "success_rates": [0.0, 1.0], "stop_episodes": [2, touched], "n_eval_episodes": 2}
+        for seed, touched in enumerate([0, 1, 0])
+    ]  # fmt: skip
+    metric = Metric("cost", sign=-1.0)
+    table = markdown_table(summarize(runs, metric), metric, budget=100, eval_every=100)
+    header, _, row = table.splitlines()[:3]
+    assert "episodes that touched a stop" in header
+    assert "| 1/6 |" in row
+    # Envs that do not report stop contact get no such column.
+    plain = [{key: value for key, value in run.items() if key != "stop_episodes"} for run in runs]
+    assert "touched a stop" not in markdown_table(summarize(plain, metric), metric, budget=100, eval_every=100)

@@ -1,4 +1,6 @@
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -97,3 +99,33 @@ def test_chunks_cover_the_range():
     assert chunks(7, 3) == [(0, 3), (3, 6), (6, 7)]
     assert RunOptions(quick=True).count(full=10, quick=2) == 2
     assert RunOptions(seeds=5).count(full=10, quick=2) == 5
+
+
+def run_cli(*argv: str) -> subprocess.CompletedProcess:
+    script = "import sys; from sb3_wp.cli import main; raise SystemExit(main(sys.argv[1:]))"
+    return subprocess.run([sys.executable, "-c", script, *argv], capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.slow
+def test_a_produced_figure_exits_zero_and_reports_claims_that_do_not_hold_and_strict_exits_one(tmp_path):
+    # fig1a's quick run has a paper claim that does not hold on random matrices (KNOWN_FAILING).
+    produced = run_cli("reproduce", "fig1a", "--quick", "--out", str(tmp_path / "plain"))
+    assert produced.returncode == 0, produced.stderr
+    lines = produced.stdout.splitlines()
+    assert any(line.strip().startswith("[holds]") for line in lines)
+    (claim,) = KNOWN_FAILING
+    assert any(line.strip().startswith(f"[does not hold] {claim}:") for line in lines)
+    assert (tmp_path / "plain" / "fig1a.png").stat().st_size > 0
+    strict = run_cli("reproduce", "fig1a", "--quick", "--strict", "--out", str(tmp_path / "strict"))
+    assert strict.returncode == 1
+    assert "--strict: checks do not hold for: fig1a" in strict.stderr
+    # The figure is still written under --strict: only the exit code differs.
+    assert (tmp_path / "strict" / "fig1a.csv").read_text() == (tmp_path / "plain" / "fig1a.csv").read_text()
+
+
+def test_an_error_while_making_a_figure_exits_non_zero(tmp_path):
+    not_a_folder = tmp_path / "file"
+    not_a_folder.write_text("")
+    failed = run_cli("reproduce", "fig1b", "--quick", "--seeds", "2", "--out", str(not_a_folder))
+    assert failed.returncode != 0
+    assert "Error" in failed.stderr

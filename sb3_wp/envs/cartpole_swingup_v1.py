@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-
 from gymnasium import utils
 
 from sb3_wp.envs.cartpole_swingup_v0 import CartPoleSwingUpEnv
@@ -74,7 +73,10 @@ class CartPoleSwingUpV1Env(CartPoleSwingUpEnv):
 
     | Parameter | Type | Default | Description |
     |-----------|------|---------|-------------|
-    | `episode_steps` | int | 200 | the episode's length ``T``, which the charge for the time left assumes; it must equal the ``TimeLimit``'s `max_episode_steps` when the env comes from ``gymnasium.make`` |
+    | `episode_steps` | int | 200 | the episode's length ``T``, which the charge for the time left assumes |
+
+    The registered env's ``TimeLimit`` is 200 steps too; to change the horizon, change both:
+    ``gymnasium.make("sb3_wp/CartPoleSwingUp-v1", max_episode_steps=T, episode_steps=T)``.
 
     ## Version History
 
@@ -102,12 +104,6 @@ class CartPoleSwingUpV1Env(CartPoleSwingUpEnv):
         return observation, reward - info["cost_stop"], terminated, truncated, info
 
     def reset_model(self) -> np.ndarray:
-        spec_steps = None if self.spec is None else self.spec.max_episode_steps
-        if spec_steps is not None and spec_steps != self.episode_steps:
-            raise ValueError(
-                f"episode_steps ({self.episode_steps}) must equal the TimeLimit's max_episode_steps ({spec_steps}): "
-                f"the charge for the time left assumes it; pass episode_steps={spec_steps} as well"
-            )
         self._elapsed_steps = 0
         return super().reset_model()
 

@@ -111,17 +111,23 @@ class SwingUpResult:
     :param model: the trained model
     :param mean_return: mean return of the final policy over the evaluation episodes
     :param success_rate: fraction of evaluation episodes that ended with the pole balanced upright
+    :param stop_rate: fraction of evaluation episodes in which the cart touched an end stop
     :param timesteps: env steps used for training
     """
 
     model: WeightPerturbation
     mean_return: float
     success_rate: float
+    stop_rate: float
     timesteps: int
 
 
 def make_model(
-    seed: int = 0, config: dict[str, Any] | None = None, tensorboard_log: str | None = None, verbose: int = 0
+    seed: int = 0,
+    config: dict[str, Any] | None = None,
+    tensorboard_log: str | None = None,
+    verbose: int = 0,
+    env_id: str = ENV_ID,
 ) -> WeightPerturbation:
     """
     WP on the swing-up, ready to learn.
@@ -130,35 +136,46 @@ def make_model(
     :param config: hyperparameters in the format of :data:`SWINGUP_CONFIG` (default: that dict)
     :param tensorboard_log: TensorBoard folder, or None
     :param verbose: verbosity of the model
+    :param env_id: the swing-up's version
     :return: the model, on ``config["n_envs"]`` sub-envs (one candidate per sub-env and vector step)
     """
     config = dict(SWINGUP_CONFIG if config is None else config)
-    env = make_vec_env(ENV_ID, n_envs=config["n_envs"], seed=seed)
+    env = make_vec_env(env_id, n_envs=config["n_envs"], seed=seed)
     hyperparameters = {key: value for key, value in config.items() if key not in _ENV_KEYS}
     return WeightPerturbation(env=env, seed=seed, tensorboard_log=tensorboard_log, verbose=verbose, **hyperparameters)
 
 
-def evaluate_swingup(model: BaseAlgorithm, n_episodes: int = 1, env: VecEnv | None = None) -> tuple[float, float]:
+def evaluate_swingup(
+    model: BaseAlgorithm, n_episodes: int = 1, env: VecEnv | None = None, env_id: str = ENV_ID
+) -> tuple[float, float, float]:
     """
-    Mean return and success rate of the model's current weights on a fresh swing-up env.
+    Mean return, success rate and end-stop contact of the model's current weights on a fresh swing-up env.
 
     The env starts hanging at rest without noise, so one episode of a deterministic policy is the exact return.
 
     :param model: a model trained on the swing-up (WP, or PPO on the same observations)
     :param n_episodes: evaluation episodes
-    :param env: the evaluation env (default: a fresh ``sb3_wp/CartPoleSwingUp-v0``; PPO needs the
-        :func:`angle_as_cos_sin` wrapper)
-    :return: mean return and fraction of episodes ending with ``info["is_success"]``
+    :param env: the evaluation env (default: a fresh one of ``env_id``; PPO needs the :func:`angle_as_cos_sin`
+        wrapper), with one sub-env
+    :param env_id: the swing-up's version, for the default env
+    :return: mean return, fraction of episodes ending with ``info["is_success"]``, and fraction of episodes
+        with ``info["touching_stop"]`` at some step
     """
     successes: list[bool] = []
+    touched_stop: list[bool] = []
+    touching = False
 
     def record(step_locals: dict[str, Any], _globals: dict[str, Any]) -> None:
+        nonlocal touching
+        touching = touching or bool(step_locals["info"]["touching_stop"])
         if step_locals["done"]:
             successes.append(bool(step_locals["info"].get("is_success", False)))
+            touched_stop.append(touching)
+            touching = False
 
-    env = make_vec_env(ENV_ID, n_envs=1) if env is None else env
+    env = make_vec_env(env_id, n_envs=1) if env is None else env
     returns, _ = evaluate_policy(model, env, n_eval_episodes=n_episodes, return_episode_rewards=True, callback=record)
-    return float(np.mean(returns)), float(np.mean(successes))
+    return float(np.mean(returns)), float(np.mean(successes)), float(np.mean(touched_stop))
 
 
 def train_swingup(
@@ -169,6 +186,7 @@ def train_swingup(
     tensorboard_log: str | None = None,
     progress_bar: bool = False,
     verbose: int = 0,
+    env_id: str = ENV_ID,
 ) -> SwingUpResult:
     """
     Train WP on the swing-up from the zero policy and evaluate the result.
@@ -180,14 +198,14 @@ def train_swingup(
     :param tensorboard_log: TensorBoard folder, or None
     :param progress_bar: show SB3's progress bar
     :param verbose: verbosity of the model
-    :return: the trained model with its final return and success rate
+    :param env_id: the swing-up's version
+    :return: the trained model with its final return, success rate and end-stop contact
     """
     config = dict(SWINGUP_CONFIG if config is None else config)
     budget = config["n_timesteps"] if timesteps is None else timesteps
-    model = make_model(seed, config, tensorboard_log=tensorboard_log, verbose=verbose)
+    model = make_model(seed, config, tensorboard_log=tensorboard_log, verbose=verbose, env_id=env_id)
     model.learn(budget, callback=callback, progress_bar=progress_bar)
-    mean_return, success_rate = evaluate_swingup(model)
-    return SwingUpResult(model, mean_return, success_rate, model.num_timesteps)
+    return SwingUpResult(model, *evaluate_swingup(model, env_id=env_id), model.num_timesteps)
 
 
 class LearningCurveCallback(BaseCallback):
@@ -199,23 +217,30 @@ class LearningCurveCallback(BaseCallback):
     :param eval_freq: env steps between evaluations (checked at the end of each rollout / update)
     :param n_episodes: evaluation episodes each time
     :param wrapper_class: wrapper of the evaluation env, as the training env has it (e.g. :func:`angle_as_cos_sin`)
+    :param env_id: the swing-up's version
     """
 
     def __init__(
-        self, eval_freq: int, n_episodes: int = 1, wrapper_class: Callable[[gym.Env], gym.Env] | None = None
+        self,
+        eval_freq: int,
+        n_episodes: int = 1,
+        wrapper_class: Callable[[gym.Env], gym.Env] | None = None,
+        env_id: str = ENV_ID,
     ) -> None:
         super().__init__()
         self.eval_freq = eval_freq
         self.n_episodes = n_episodes
         self.wrapper_class = wrapper_class
+        self.env_id = env_id
         self.timesteps: list[int] = []
         self.returns: list[float] = []
         self.success_rates: list[float] = []
+        self.stop_rates: list[float] = []
         self._eval_env: VecEnv | None = None
         self._next_eval = 0
 
     def _on_training_start(self) -> None:
-        self._eval_env = make_vec_env(ENV_ID, n_envs=1, wrapper_class=self.wrapper_class)
+        self._eval_env = make_vec_env(self.env_id, n_envs=1, wrapper_class=self.wrapper_class)
         self._evaluate()
 
     def _on_step(self) -> bool:
@@ -230,12 +255,14 @@ class LearningCurveCallback(BaseCallback):
             self._evaluate()
 
     def _evaluate(self) -> None:
-        mean_return, success_rate = evaluate_swingup(self.model, self.n_episodes, self._eval_env)
+        mean_return, success_rate, stop_rate = evaluate_swingup(self.model, self.n_episodes, self._eval_env)
         self.timesteps.append(self.num_timesteps)
         self.returns.append(mean_return)
         self.success_rates.append(success_rate)
+        self.stop_rates.append(stop_rate)
         self.logger.record("eval/mean_reward", mean_return)
         self.logger.record("eval/success_rate", success_rate)
+        self.logger.record("eval/touched_stop_rate", stop_rate)
         self._next_eval = self.num_timesteps + self.eval_freq
 
 
@@ -262,14 +289,19 @@ def train_ppo_swingup(
     hyperparameters = {key: value for key, value in config.items() if key not in _ENV_KEYS}
     model = PPO(env=env, seed=seed, tensorboard_log=tensorboard_log, **hyperparameters)
     model.learn(budget, callback=callback)
-    mean_return, success_rate = evaluate_swingup(
+    mean_return, success_rate, _ = evaluate_swingup(
         model, env=make_vec_env(ENV_ID, n_envs=1, wrapper_class=angle_as_cos_sin)
     )
     return model, mean_return, success_rate
 
 
 def record_gif(
-    model: BaseAlgorithm, path: str | Path, width: int = 320, height: int = 240, frame_every: int = 2
+    model: BaseAlgorithm,
+    path: str | Path,
+    width: int = 320,
+    height: int = 240,
+    frame_every: int = 2,
+    env_id: str = ENV_ID,
 ) -> Path:
     """
     Render one episode of the model's deterministic policy into an animated GIF.
@@ -277,11 +309,12 @@ def record_gif(
     Off-screen rendering needs an OpenGL backend: with no display, MuJoCo uses the one named by
     ``MUJOCO_GL`` (``egl`` on a GPU or Mesa-EGL machine, ``osmesa`` in software); unset, ``egl`` is tried.
 
-    :param model: a WP model on ``sb3_wp/CartPoleSwingUp-v0`` (its policy reads the raw observation)
+    :param model: a WP model on the swing-up (its policy reads the raw observation)
     :param path: output ``.gif`` file
     :param width: frame width in pixels
     :param height: frame height in pixels
     :param frame_every: keep every this many control steps (2: 25 frames per second of simulated time)
+    :param env_id: the swing-up's version
     :return: the path written
     :raises RuntimeError: if no OpenGL backend can render here
     """
@@ -290,7 +323,7 @@ def record_gif(
     if "MUJOCO_GL" not in os.environ and "DISPLAY" not in os.environ:
         # gymnasium would try GLFW first, which cannot work without a display.
         os.environ["MUJOCO_GL"] = "egl"
-    env = gym.make(ENV_ID, render_mode="rgb_array", width=width, height=height)
+    env = gym.make(env_id, render_mode="rgb_array", width=width, height=height)
     try:
         obs, _ = env.reset(seed=0)
         frames = [env.render()]
