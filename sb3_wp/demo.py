@@ -24,6 +24,9 @@ if TYPE_CHECKING:
 
 HANGING_RETURN = -39.48
 
+#: The version whose end stops end the episode: the learned swing-up must stay on the track by itself.
+ENV_ID = "sb3_wp/CartPoleSwingUp-v1"
+
 
 def learning_curve_figure(run_dir: str | Path, path: str | Path) -> Figure:
     """
@@ -93,16 +96,21 @@ def train_demo(
     :return: the training result and the SNR callback (None without it)
     """
     snr_callback = SNRCallback() if measure_snr else None
-    callbacks = [LearningCurveCallback(eval_freq=50_000)] + ([snr_callback] if snr_callback else [])
+    callbacks = [LearningCurveCallback(eval_freq=50_000, env_id=ENV_ID)] + ([snr_callback] if snr_callback else [])
     result = train_swingup(
-        seed=seed, timesteps=timesteps, callback=callbacks, tensorboard_log=str(out / "tb"), progress_bar=progress_bar
+        seed=seed,
+        timesteps=timesteps,
+        callback=callbacks,
+        tensorboard_log=str(out / "tb"),
+        progress_bar=progress_bar,
+        env_id=ENV_ID,
     )
     return result, snr_callback
 
 
 def main(argv: list[str] | None = None) -> int:
     """
-    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v0`` from the zero policy, measuring
+    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v1`` from the zero policy, measuring
     the SNR of its updates as it goes, then evaluate it, plot its learning curve and SNR and render a
     GIF of one episode.
 
@@ -127,7 +135,8 @@ def main(argv: list[str] | None = None) -> int:
     learning_curve_figure(run_dir, figure_path)
     print(
         f"final policy: return {result.mean_return:.2f} (hanging still: {HANGING_RETURN}), "
-        f"swung up and balanced: {'yes' if result.success_rate > 0 else 'no'}, after {result.timesteps} env steps"
+        f"swung up and balanced: {'yes' if result.success_rate > 0 else 'no'}, "
+        f"touched an end stop: {'yes' if result.stop_rate > 0 else 'no'}, after {result.timesteps} env steps"
     )
     assert snr_callback is not None
     print(snr_summary(snr_callback))
@@ -135,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"learning curve:  {figure_path}")
     print(f"model:           {args.out / 'model.zip'}")
     try:
-        print(f"animation:       {record_gif(model, args.out / 'swingup.gif')}")
+        print(f"animation:       {record_gif(model, args.out / 'swingup.gif', env_id=ENV_ID)}")
     except RuntimeError as error:
         print(f"animation:       skipped, {error}")
     return 0

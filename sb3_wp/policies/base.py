@@ -10,6 +10,7 @@ import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecEnv
 
 
 class PerturbablePolicy(BasePolicy):
@@ -86,6 +87,20 @@ class PerturbablePolicy(BasePolicy):
         if not self.normalize_observations:
             return obs
         return (obs - self.observation_mean.to(obs.dtype)) / th.sqrt(self.observation_var.to(obs.dtype) + 1e-8)
+
+    @classmethod
+    def kwargs_from_env(cls, env: VecEnv) -> dict[str, Any]:
+        """
+        Defaults for this policy's arguments that the environment declares, beyond its spaces.
+
+        The policy is built from the spaces alone (SB3's ``policy_class(observation_space, action_space,
+        **policy_kwargs)``), so it can be loaded without an env; the algorithm calls this once, before
+        building it, and the user's ``policy_kwargs`` take precedence.
+
+        :param env: the training env
+        :return: keyword arguments (none by default)
+        """
+        return {}
 
     @property
     def obs_dim(self) -> int:
