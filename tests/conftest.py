@@ -1,5 +1,10 @@
+import os
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import sb3_wp  # noqa: F401  (registers the envs)
 
@@ -40,3 +45,69 @@ class DriftEnv(gym.Env):
         self.t += 1
         reward = -((self.x - 1.0) ** 2)
         return self._obs(), reward, abs(self.x) > 2, self.t >= 20, {}
+
+
+# An OpenGL backend is chosen when the process starts (MUJOCO_GL), so rendering runs in a subprocess per backend.
+RENDER_BACKENDS = ("egl", "osmesa")
+_BACKEND_PROBE = "import mujoco; mujoco.Renderer(mujoco.MjModel.from_xml_string('<mujoco/>'), 8, 8).render()"
+_RENDER_SCRIPT = """
+import importlib, sys
+import gymnasium as gym, mujoco, numpy as np, sb3_wp
+env_id, module, out = sys.argv[1:4]
+env = gym.make(env_id, render_mode="rgb_array", width=96, height=64).unwrapped
+env.reset(seed=0)
+before = env.render().copy()
+for _ in range(10):
+    env.step(env.action_space.high)
+after = env.render().copy()
+# Reference: a bare mujoco.Renderer of the same state seen from the env's documented default camera.
+camera = mujoco.MjvCamera()
+mujoco.mjv_defaultFreeCamera(env.model, camera)
+for key, value in importlib.import_module(module).DEFAULT_CAMERA_CONFIG.items():
+    if key == "lookat":
+        camera.lookat[:] = value
+    else:
+        setattr(camera, key, value)
+renderer = mujoco.Renderer(env.model, 64, 96)
+renderer.update_scene(env.data, camera=camera)
+np.savez(out, before=before, after=after, reference=renderer.render())
+"""
+
+
+def rendering_backend() -> str:
+    """:return: an OpenGL backend MuJoCo renders with here; skips the test (with each backend's error) if none"""
+    errors = []
+    for backend in [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else RENDER_BACKENDS:
+        probe = subprocess.run(
+            [sys.executable, "-c", _BACKEND_PROBE],
+            env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        if probe.returncode == 0:
+            return backend
+        errors.append(f"{backend}: {(probe.stderr.strip().splitlines() or [probe.returncode])[-1]}")
+    pytest.skip(f"no OpenGL backend renders here ({'; '.join(map(str, errors))})")
+
+
+def check_rgb_array(env_id: str, module: str, tmp_path) -> None:
+    """Frames of ``env_id`` in ``rgb_array`` mode are the scene: not blank, moving with the state, and equal to a
+    bare MuJoCo render from the documented camera. Fails (not skips) when a backend exists and the env's render fails.
+    """
+    backend = rendering_backend()
+    out = tmp_path / "frames.npz"
+    result = subprocess.run(
+        [sys.executable, "-c", _RENDER_SCRIPT, env_id, module, str(out)],
+        env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0, result.stderr
+    frames = np.load(out)
+    before, after = frames["before"], frames["after"]
+    assert before.shape == (64, 96, 3) and before.dtype == np.uint8
+    assert before.std() > 5.0, "blank frame"
+    assert (before != after).any(axis=-1).sum() > 20, "the frame does not follow the state"
+    np.testing.assert_array_equal(after, frames["reference"])

@@ -243,3 +243,40 @@ def test_learning_rate_schedule_is_followed():
     for progress, rate in rates:
         assert rate == pytest.approx(2.0 * progress + 0.1)
     assert rates[0][1] > rates[-1][1]
+
+
+@pytest.mark.parametrize(
+    ("noise", "noise_kwargs", "scale"),
+    [
+        ("gaussian", dict(sigma=lambda p: 0.01 + p**2), lambda z: float(z.pow(2).mean().sqrt())),
+        ("shell", dict(radius=lambda p: 0.1 + 3.0 * p), lambda z: float(z.norm(dim=1).mean())),
+    ],
+    ids=["gaussian-sigma", "shell-radius"],
+)
+def test_noise_schedule_follows_the_steps_taken(noise, noise_kwargs, scale):
+    # The reference progress of every update is recomputed from the env steps really taken before it
+    # (StepCounter), and the drawn perturbations are measured directly, not read from the distribution.
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    total = 600
+    schedule = next(iter(noise_kwargs.values()))
+    seen = []
+
+    class Record(BaseCallback):
+        def _on_step(self):
+            return True
+
+        def _on_rollout_start(self):
+            self.steps_before = steps_taken(self.training_env)
+
+        def _on_rollout_end(self):
+            seen.append((self.steps_before, scale(self.locals["perturbations"])))
+
+    env = make_bowl(1, n_params=400)
+    model = WeightPerturbation("LinearPolicy", env, noise=noise, noise_kwargs=noise_kwargs, n_perturbations=4, seed=0)
+    model.learn(total, callback=Record())
+    assert len(seen) == total // 5
+    for steps_before, measured in seen:
+        # 4 x 400 draws: the RMS of a Gaussian is within 5 % of sigma; a shell's norm is the radius exactly.
+        assert measured == pytest.approx(schedule(1.0 - steps_before / total), rel=0.05)
+    assert seen[0][1] > 5 * seen[-1][1]

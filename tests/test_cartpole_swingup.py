@@ -1,12 +1,10 @@
-import os
 import pickle
-import subprocess
-import sys
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import check_rgb_array
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -242,33 +240,8 @@ def test_instability_truncates_and_is_flagged():
     assert not env.step(np.zeros(1, dtype=np.float32))[4]["physics_unstable"]
 
 
-RENDER_SCRIPT = """
-import numpy as np, gymnasium as gym, sb3_wp
-env = gym.make("sb3_wp/CartPoleSwingUp-v0", render_mode="rgb_array", width=160, height=120)
-env.reset(seed=0)
-frame = env.render()
-assert frame.shape == (120, 160, 3) and frame.dtype == np.uint8, (frame.shape, frame.dtype)
-assert frame.std() > 1.0, "blank frame"
-env.close()
-print("ok")
-"""
-
-
-def test_rgb_array_rendering():
-    backends = [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else ["egl", "osmesa"]
-    errors = []
-    for backend in backends:
-        result = subprocess.run(
-            [sys.executable, "-c", RENDER_SCRIPT],
-            env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        if result.returncode == 0 and result.stdout.strip().endswith("ok"):
-            return
-        errors.append(f"{backend}: {result.stderr.strip().splitlines()[-1:] or result.returncode}")
-    pytest.skip(f"no OpenGL backend renders here ({'; '.join(map(str, errors))})")
+def test_rgb_array_rendering(tmp_path):
+    check_rgb_array("sb3_wp/CartPoleSwingUp-v0", "sb3_wp.envs.cartpole_swingup_v0", tmp_path)
 
 
 def test_swingup_config_trains_deterministically_and_improves():

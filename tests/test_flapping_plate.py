@@ -5,6 +5,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import check_rgb_array
 from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
@@ -238,6 +239,50 @@ def test_measurement_factor_has_mean_one_and_the_documented_spread():
     assert abs(np.log(factors).std() - 0.07) < 5 * 0.07 / np.sqrt(2 * n)
 
 
+def reference_window(env: FlappingPlateEnv, actions: np.ndarray, seed: int) -> tuple[float, float, float]:
+    """
+    The reward window integrated independently of the env: a bare MuJoCo model of the asset stepped by hand,
+    the power computed from the slide's actuator force and joint velocity (not from the sensors).
+
+    :return: displacement (rad), positive heave work (J) and negative heave work (J) over the window
+    """
+    env.reset(seed=seed)
+    model = mujoco.MjModel.from_xml_path(str(ASSET))
+    data = mujoco.MjData(model)
+    data.qvel[:] = env.data.qvel  # the seeded initial spin
+    heave, spin = model.joint("heave").dofadr[0], model.joint("spin").qposadr[0]
+    positive = negative = 0.0
+    start = data.qpos[spin]
+    for step, action in enumerate(actions):
+        if step == env.warmup_steps:
+            start = data.qpos[spin]
+        data.ctrl[0] = env.amplitude * action[0]
+        for _ in range(env.frame_skip):
+            mujoco.mj_forward(model, data)  # force and velocity at the start of the physics step
+            power = data.actuator_force[0] * data.qvel[heave]
+            if step >= env.warmup_steps:
+                positive += model.opt.timestep * max(power, 0.0)
+                negative += model.opt.timestep * min(power, 0.0)
+            mujoco.mj_step(model, data)
+    return data.qpos[spin] - start, positive, negative
+
+
+def test_energy_is_the_positive_heave_work_integrated_from_force_and_velocity():
+    env = FlappingPlateEnv(heave_period=0.2, n_periods=3, warmup_periods=1, noise_std=0.0)
+    actions = np.sign(env.clock_observations()[:, :1])  # a square wave: the servo brakes the carriage
+    displacement, positive, negative = reference_window(env, actions, seed=3)
+    # The water and the servo's braking do push back: counting that work would change the energy by
+    # far more than the tolerance below.
+    assert -negative > 1e-3 * positive
+    reward, _, infos = run_episode(env, actions, seed=3)
+    assert infos[-1]["energy"] == pytest.approx(positive, rel=1e-9)
+    assert infos[-1]["displacement"] == pytest.approx(displacement, rel=1e-9)
+    assert reward == pytest.approx(abs(displacement) / positive, rel=1e-9)
+    returns, _, fast_infos = env.simulate_actions(actions[None], seed=3)
+    assert fast_infos[0]["energy"] == pytest.approx(positive, rel=1e-9)
+    assert returns[0] == pytest.approx(abs(displacement) / positive, rel=1e-9)
+
+
 def test_pickle():
     env = FlappingPlateEnv(amplitude=0.04, noise_std=0.1)
     clone = pickle.loads(pickle.dumps(env))
@@ -249,16 +294,8 @@ def test_pickle():
         assert np.array_equal(env.step(action)[0], clone.step(action)[0])
 
 
-def test_rgb_array():
-    env = FlappingPlateEnv(render_mode="rgb_array", width=64, height=48)
-    env.reset(seed=0)
-    try:
-        frame = env.render()
-    except Exception as error:  # no OpenGL context on this machine
-        pytest.skip(f"no OpenGL rendering: {error}")
-    finally:
-        env.close()
-    assert frame.shape == (48, 64, 3)
+def test_rgb_array(tmp_path):
+    check_rgb_array(ENV_ID, "sb3_wp.envs.flapping_plate_v0", tmp_path)
 
 
 @pytest.mark.parametrize(

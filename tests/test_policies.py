@@ -88,6 +88,24 @@ def test_batched_actions_equal_predict_per_candidate(policy_class, squash_output
     assert np.all(batched >= BOX.low - 1e-6) and np.all(batched <= BOX.high + 1e-6)
 
 
+@pytest.mark.parametrize("policy_class", [LinearPolicy, MlpPolicy])
+def test_squashed_actions_are_tanh_rescaled_to_the_bounds(policy_class):
+    policy = policy_class(OBS, BOX, squash_output=True)
+    params = 0.7 * th.randn(6, policy.n_params, generator=th.Generator().manual_seed(2), dtype=th.float64)
+    obs = np.random.default_rng(2).uniform(-2, 2, size=(6, 3))
+    if policy_class is LinearPolicy:
+        outputs = naive_linear(obs, params.numpy(), 2, bias=False)
+    else:
+        outputs = naive_mlp(obs, params.numpy(), [3, 64, 64, 2])
+    # Outputs inside (-1, 1) and beyond it, where tanh and a clip into the bounds disagree.
+    assert np.any(np.abs(outputs) < 0.9) and np.any(np.abs(outputs) > 1.1)
+    expected = BOX.low + (np.tanh(outputs) + 1.0) / 2.0 * (BOX.high - BOX.low)
+    batched = policy.batched_actions(obs.astype(np.float32), params.float())
+    np.testing.assert_allclose(batched, expected, rtol=1e-5, atol=1e-5)
+    policy.set_flat_parameters(params[0])
+    np.testing.assert_allclose(policy.predict(obs[0].astype(np.float32))[0], expected[0], rtol=1e-5, atol=1e-5)
+
+
 def test_box_actions_are_clipped_to_bounds():
     policy = LinearPolicy(OBS, BOX)
     policy.set_flat_parameters(th.full((policy.n_params,), 100.0))

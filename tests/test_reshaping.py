@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_wp import WeightPerturbation
@@ -123,18 +124,36 @@ def test_bad_arguments_are_rejected(kwargs, match):
 
 
 def test_mean_update_on_a_linear_cost_is_the_natural_gradient():
-    # E[Δw] = -η Σ ∇J for J(w) = cᵀw, with Σ the reshaped distribution's fixed covariance.
-    grad = np.array([3.0, -1.0, 0.5, 0.2])
-    distribution = ReshapedGaussianPerturbation(sigma=0.3, start_after=0, gradient_estimate=grad)
-    distribution.setup(4)
-    fake_update(distribution, np.zeros(4))
-    covariance = distribution.covariance().numpy()
+    # E[Δw] = η Σ ∇R for WeightPerturbation sampling the reshaped Gaussian, with Σ = σ² diag(x) from the
+    # solver at the fixed estimate. Antithetic pairs make the bowl's differences R(w+z) - R(w-z) = -2 ∇Jᵀz
+    # linear in z, and η is small enough that w stays put: every update is a draw of the same mean.
+    matrix = np.diag([4.0, 1.0, 0.5, 0.25])
+    start = np.ones(4)
+    estimate = np.array([3.0, -1.0, 0.5, 0.2])
+    sigma, learning_rate, n_perturbations, n_updates = 0.3, 1e-6, 100, 200
+    env = make_vec_env("sb3_wp/QuadraticBowl-v0", n_envs=67, seed=0, env_kwargs=dict(n_params=4, matrix=matrix))
+    noise_kwargs = dict(sigma=sigma, start_after=0, gradient_estimate=estimate)
+    model = WeightPerturbation(
+        "LinearPolicy", env, learning_rate, "reshaped", noise_kwargs, n_perturbations, antithetic=True, seed=3
+    )
+    model.policy.set_flat_parameters(th.as_tensor(start))
+    updates = []
+
+    class Record(BaseCallback):
+        def _on_step(self):
+            return True
+
+        def _on_rollout_end(self):
+            updates.append(self.locals["update"].numpy())
+
+    model.learn(n_updates * (2 * n_perturbations + 1), callback=Record())
+    assert len(updates) == n_updates
+    covariance = sigma**2 * np.diag(optimal_variances(estimate, 4.0, 0.05))
     assert not np.allclose(covariance, covariance[0, 0] * np.eye(4))
-    z = distribution.sample(400_000, th.Generator().manual_seed(1)).numpy()
-    learning_rate = 0.7
-    updates = -learning_rate * (z @ grad)[:, None] * z
-    expected = -learning_rate * covariance @ grad
-    assert np.linalg.norm(updates.mean(axis=0) - expected) <= 0.03 * np.linalg.norm(expected)
+    expected = learning_rate * covariance @ (-2 * matrix @ start)
+    assert np.linalg.norm(np.mean(updates, axis=0) - expected) <= 0.03 * np.linalg.norm(expected)
+    plain = -2 * matrix @ start
+    assert np.dot(expected, plain) / np.linalg.norm(expected) / np.linalg.norm(plain) < 0.99
 
 
 def test_reshaped_model_resumes_bitwise_after_save_and_load(tmp_path):

@@ -32,13 +32,16 @@ def test_save_load_predictions_identical_and_training_continues(tmp_path, noise)
 
 @pytest.mark.parametrize("noise", sorted(NOISE_REGISTRY))
 @pytest.mark.parametrize("noise_std", [0.0, 0.3])
-def test_resume_is_bitwise_identical_to_uninterrupted_run(tmp_path, noise, noise_std):
+@pytest.mark.parametrize("baseline", ["value", "moving_average"])
+def test_resume_is_bitwise_identical_to_uninterrupted_run(tmp_path, noise, noise_std, baseline):
     def bowl():
         return make_vec_env(
             "sb3_wp/QuadraticBowl-v0", n_envs=2, seed=0, env_kwargs=dict(n_params=5, noise_std=noise_std)
         )
 
-    kwargs = dict(noise=noise, n_perturbations=5, learning_rate=2.0, seed=3)
+    # The moving average is state carried across updates: a resume must restore it, not restart it.
+    n_perturbations = 5 if baseline == "value" else 6
+    kwargs = dict(noise=noise, n_perturbations=n_perturbations, baseline=baseline, learning_rate=2.0, seed=3)
     # 6 candidates on 2 envs: 6 env steps per update, so 60 and 60 + 42 are update boundaries.
     straight = WeightPerturbation("LinearPolicy", bowl(), **kwargs)
     straight.learn(102)
@@ -51,6 +54,7 @@ def test_resume_is_bitwise_identical_to_uninterrupted_run(tmp_path, noise, noise
 
     assert resumed.num_timesteps == straight.num_timesteps == 102
     np.testing.assert_array_equal(resumed.policy.parameters_to_vector(), straight.policy.parameters_to_vector())
+    assert resumed._moving_average_return == straight._moving_average_return
 
 
 def test_distribution_instance_with_schedule_round_trips(tmp_path):

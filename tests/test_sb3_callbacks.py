@@ -129,6 +129,11 @@ def test_progress_bar(capsys):
     model = WeightPerturbation("LinearPolicy", pendulum(2), seed=0)
     model.learn(1_000, progress_bar=True)
     assert model.num_timesteps >= 1_000
+    captured = capsys.readouterr()
+    # SB3's rich bar, advanced by every env step the algorithm counted, against the requested budget.
+    bar = captured.out + captured.err
+    assert f"{model.num_timesteps:,}/1,000" in bar
+    assert "100%" in bar
 
 
 def test_tensorboard_scalars(tmp_path):

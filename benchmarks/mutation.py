@@ -1,0 +1,164 @@
+"""Mutation score of the core modules, measured with mutmut (a benchmark of the test suite, not a CI step).
+
+Each module is mutated on its own, in a scratch copy of the checkout (``runs/mutation/NAME``), and every
+mutant is run against only the tests that exercise that module, so that a run fits in the background on
+two cores. mutmut 3 records which of those tests reach each mutated function and runs just those. The
+score is killed / (killed + survived + no tests + timeout-free others): a mutant that times out counts as
+killed, as in mutmut's own badge. Writes ``benchmarks/results/mutation.json`` and the table of the
+"Mutation score" section of docs/BENCHMARKS.md; ``--list-survivors`` prints the diff of every survivor.
+
+    python -m benchmarks.mutation [NAME ...] [--max-children 2]      (or: make mutation)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from benchmarks.common import RESULTS, ROOT, machine, update_doc_section, write_json
+
+# name -> (files or folders mutated, tests that exercise them)
+MODULES: dict[str, tuple[list[str], list[str]]] = {
+    "snr": (["sb3_wp/snr.py"], ["tests/test_snr.py", "tests/test_reshaping.py"]),
+    "reshaping": (["sb3_wp/reshaping.py"], ["tests/test_reshaping.py"]),
+    "distributions": (
+        ["sb3_wp/distributions.py"],
+        [
+            "tests/test_distributions.py",
+            "tests/test_reshaping.py",
+            "tests/test_save_load.py",
+            "tests/test_bad_input.py",
+        ],
+    ),
+    "policies": (
+        ["sb3_wp/policies/*"],
+        ["tests/test_policies.py", "tests/test_spline.py", "tests/test_barycentric.py"],
+    ),
+    "evaluation": (["sb3_wp/evaluation/*"], ["tests/test_open_loop.py"]),
+    "envs": (
+        ["sb3_wp/envs/*"],
+        [
+            "tests/test_quadratic_bowl.py",
+            "tests/test_cartpole_swingup.py",
+            "tests/test_flapping_plate.py",
+            "tests/test_open_loop.py",
+        ],
+    ),
+    "algorithm": (
+        ["sb3_wp/algorithm.py"],
+        [
+            "tests/test_algorithm.py",
+            "tests/test_save_load.py",
+            "tests/test_bad_input.py",
+            "tests/test_sb3_callbacks.py",
+        ],
+    ),
+}
+HEADING = "Mutation score"
+RESULT = RESULTS / "mutation.json"
+
+
+def mutmut(work: Path, *args: str) -> subprocess.CompletedProcess:
+    executable = Path(sys.executable).with_name("mutmut")
+    # one torch/BLAS thread per worker: the workers are the parallelism, and forking a process that holds
+    # an OpenMP pool is not safe
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "MUJOCO_GL": "egl", "PYTHONPATH": ""}
+    return subprocess.run([str(executable), *args], cwd=work, env=env, capture_output=True, text=True)
+
+
+def prepare(name: str) -> Path:
+    """Copy the package and the tests into ``runs/mutation/NAME`` with a ``[tool.mutmut]`` table for the module."""
+    paths, tests = MODULES[name]
+    work = ROOT / "runs" / "mutation" / name
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
+    for folder in ("sb3_wp", "tests"):
+        shutil.copytree(ROOT / folder, work / folder, ignore=ignore)
+    project = (ROOT / "pyproject.toml").read_text()
+    table = "\n".join(
+        [
+            "[tool.mutmut]",
+            'source_paths = ["sb3_wp"]',
+            f"only_mutate = {json.dumps(paths)}",
+            f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
+            'pytest_add_cli_args = ["-p", "no:cacheprovider"]',
+        ]
+    )
+    (work / "pyproject.toml").write_text(project + "\n" + table + "\n")
+    return work
+
+
+def survivors(work: Path) -> list[str]:
+    listed = mutmut(work, "results").stdout.splitlines()
+    return [line.split(":")[0].strip() for line in listed if line.strip().endswith(": survived")]
+
+
+def measure(name: str, max_children: int) -> dict:
+    work = prepare(name)
+    start = time.perf_counter()
+    run = mutmut(work, "run", "--max-children", str(max_children))
+    elapsed = time.perf_counter() - start
+    if run.returncode != 0:
+        raise RuntimeError(f"mutmut run failed for {name}:\n{run.stdout[-3000:]}\n{run.stderr[-3000:]}")
+    mutmut(work, "export-cicd-stats")
+    counts = json.loads((work / "mutants" / "mutmut-cicd-stats.json").read_text())
+    tested = counts["total"] - counts["skipped"]
+    killed = counts["killed"] + counts["timeout"]
+    return {
+        "paths": MODULES[name][0],
+        "tests": MODULES[name][1],
+        **counts,
+        "score": killed / tested if tested else float("nan"),
+        "survivors": survivors(work),
+        "seconds": elapsed,
+    }
+
+
+def table(results: dict[str, dict]) -> str:
+    lines = [
+        "| module | mutants | killed (incl. timeout) | survived | no tests | score | run time |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in results.values():
+        lines.append(
+            f"| `{', '.join(r['paths'])}` | {r['total']} | {r['killed'] + r['timeout']} | {r['survived']} "
+            f"| {r['no_tests']} | {100 * r['score']:.1f} % | {r['seconds'] / 60:.0f} min |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.mutation", description=__doc__.split("\n")[0])
+    parser.add_argument("names", nargs="*", help=f"modules (default: all of {', '.join(MODULES)})")
+    parser.add_argument("--max-children", type=int, default=2, help="mutants run in parallel")
+    parser.add_argument("--list-survivors", action="store_true", help="print the diff of every surviving mutant")
+    args = parser.parse_args(argv)
+    unknown = sorted(set(args.names) - set(MODULES))
+    if unknown:
+        parser.error(f"unknown module(s) {unknown}; available: {list(MODULES)}")
+    names = args.names or list(MODULES)
+    if args.list_survivors:
+        for name in names:
+            work = ROOT / "runs" / "mutation" / name
+            for mutant in survivors(work):
+                print(mutmut(work, "show", mutant).stdout)
+        return
+    results = json.loads(RESULT.read_text())["modules"] if RESULT.exists() else {}
+    for name in names:
+        print(f"== mutation: {name}", flush=True)
+        results[name] = measure(name, args.max_children)
+        print(f"   {100 * results[name]['score']:.1f} % killed of {results[name]['total']}", flush=True)
+        write_json("mutation", {"machine": machine(), "modules": results})
+    ordered = {name: results[name] for name in MODULES if name in results}
+    update_doc_section(HEADING, table(ordered))
+
+
+if __name__ == "__main__":
+    main()
