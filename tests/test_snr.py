@@ -11,14 +11,20 @@ from sb3_wp import snr
 N_SAMPLES = 200_000
 
 
-def naive_snr(perturbations, advantages, grad, n_perturbations=1):
-    """Ratio of means of |Δw_∥|² and |Δw_⊥|² for Δw = mean_k advantage_k z_k, straight from Eqs. 4-5."""
+def naive_moments(perturbations, advantages, grad, n_perturbations=1):
+    """Means of |Δw_∥|² and |Δw_⊥|² for Δw = mean_k advantage_k z_k, straight from Eqs. 4-5."""
     terms = advantages[:, None] * perturbations
     updates = terms.reshape(-1, n_perturbations, terms.shape[1]).mean(axis=1)
     unit = grad / np.linalg.norm(grad)
     parallel = (updates @ unit)[:, None] * unit
     perpendicular = updates - parallel
-    return (parallel**2).sum() / (perpendicular**2).sum()
+    return (parallel**2).sum(axis=1).mean(), (perpendicular**2).sum(axis=1).mean()
+
+
+def naive_snr(perturbations, advantages, grad, n_perturbations=1):
+    """Ratio of means of |Δw_∥|² and |Δw_⊥|² (Eqs. 4-5)."""
+    parallel, perpendicular = naive_moments(perturbations, advantages, grad, n_perturbations)
+    return parallel / perpendicular
 
 
 def random_case(seed):
@@ -75,6 +81,9 @@ def test_anisotropic_snr_matches_monte_carlo(seed, n_perturbations):
     measured = naive_snr(z, advantages, grad, n_perturbations)
     expected = snr.anisotropic_snr(variances, grad, noise_std**2, n_perturbations)
     assert expected == pytest.approx(measured, rel=0.03)
+    # The second moments themselves, not only their ratio: a scale error common to both shows here.
+    moments = snr.anisotropic_moments(variances, grad, noise_std**2, n_perturbations)
+    assert moments == pytest.approx(naive_moments(z, advantages, grad, n_perturbations), rel=0.03)
 
 
 @pytest.mark.parametrize("seed", CASES)
@@ -108,6 +117,8 @@ def test_shell_snr_matches_monte_carlo(seed, n_perturbations):
     noise_var = value_error**2 + noise_std**2
     expected = snr.shell_snr(n_params, radius, float(np.linalg.norm(grad)), noise_var, n_perturbations)
     assert expected == pytest.approx(measured, rel=0.03)
+    moments = snr.shell_moments(n_params, radius, float(np.linalg.norm(grad)), noise_var, n_perturbations)
+    assert moments == pytest.approx(naive_moments(z, advantages, grad, n_perturbations), rel=0.03)
     assert snr.shell_snr(n_params, radius, 1.0) == pytest.approx(snr.gaussian_snr(n_params))
 
 
