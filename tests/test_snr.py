@@ -1,7 +1,9 @@
 """The closed-form SNRs against a Monte Carlo written here from the definition (SPEC §2)."""
 
 import math
+import re
 import time
+import warnings
 
 import numpy as np
 import pytest
@@ -9,6 +11,7 @@ import pytest
 from sb3_wp import snr
 
 N_SAMPLES = 200_000
+SAMPLER = snr.gaussian_sampler(0.1)
 
 
 def naive_moments(perturbations, advantages, grad, n_perturbations=1):
@@ -204,24 +207,112 @@ def test_monte_carlo_snr_is_fast_and_deterministic():
     assert float(snr.monte_carlo_snr(*arguments, n_samples=100_000, noise_std=0.3, seed=4)) == float(first)
 
 
-@pytest.mark.parametrize(
-    ("call", "match"),
-    [
-        (lambda: snr.gaussian_snr(1), "n_params"),
-        (lambda: snr.gaussian_snr(3, 0), "n_perturbations"),
-        (lambda: snr.noisy_gaussian_snr(3, -1.0), "phi"),
-        (lambda: snr.noise_ratio(0.0, -1.0, 0.1, 1.0), "noise_var"),
-        (lambda: snr.noise_ratio(0.0, 1.0, 0.0, 1.0), "sigma"),
-        (lambda: snr.anisotropic_snr([1.0, -1.0], [1.0, 1.0]), "variances"),
-        (lambda: snr.anisotropic_snr([1.0], [1.0]), "variances"),
-        (lambda: snr.shell_snr(3, 0.0, 1.0), "radius"),
-        (lambda: snr.update_snr(np.ones((4, 3)), np.zeros(3)), "grad"),
-        (lambda: snr.update_snr(np.ones(3), np.ones(3)), "updates"),
-        (lambda: snr.monte_carlo_snr(np.sum, np.ones(3), np.ones(2), snr.gaussian_sampler(1.0)), "same shape"),
-        (lambda: snr.monte_carlo_snr(np.sum, np.ones(2), np.ones(2), "gaussian"), "sampler"),
-        (lambda: snr.gaussian_sampler(-1.0), "sigma"),
-    ],
-)
-def test_bad_input_is_rejected_with_the_parameter_named(call, match):
-    with pytest.raises(ValueError, match=match):
+BAD_CALLS = [
+    (lambda: snr.gaussian_snr(1), "n_params must be an integer >= 2"),
+    (lambda: snr.gaussian_snr(True), "n_params must be an integer >= 2"),
+    (lambda: snr.gaussian_snr(3, 0), "n_perturbations must be an integer >= 1"),
+    (lambda: snr.gaussian_snr(3, True), "n_perturbations must be an integer >= 1"),
+    (lambda: snr.noisy_gaussian_snr(3, -1.0), "phi must be"),
+    (lambda: snr.noisy_gaussian_snr(3, True), "phi must be"),
+    (lambda: snr.noisy_gaussian_snr(3, "1"), "phi must be"),
+    (lambda: snr.noise_ratio(math.nan, 1.0, 0.1, 1.0), "value_error must be finite"),
+    (lambda: snr.noise_ratio(0.0, -1.0, 0.1, 1.0), "noise_var must be finite and >= 0"),
+    (lambda: snr.noise_ratio(0.0, 1.0, 0.0, 1.0), "sigma must be finite and > 0"),
+    (lambda: snr.noise_ratio(0.0, 1.0, 0.1, -1.0), "grad_norm must be finite and >= 0"),
+    (lambda: snr.anisotropic_snr([1.0, -1.0], [1.0, 1.0]), "variances must be finite and >= 0"),
+    (lambda: snr.anisotropic_snr([1.0], [1.0]), "variances must have a last axis of length N >= 2"),
+    (lambda: snr.anisotropic_snr([1.0, 1.0], [1.0, math.inf]), "grad must be finite"),
+    (lambda: snr.anisotropic_snr([1.0, 1.0], [1.0, 1.0], -1.0), "noise_var must be finite and >= 0"),
+    (lambda: snr.shell_snr(3, 0.0, 1.0), "radius must be finite and > 0"),
+    (lambda: snr.shell_snr(3, 1.0, -1.0), "grad_norm must be finite and >= 0"),
+    (lambda: snr.shell_snr(3, 1.0, 1.0, -1.0), "noise_var must be finite and >= 0"),
+    (lambda: snr.update_snr(np.ones((4, 3)), np.zeros(3)), "grad must be finite and nonzero"),
+    (lambda: snr.update_snr(np.ones((4, 3)), np.ones(2)), re.escape("grad must have shape (3,) or (4, 3), got (2,)")),
+    (lambda: snr.update_snr(np.ones(3), np.ones(3)), re.escape("updates must have shape (M, N) with N >= 2")),
+    (lambda: snr.monte_carlo_snr(np.sum, np.ones(3), np.ones(2), SAMPLER), "weights and grad must have the same shape"),
+    (lambda: snr.monte_carlo_snr(np.sum, np.ones(1), np.ones(1), SAMPLER), "weights and grad must have the same shape"),
+    (lambda: snr.monte_carlo_snr(np.sum, np.ones(2), np.ones(2), "gaussian"), "sampler must be a callable"),
+    (lambda: snr.monte_carlo_snr(np.sum, np.ones(2), np.ones(2), SAMPLER, 1), "n_samples must be an integer >= 2"),
+    (lambda: snr.monte_carlo_snr(np.sum, np.ones(2), np.ones(2), SAMPLER, True), "n_samples must be an integer >= 2"),
+    (lambda: snr.monte_carlo_snr(np.sum, np.ones(2), np.ones(2), SAMPLER, noise_std=-1), "noise_std must be finite"),
+    (lambda: snr.monte_carlo_snr(np.sum, np.ones(2), np.ones(2), SAMPLER, batch_size=0), "batch_size must be an"),
+    (lambda: snr.monte_carlo_snr(np.sum, np.ones(2), np.ones(2), SAMPLER, batch_size=True), "batch_size must be an"),
+    (lambda: snr.gaussian_sampler(-1.0), "sigma must be finite and > 0"),
+    (lambda: snr.shell_sampler(0.0), "radius must be finite and > 0"),
+    (lambda: snr.anisotropic_gaussian_sampler([1.0, -1.0]), "variances must be finite and >= 0"),
+    (
+        lambda: snr.anisotropic_gaussian_sampler([1.0, 1.0])(np.random.default_rng(0), 4, 3),
+        "sampler has 2 variances, the cost has 3 parameters",
+    ),
+]
+
+
+@pytest.mark.parametrize(("call", "message"), BAD_CALLS)
+def test_bad_input_is_rejected_with_the_parameter_named(call, message):
+    # Anchored: the message starts with the parameter's name, exactly as the caller spelled it.
+    with pytest.raises(ValueError, match=f"^{message}"):
         call()
+
+
+def test_accepted_limits_of_the_arguments():
+    assert snr.noisy_gaussian_snr(3, 0) == snr.gaussian_snr(3)
+    assert snr.noise_ratio(1.0, 0.0, 0.1, 0.0) == math.inf
+    assert snr.noise_ratio(0.5, 0.75, 1.0, 1.0) == pytest.approx(1.0)
+    cost = lambda w: (w**2).sum(axis=1)  # noqa: E731
+    assert math.isfinite(snr.monte_carlo_snr(cost, np.ones(2), 2 * np.ones(2), SAMPLER, n_samples=2))
+    assert math.isfinite(snr.monte_carlo_snr(cost, np.ones(2), 2 * np.ones(2), SAMPLER, n_samples=4, batch_size=1))
+
+
+def test_degenerate_cases_give_nan_without_warnings():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert math.isnan(snr.anisotropic_snr([1.0, 2.0], [0.0, 0.0]))
+        assert np.all(np.isnan(snr.anisotropic_moments([1.0, 2.0], [0.0, 0.0])[0]))
+        assert math.isnan(snr.shell_snr(3, 1.0, 0.0))
+    assert type(snr.anisotropic_snr([1.0, 2.0], [1.0, 0.5])) is float
+    assert type(snr.shell_snr(3, 1.0, 1.0)) is float
+
+
+def test_defaults_are_noise_free_single_perturbation():
+    variances, grad = np.array([0.5, 1.0, 2.0]), np.array([1.0, -2.0, 0.5])
+    np.testing.assert_array_equal(
+        snr.anisotropic_moments(variances, grad), snr.anisotropic_moments(variances, grad, 0.0, 1)
+    )
+    np.testing.assert_array_equal(snr.shell_moments(3, 0.7, 2.0), snr.shell_moments(3, 0.7, 2.0, 0.0, 1))
+    cost = lambda w: (w**2).sum(axis=1)  # noqa: E731
+    arguments = (cost, np.ones(3), 2 * np.ones(3), SAMPLER)
+    default = snr.monte_carlo_snr(*arguments, n_samples=70_000)
+    explicit = snr.monte_carlo_snr(*arguments, 70_000, None, 0.0, 1, False, 0, 65_536)
+    assert float(default) == float(explicit)
+
+
+@pytest.mark.parametrize("n_perturbations", [1, 3])
+def test_moments_of_a_batch_are_the_moments_of_each_row(n_perturbations):
+    rng = np.random.default_rng(5)
+    variances, grads = rng.uniform(0.1, 2.0, size=(3, 4)), rng.normal(size=(3, 4))
+    batched = snr.anisotropic_moments(variances, grads, 0.3, n_perturbations)
+    for row in range(3):
+        single = snr.anisotropic_moments(variances[row], grads[row], 0.3, n_perturbations)
+        np.testing.assert_allclose([batched[0][row], batched[1][row]], single, rtol=1e-12)
+    radii, norms = np.array([0.5, 1.0, 2.0]), np.array([1.0, 3.0, 0.5])
+    batched = snr.shell_moments(4, radii, norms, 0.3, n_perturbations)
+    for row in range(3):
+        np.testing.assert_allclose(
+            [batched[0][row], batched[1][row]], snr.shell_moments(4, radii[row], norms[row], 0.3, n_perturbations)
+        )
+
+
+def test_ratio_of_means_standard_error_and_degenerate_windows():
+    p, q = np.array([1.0, 3.0, 2.0]), np.array([2.0, 1.0, 4.0])
+    estimate = snr.ratio_of_means(p, q)
+    ratio = 6.0 / 7.0
+    residual = p - ratio * q
+    # The delta-method formula written out: sample variance (n - 1) of the residuals over M q̄².
+    expected_stderr = math.sqrt(((residual - residual.mean()) ** 2).sum() / 2 / 3) / q.mean()
+    assert float(estimate) == pytest.approx(ratio) and estimate.stderr == pytest.approx(expected_stderr)
+    assert estimate.n_samples == 3
+    assert math.isfinite(snr.ratio_of_means([1.0, 2.0], [0.5, 0.5]))
+    for parallel, perpendicular in (([1.0], [1.0]), ([1.0, 2.0], [0.0, 0.0])):
+        degenerate = snr.ratio_of_means(parallel, perpendicular)
+        assert math.isnan(degenerate) and math.isnan(degenerate.stderr)
+        assert degenerate.n_samples == len(parallel)

@@ -15,7 +15,16 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from sb3_wp import WeightPerturbation
 from sb3_wp.distributions import ShellPerturbation
-from sb3_wp.zoo import CONFIG_DIR, ZooExperimentManager, enjoy, plot, register, train, zoo_config
+from sb3_wp.zoo import (
+    CONFIG_DIR,
+    ZooExperimentManager,
+    enjoy,
+    learning_curves,
+    plot,
+    register,
+    train,
+    zoo_config,
+)
 
 PENDULUM_STEPS = 200  # Pendulum-v1's episode length, fixed by its TimeLimit
 PENDULUM_CONFIG = {
@@ -86,6 +95,31 @@ def test_plot_writes_learning_curves(pendulum_run):
         code = plot(["--env", "Pendulum-v1", "-f", str(folder / "logs"), "-y", y_axis, "-w", "2", "-o", str(out)])
         assert code == 0
         assert out.stat().st_size > 0
+
+
+def test_learning_curves_are_the_rolling_mean_of_the_monitor_file(pendulum_run):
+    folder, _ = pendulum_run
+    run = folder / "logs" / "wp" / "Pendulum-v1_1"
+    (monitor,) = run.glob("*.monitor.csv")
+    with monitor.open() as file:
+        next(file)  # the JSON header line
+        episodes = list(csv.DictReader(file))
+    lengths = np.array([int(row["l"]) for row in episodes])
+    rewards = np.array([float(row["r"]) for row in episodes])
+    window = 3  # odd, so that a rolling median would differ from the mean
+    assert len(episodes) > window
+    # By hand: x is the env steps at each episode's end, y the mean of the last `window` episode returns.
+    expected_x = np.cumsum(lengths)[window - 1 :]
+    expected_y = np.array([rewards[end - window + 1 : end + 1].mean() for end in range(window - 1, len(rewards))])
+    curves = learning_curves(folder / "logs", "Pendulum-v1", None, "train", "steps", window)
+    assert set(curves) == {"wp/Pendulum-v1_1"}
+    x, y = curves["wp/Pendulum-v1_1"]
+    np.testing.assert_array_equal(x, expected_x)
+    np.testing.assert_allclose(y, expected_y, rtol=1e-12)
+    evaluations = np.load(run / "evaluations.npz")
+    x, y = learning_curves(folder / "logs", "Pendulum-v1", ["wp"], "eval", "steps", window)["wp/Pendulum-v1_1"]
+    np.testing.assert_array_equal(x, evaluations["timesteps"])
+    np.testing.assert_allclose(y, [np.mean(results) for results in evaluations["results"]], rtol=1e-12)
 
 
 def test_snr_callback_logs_snr_scalars(tmp_path):
