@@ -8,6 +8,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_wp import WeightPerturbation
 from sb3_wp.cli import main as cli_main
 from sb3_wp.distributions import make_distribution
+from sb3_wp.experiments import reproduce as reproduce_module
 from sb3_wp.experiments.bowl import BowlBatch, run_wp
 from sb3_wp.experiments.fig1 import FIG1A
 from sb3_wp.experiments.figures import RunOptions, chunks
@@ -54,9 +55,37 @@ def test_batched_bowl_runs_follow_the_algorithm(seed, noise, n_perturbations):
     assert not np.allclose(batched_weights, 1.0)
 
 
+def _shell_beats_gaussian_under_noise(summary):
+    # Fig. 3's point: with measurement noise the best shell radius reaches a higher SNR than the best Gaussian.
+    noisy = {v: best for v, best in summary["best_snr"].items() if float(v) > 0}
+    assert noisy and all(best["shell"] > 1.05 * best["gaussian"] for best in noisy.values()), noisy
+    # ... and the Monte Carlo peak sits where the exact shell formula puts it.
+    assert all(best["shell_radius"] == best["exact_shell_radius"] for best in summary["best_snr"].values())
+
+
+def _shell_map_has_a_winning_region(summary):
+    assert all(best["max_ratio"] > 1.05 and best["fraction_above_1"] > 0.5 for best in summary["best"].values())
+
+
+#: The headline comparison of each figure that a quick run resolves, checked on its JSON summary.
+HEADLINES = {
+    "fig1b": lambda summary: summary["spearman_rho"] > 0.9,
+    "fig3": _shell_beats_gaussian_under_noise,
+    "shell-map": _shell_map_has_a_winning_region,
+}
+
+
 @pytest.mark.parametrize("name", sorted(FIGURES))
-def test_quick_figure_writes_outputs_and_passes_its_checks(name, tmp_path):
-    result = reproduce(name, RunOptions(quick=True), tmp_path)
+def test_quick_figure_writes_outputs_and_passes_its_checks(name, tmp_path, monkeypatch):
+    results = []
+
+    def recorded(*args):
+        results.append(reproduce(*args))
+        return results[-1]
+
+    monkeypatch.setattr(reproduce_module, "reproduce", recorded)
+    code = main([name, "--quick", "--out", str(tmp_path)])
+    (result,) = results
     for suffix in ("png", "csv", "json"):
         assert (tmp_path / f"{name}.{suffix}").stat().st_size > 0
     report = json.loads((tmp_path / f"{name}.json").read_text())
@@ -67,6 +96,11 @@ def test_quick_figure_writes_outputs_and_passes_its_checks(name, tmp_path):
     failing = [str(c) for c in result.checks if c.required and not c.passed and c.claim not in KNOWN_FAILING]
     assert not failing
     assert result.passed == all(c.passed for c in result.checks if c.required)
+    assert [check["passed"] for check in report["checks"]] == [check.passed for check in result.checks]
+    if result.passed:
+        assert code == 0
+    if name in HEADLINES:
+        assert HEADLINES[name](report["summary"]) is not False
 
 
 def test_same_seed_same_numbers_whatever_the_workers(tmp_path):

@@ -1,0 +1,109 @@
+"""Accuracy of SNRCallback's gradient estimators: relative error against the closed form, spread over seeds.
+
+On the quadratic bowl (``w = 1``, ``σ = 0.01``, η = 1e-3, so ``w`` barely moves and the truth is Eq. 14 at
+the start), each configuration trains with ``SNRCallback(gradient=...)`` once per seed and scores one
+window; the error of the single-perturbation SNR (``snr/measured_single``) and of the update-level SNR
+(``snr/measured``) is taken relative to ``noisy_gaussian_snr``. The mean and the sample standard
+deviation of the errors over the seeds size the per-configuration tolerances of tests/test_callbacks.py.
+
+    python -m benchmarks.snr_estimators [--seeds 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import statistics
+import time
+
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+
+from benchmarks.common import machine, update_doc_section, write_json
+from sb3_wp import WeightPerturbation, snr
+from sb3_wp.callbacks import SNRCallback
+
+SIGMA = 0.01
+HEADING = "SNR estimators: error and spread over seeds"
+# (gradient source, n_params, noise on, n_perturbations, scored updates)
+CONFIGS = [("probe", n, noise, 32, 200) for n in (2, 5, 10) for noise in (False, True)] + [
+    ("pairwise", n, noise, 16, 300) for n in (10, 30) for noise in (False, True)
+]
+
+
+def run(source: str, n_params: int, noise: bool, n_perturbations: int, n_updates: int, seed: int) -> dict:
+    """:return: relative errors of the single-perturbation and update-level SNR of one window"""
+    # Noise with φ = 2σ_v² / (σ² |g|²) = 1 at w = 1 (|g|² = 4N).
+    noise_std = math.sqrt(SIGMA**2 * 4 * n_params / 2) if noise else 0.0
+    n_candidates = n_perturbations + 1
+    env = make_vec_env(
+        "sb3_wp/QuadraticBowl-v0",
+        n_envs=n_candidates,
+        seed=0,
+        env_kwargs=dict(n_params=n_params, noise_std=noise_std),
+    )
+    model = WeightPerturbation(
+        "LinearPolicy",
+        env,
+        learning_rate=1e-3,
+        noise_kwargs=dict(sigma=SIGMA),
+        n_perturbations=n_perturbations,
+        seed=seed,
+    )
+    model.policy.set_flat_parameters(th.ones(n_params))
+    if source == "probe":
+        callback = SNRCallback(window=n_updates, gradient="probe", eval_freq=1)
+        probe_waves = math.ceil((4 * n_params + 8) / n_candidates)
+        # A few probes are too ill-conditioned to resolve |g|² and score nothing: some spare updates.
+        model.learn((n_updates + 20) * n_candidates * (1 + probe_waves), callback=callback)
+    else:
+        callback = SNRCallback(window=n_updates, gradient="pairwise")
+        model.learn(n_updates * n_candidates, callback=callback)
+    logged = callback.history[-1]
+    phi = 2 * noise_std**2 / (SIGMA**2 * 4 * n_params)
+    return {
+        "single": logged["snr/measured_single"] / snr.noisy_gaussian_snr(n_params, phi) - 1,
+        "update": logged["snr/measured"] / snr.noisy_gaussian_snr(n_params, phi, n_perturbations) - 1,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.snr_estimators", description=__doc__.split("\n")[0])
+    parser.add_argument("--seeds", type=int, default=8, help="training runs per configuration")
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    results = []
+    for source, n_params, noise, n_perturbations, n_updates in CONFIGS:
+        errors = [run(source, n_params, noise, n_perturbations, n_updates, seed) for seed in range(args.seeds)]
+        entry = dict(source=source, n_params=n_params, noise=noise, n_perturbations=n_perturbations)
+        entry["n_updates"] = n_updates
+        for level in ("single", "update"):
+            values = [error[level] for error in errors]
+            entry[level] = dict(mean=statistics.mean(values), std=statistics.stdev(values), errors=values)
+        results.append(entry)
+        print(
+            f"{source} N={n_params} noise={noise}: single {entry['single']['mean']:+.3f} ± {entry['single']['std']:.3f}"
+            f", update {entry['update']['mean']:+.3f} ± {entry['update']['std']:.3f}",
+            flush=True,
+        )
+    write_json("snr_estimators", {"machine": machine(), "seeds": args.seeds, "configs": results})
+    lines = [
+        f"Relative error of the logged SNR against the closed form, mean ± standard deviation over {args.seeds} "
+        f"seeds (one window each; `python -m benchmarks.snr_estimators --seeds {args.seeds}`, "
+        f"{time.perf_counter() - start:.0f} s). φ = 1 where noisy.",
+        "",
+        "| gradient | N | noise | n | updates | `snr/measured_single` | `snr/measured` (update) |",
+        "|---|---:|---|---:|---:|---:|---:|",
+    ]
+    for entry in results:
+        lines.append(
+            f"| {entry['source']} | {entry['n_params']} | {'φ = 1' if entry['noise'] else 'none'} "
+            f"| {entry['n_perturbations']} | {entry['n_updates']} "
+            f"| {entry['single']['mean']:+.3f} ± {entry['single']['std']:.3f} "
+            f"| {entry['update']['mean']:+.3f} ± {entry['update']['std']:.3f} |"
+        )
+    update_doc_section(HEADING, "\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
