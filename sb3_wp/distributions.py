@@ -28,6 +28,10 @@ from sb3_wp.reshaping import optimal_variances
 
 Schedule = Callable[[float], float]
 
+#: What :class:`ReshapedGaussianPerturbation` averages into its gradient estimate: the updates ``Δw``
+#: (the paper's momentum) or the whitened updates ``Σ⁻¹ Δw``.
+RESHAPING_ESTIMATORS = ("momentum", "whitened")
+
 
 def check_positive(value: Any, name: str) -> float:
     """
@@ -295,17 +299,30 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
 
     Before each update the variances ``x`` maximise Eq. 16 at the estimate ``ĝ`` under the trace of the
     isotropic Gaussian it replaces, ``Σ x_i = N σ₀²``, and a floor ``x_i ≥ x_min = min_variance_ratio · σ₀²``
-    (:func:`sb3_wp.reshaping.optimal_variances`). The estimate is an exponential average of past updates,
+    (:func:`sb3_wp.reshaping.optimal_variances`). The estimate is an exponential average of what the
+    updates tell about the gradient,
 
-    .. math:: \hat g \leftarrow \beta\, \hat g + (1 - \beta)\, \Delta w,
+    .. math:: \hat g \leftarrow \beta\, \hat g + (1 - \beta)\, v, \qquad
+        v = \Delta w \ (\text{estimator} = \text{"momentum"}) \quad\text{or}\quad
+        v = \Sigma^{-1} \Delta w \ (\text{"whitened"}),
 
-    or a fixed vector given by the user. The first ``start_after`` updates sample isotropically while
-    the average settles; update ``start_after + 1`` is the first reshaped one (the paper's reshaping
-    "began on the eighth trial", which is ``start_after=7``). Since ``E[Δw] = η Σ ∇R`` with
-    ``Σ = diag(x)``, the update follows the natural gradient of the sampling distribution.
+    or a fixed vector given by the user. ``"momentum"`` is the paper's: since ``E[Δw] = η Σ ∇R``, it
+    points at ``Σ ∇R``, so the variances it chooses feed back into the next estimate. ``"whitened"``
+    divides each update by the covariance it was drawn with, an unbiased (noisier) estimate of ``η ∇R``
+    whatever the shape (docs/RESULTS.md, "When reshaping helps", measures both).
+
+    ``tempering`` ``α`` flattens the optimum: the variances are ``∝ x*^α``, rescaled to the trace, so
+    ``α = 0`` is the isotropic Gaussian and ``α = 1`` the SNR optimum (the floor still holds, since
+    the mean of ``x*^α`` is at most 1 by Jensen's inequality).
+
+    The first ``start_after`` updates sample isotropically while the average settles; update
+    ``start_after + 1`` is the first reshaped one (the paper's reshaping "began on the eighth trial",
+    which is ``start_after=7``). Since ``E[Δw] = η Σ ∇R`` with ``Σ = diag(x)``, the update follows the
+    natural gradient of the sampling distribution.
 
     Because Eq. 16 is scale-free, the state keeps the relative variances ``x / σ₀²`` (mean 1): a
-    ``sigma`` schedule rescales them without a new solve.
+    ``sigma`` schedule rescales them without a new solve. The state dict carries the settings too
+    (as a torch optimiser's does), so a loaded distribution continues exactly.
 
     :param sigma: the isotropic standard deviation ``σ₀`` that fixes the trace, a positive float or a
         schedule of ``progress_remaining``
@@ -315,6 +332,9 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
     :param solver: ``"structured"`` (exact and fast at any ``N``) or ``"slsqp"`` (the paper's SQP, whose
         cost grows roughly as ``N³``; see :func:`sb3_wp.reshaping.optimal_variances`)
     :param gradient_estimate: a fixed gradient estimate (shape ``(N,)``) used instead of the momentum average
+    :param estimator: what the average is taken of: ``"momentum"`` (the updates ``Δw``, the paper's) or
+        ``"whitened"`` (``Σ⁻¹ Δw``)
+    :param tempering: the exponent ``α`` in [0, 1] of the variances ``∝ x*^α`` (1: the SNR optimum)
     """
 
     def __init__(
@@ -325,26 +345,38 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
         min_variance_ratio: float = 0.05,
         solver: str = "structured",
         gradient_estimate: Any = None,
+        estimator: str = "momentum",
+        tempering: float = 1.0,
     ) -> None:
         super().__init__(sigma)
-        if isinstance(momentum, bool) or not isinstance(momentum, (int, float)) or not 0 <= momentum < 1:
-            raise ValueError(f"momentum must be a number in [0, 1), got {momentum!r}")
         if isinstance(start_after, bool) or not isinstance(start_after, int) or start_after < 0:
             raise ValueError(f"start_after must be an integer >= 0, got {start_after!r}")
-        ratio = min_variance_ratio
-        if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or not 0 < ratio <= 1:
-            raise ValueError(f"min_variance_ratio must be a number in (0, 1], got {ratio!r}")
         if solver not in RESHAPING_SOLVERS:
             raise ValueError(f"solver must be one of {list(RESHAPING_SOLVERS)}, got {solver!r}")
-        self.momentum = float(momentum)
+        self._set_settings(momentum, min_variance_ratio, estimator, tempering)
         self.start_after = start_after
-        self.min_variance_ratio = float(ratio)
         self.solver = solver
         self._initial_estimate = None if gradient_estimate is None else th.as_tensor(gradient_estimate)
         self.gradient_estimate = th.empty(0, dtype=th.float64)
         self.momentum_estimate = th.empty(0, dtype=th.float64)
         self.relative_variances = th.empty(0, dtype=th.float64)
         self.n_updates = 0
+
+    def _set_settings(self, momentum: float, min_variance_ratio: float, estimator: str, tempering: float) -> None:
+        """Validate and set the knobs that shape the variances (from the constructor or a state dict)."""
+        if isinstance(momentum, bool) or not isinstance(momentum, (int, float)) or not 0 <= momentum < 1:
+            raise ValueError(f"momentum must be a number in [0, 1), got {momentum!r}")
+        ratio = min_variance_ratio
+        if isinstance(ratio, bool) or not isinstance(ratio, (int, float)) or not 0 < ratio <= 1:
+            raise ValueError(f"min_variance_ratio must be a number in (0, 1], got {ratio!r}")
+        if estimator not in RESHAPING_ESTIMATORS:
+            raise ValueError(f"estimator must be one of {list(RESHAPING_ESTIMATORS)}, got {estimator!r}")
+        if isinstance(tempering, bool) or not isinstance(tempering, (int, float)) or not 0 <= tempering <= 1:
+            raise ValueError(f"tempering must be a number in [0, 1], got {tempering!r}")
+        self.momentum = float(momentum)
+        self.min_variance_ratio = float(ratio)
+        self.estimator = estimator
+        self.tempering = float(tempering)
 
     def setup(self, n_params: int) -> None:
         super().setup(n_params)
@@ -389,6 +421,9 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
     def update(self, update: th.Tensor, perturbations: th.Tensor, returns: th.Tensor, baseline: float) -> None:
         self._require_setup()
         step = update.detach().to(device="cpu", dtype=th.float64)
+        if self.estimator == "whitened":
+            # The variances the update was drawn with: the reshaping below has not happened yet.
+            step = step / self.variances()
         self.momentum_estimate = self.momentum * self.momentum_estimate + (1 - self.momentum) * step
         self.n_updates += 1
         if self.reshaping:
@@ -396,10 +431,12 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
 
     def _reshape(self) -> None:
         estimate = self.gradient_estimate if len(self.gradient_estimate) else self.momentum_estimate
+        n_params = self._require_setup()
         # Eq. 16 is scale-free: solving with trace N and floor min_variance_ratio gives x / σ₀² directly.
-        relative = optimal_variances(
-            estimate.numpy(), float(self._require_setup()), self.min_variance_ratio, solver=self.solver
-        )
+        relative = optimal_variances(estimate.numpy(), float(n_params), self.min_variance_ratio, solver=self.solver)
+        if self.tempering != 1.0:
+            relative = relative**self.tempering
+            relative *= n_params / relative.sum()
         self.relative_variances = th.as_tensor(relative, dtype=th.float64)
 
     def state_dict(self) -> dict[str, Any]:
@@ -409,10 +446,17 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
             "relative_variances": self.relative_variances.clone(),
             "gradient_estimate": self.gradient_estimate.clone(),
             "n_updates": self.n_updates,
+            "momentum": self.momentum,
+            "min_variance_ratio": self.min_variance_ratio,
+            "estimator": self.estimator,
+            "tempering": self.tempering,
         }
 
     def _load_state(self, state_dict: dict[str, Any]) -> None:
         super()._load_state(state_dict)
+        self._set_settings(
+            state_dict["momentum"], state_dict["min_variance_ratio"], state_dict["estimator"], state_dict["tempering"]
+        )
         self.momentum_estimate = state_dict["momentum_estimate"].to(th.float64).clone()
         self.relative_variances = state_dict["relative_variances"].to(th.float64).clone()
         self.gradient_estimate = state_dict["gradient_estimate"].to(th.float64).clone()

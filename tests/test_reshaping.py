@@ -6,7 +6,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_wp import WeightPerturbation
-from sb3_wp.distributions import ReshapedGaussianPerturbation, make_distribution
+from sb3_wp.distributions import GaussianPerturbation, ReshapedGaussianPerturbation, make_distribution
 from sb3_wp.reshaping import optimal_variances, solve_slsqp, solve_structured
 from sb3_wp.snr import anisotropic_snr
 
@@ -115,6 +115,10 @@ def test_user_gradient_estimate_overrides_momentum_and_sigma_schedule_rescales()
         (dict(min_variance_ratio=0.0), "min_variance_ratio"),
         (dict(solver="sqp"), "solver"),
         (dict(sigma=-0.1), "sigma"),
+        (dict(estimator="sgd"), "estimator must be one of \\['momentum', 'whitened'\\], got 'sgd'"),
+        (dict(tempering=1.5), "tempering must be a number in \\[0, 1\\], got 1.5"),
+        (dict(tempering="flat"), "tempering"),
+        (dict(tempering=True), "tempering"),
     ],
 )
 def test_bad_arguments_are_rejected(kwargs, match):
@@ -137,13 +141,32 @@ def test_mean_update_on_a_linear_cost_is_the_natural_gradient():
     assert np.linalg.norm(updates.mean(axis=0) - expected) <= 0.03 * np.linalg.norm(expected)
 
 
-def test_reshaped_model_resumes_bitwise_after_save_and_load(tmp_path):
+def assert_same_state(first, second):
+    assert first.keys() == second.keys()
+    for key, value in first.items():
+        if isinstance(value, th.Tensor):
+            assert th.equal(second[key], value), key
+        else:
+            assert type(second[key]) is type(value) and second[key] == value, key
+
+
+@pytest.mark.parametrize(
+    "knobs",
+    [
+        {},
+        dict(estimator="whitened"),
+        dict(tempering=0.5),
+        dict(min_variance_ratio=0.3, momentum=0.5),
+        dict(estimator="whitened", tempering=0.25, momentum=0.0),
+    ],
+)
+def test_reshaped_model_resumes_bitwise_after_save_and_load(tmp_path, knobs):
     def bowl():
         matrix = np.diag([9.0, 4.0, 1.0, 1.0, 0.25])
         return make_vec_env("sb3_wp/QuadraticBowl-v0", n_envs=3, seed=0, env_kwargs=dict(n_params=5, matrix=matrix))
 
-    kwargs = dict(noise="reshaped", noise_kwargs=dict(sigma=0.2, start_after=4), n_perturbations=5, seed=2)
-    kwargs.update(learning_rate=0.05)
+    noise_kwargs = dict(sigma=0.2, start_after=4, **knobs)
+    kwargs = dict(noise="reshaped", noise_kwargs=noise_kwargs, n_perturbations=5, seed=2, learning_rate=0.05)
     # 6 candidates on 3 envs: 6 env steps per update; 60 and 120 are update boundaries.
     straight = WeightPerturbation("LinearPolicy", bowl(), **kwargs)
     straight.policy.set_flat_parameters(th.ones(5))
@@ -155,13 +178,69 @@ def test_reshaped_model_resumes_bitwise_after_save_and_load(tmp_path):
     assert first.distribution.reshaping
     first.save(tmp_path / "half.zip")
     resumed = WeightPerturbation.load(tmp_path / "half.zip", env=bowl())
-    for key, value in first.distribution.state_dict().items():
-        assert th.equal(th.as_tensor(resumed.distribution.state_dict()[key]), th.as_tensor(value))
+    assert_same_state(first.distribution.state_dict(), resumed.distribution.state_dict())
     resumed.learn(60, reset_num_timesteps=False)
 
     assert resumed.num_timesteps == straight.num_timesteps == 120
     np.testing.assert_array_equal(resumed.policy.parameters_to_vector(), straight.policy.parameters_to_vector())
-    for key, value in straight.distribution.state_dict().items():
-        assert th.equal(th.as_tensor(resumed.distribution.state_dict()[key]), th.as_tensor(value))
+    assert_same_state(straight.distribution.state_dict(), resumed.distribution.state_dict())
     variances = straight.distribution.variances().numpy()
-    assert variances.max() > 2 * variances.min()
+    assert variances.max() > 1.2 * variances.min()
+
+
+def test_state_dict_carries_the_settings():
+    source = ReshapedGaussianPerturbation(estimator="whitened", tempering=0.3, momentum=0.2, min_variance_ratio=0.4)
+    source.setup(3)
+    target = ReshapedGaussianPerturbation()
+    target.setup(3)
+    target.load_state_dict(source.state_dict())
+    settings = (target.estimator, target.tempering, target.momentum, target.min_variance_ratio)
+    assert settings == ("whitened", 0.3, 0.2, 0.4)
+    with pytest.raises(ValueError, match="estimator"):
+        target.load_state_dict({**source.state_dict(), "estimator": "adam"})
+
+
+def test_tempering_zero_is_the_isotropic_gaussian_bitwise():
+    gaussian = GaussianPerturbation(sigma=0.3)
+    tempered = ReshapedGaussianPerturbation(sigma=0.3, start_after=0, gradient_estimate=[4.0, 1.0, 0.1], tempering=0)
+    gaussian.setup(3)
+    tempered.setup(3)
+    fake_update(tempered, np.ones(3))
+    assert th.equal(tempered.variances(), gaussian.variances())
+    draws = [distribution.sample(7, th.Generator().manual_seed(3)) for distribution in (gaussian, tempered)]
+    assert th.equal(*draws)
+
+
+@pytest.mark.parametrize("tempering", [0.25, 0.5, 1.0])
+def test_tempering_raises_the_optimum_to_a_power_at_the_same_trace(tempering):
+    grad = np.array([4.0, 1.0, 0.5, 0.1, 0.0])
+    distribution = ReshapedGaussianPerturbation(
+        sigma=0.5, start_after=0, gradient_estimate=grad, tempering=tempering, min_variance_ratio=0.1
+    )
+    distribution.setup(5)
+    optimum = solve_structured(grad, 5 * 0.25, 0.1 * 0.25)
+    expected = optimum**tempering * (optimum.sum() / (optimum**tempering).sum())
+    variances = distribution.variances().numpy()
+    np.testing.assert_allclose(variances, expected, rtol=1e-12)
+    assert variances.min() >= 0.1 * 0.25 * (1 - 1e-12)
+    if tempering == 1.0:
+        # The default: exactly the solver's variances, not a rescaled copy.
+        np.testing.assert_array_equal(variances / 0.25, solve_structured(grad, 5.0, 0.1))
+
+
+def test_whitened_estimator_averages_the_updates_divided_by_their_variances():
+    momentum, sigma = 0.7, 0.4
+    distribution = ReshapedGaussianPerturbation(sigma=sigma, momentum=momentum, start_after=2, estimator="whitened")
+    distribution.setup(4)
+    rng = np.random.default_rng(0)
+    expected = np.zeros(4)
+    for _ in range(6):
+        variances = distribution.variances().numpy().copy()
+        update = rng.normal(size=4) * np.array([3.0, 1.0, 0.3, 0.1])
+        expected = momentum * expected + (1 - momentum) * update / variances
+        fake_update(distribution, update)
+    assert not np.allclose(distribution.variances().numpy(), sigma**2)
+    np.testing.assert_allclose(distribution.momentum_estimate.numpy(), expected, rtol=1e-12)
+    np.testing.assert_allclose(
+        distribution.variances().numpy(), optimal_variances(expected, 4 * sigma**2, 0.05 * sigma**2), rtol=1e-10
+    )
