@@ -386,11 +386,7 @@ class SNRCallback(BaseCallback):
         self.probe_steps += evaluation.n_steps
         returns = evaluation.returns
         n_pairs = len(directions)
-        differences = (returns[:n_pairs] - returns[n_pairs:]) / 2
-        design = directions.numpy()
-        grad, *_ = np.linalg.lstsq(design, differences, rcond=None)
-        residual_var = float(((differences - design @ grad) ** 2).sum()) / (n_pairs - self.n_params)
-        covariance = residual_var * np.linalg.pinv(design.T @ design)
+        grad, covariance = snr.probe_gradient(directions.numpy(), (returns[:n_pairs] - returns[n_pairs:]) / 2)
         return weights, grad, covariance
 
     def _measured(self) -> dict[str, float]:

@@ -24,7 +24,7 @@ from typing import Any
 import torch as th
 
 from sb3_wp.reshaping import SOLVERS as RESHAPING_SOLVERS
-from sb3_wp.reshaping import optimal_variances
+from sb3_wp.reshaping import optimal_variances, temper_variances
 
 Schedule = Callable[[float], float]
 
@@ -433,11 +433,9 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
         estimate = self.gradient_estimate if len(self.gradient_estimate) else self.momentum_estimate
         n_params = self._require_setup()
         # Eq. 16 is scale-free: solving with trace N and floor min_variance_ratio gives x / σ₀² directly.
-        relative = optimal_variances(estimate.numpy(), float(n_params), self.min_variance_ratio, solver=self.solver)
-        if self.tempering != 1.0:
-            relative = relative**self.tempering
-            relative *= n_params / relative.sum()
-        self.relative_variances = th.as_tensor(relative, dtype=th.float64)
+        trace = float(n_params)
+        relative = optimal_variances(estimate.numpy(), trace, self.min_variance_ratio, solver=self.solver)
+        self.relative_variances = th.as_tensor(temper_variances(relative, self.tempering, trace), dtype=th.float64)
 
     def state_dict(self) -> dict[str, Any]:
         return {

@@ -200,4 +200,24 @@ def optimal_variances(grad_estimate: Any, trace: float, min_variance: float, sol
     return solve_structured(grad_estimate, trace, min_variance)
 
 
-__all__ = ["SOLVERS", "optimal_variances", "snr_objective", "solve_slsqp", "solve_structured"]
+def temper_variances(variances: Any, tempering: float, trace: float) -> np.ndarray:
+    r"""
+    Flatten variances toward isotropy: ``x ∝ x*^α``, rescaled to the trace ``Σ x = C``.
+
+    ``α = 0`` gives the equal variances ``C / N``, ``α = 1`` returns ``x*`` itself (not a rescaled copy).
+    A floor of ``x*`` at or below the mean variance still holds, since the mean of ``x*^α`` is at most
+    ``mean(x*)^α`` (Jensen).
+
+    :param variances: ``x* > 0`` with ``Σ x* = C``, shape ``(..., N)`` (a batch is tempered row by row)
+    :param tempering: the exponent ``α`` in [0, 1]
+    :param trace: ``C``
+    :return: the tempered variances, of the same shape
+    """
+    x = np.asarray(variances, dtype=np.float64)
+    if tempering == 1.0:
+        return x
+    tempered = x**tempering
+    return tempered * (trace / tempered.sum(axis=-1, keepdims=True))
+
+
+__all__ = ["SOLVERS", "optimal_variances", "snr_objective", "solve_slsqp", "solve_structured", "temper_variances"]

@@ -378,6 +378,27 @@ def update_snr(updates: Any, grad: Any) -> SNREstimate:
     return ratio_of_means(*_split_updates(updates, grad))
 
 
+def probe_gradient(directions: Any, differences: Any) -> tuple[np.ndarray, np.ndarray]:
+    r"""
+    Least-squares gradient from antithetic probes: fit ``(R(w + δ_j) - R(w - δ_j)) / 2 ≈ δ_jᵀ g``.
+
+    Central differences cancel the even-order terms, so on a quadratic the fit is exact up to the
+    evaluation noise; the covariance of the estimate is ``C = σ̂² (DᵀD)⁻¹`` with ``σ̂²`` the residual variance.
+
+    :param directions: the probe directions ``δ_j`` as the rows of ``D``, shape ``(m, N)`` with ``m > N``
+    :param differences: the central differences, shape ``(m,)``
+    :return: the estimate ``ĝ``, shape ``(N,)``, and its covariance ``C``, shape ``(N, N)``
+    """
+    design = np.asarray(directions, dtype=np.float64)
+    differences = np.asarray(differences, dtype=np.float64)
+    n_pairs, n_params = design.shape
+    if n_pairs <= n_params or differences.shape != (n_pairs,):
+        raise ValueError(f"need more probe pairs than parameters and one difference each, got {design.shape}")
+    grad, *_ = np.linalg.lstsq(design, differences, rcond=None)
+    residual_var = float(((differences - design @ grad) ** 2).sum()) / (n_pairs - n_params)
+    return grad, residual_var * np.linalg.pinv(design.T @ design)
+
+
 def gaussian_sampler(sigma: float) -> Sampler:
     """
     :param sigma: standard deviation per coordinate
@@ -504,6 +525,7 @@ __all__ = [
     "monte_carlo_snr",
     "noise_ratio",
     "noisy_gaussian_snr",
+    "probe_gradient",
     "random_walk_snr",
     "ratio_of_means",
     "shell_moments",
