@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 import torch as th
+from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
 from sb3_wp.experiments.stats import mean_std
@@ -91,7 +92,10 @@ class FigureResult:
 def _init_worker() -> None:
     # The tasks' tensors are small: intra-op threads cost more than they gain (a Fig. 1a task took
     # 6.9 s with 2 threads and 0.22 s with 1 on the loaded 2-core machine), and workers are the parallelism.
+    # The same holds for numpy's BLAS: a 580 × 288 least-squares probe took 1.4 s with its default
+    # threads and 0.09 s with one on the loaded machine.
     th.set_num_threads(1)
+    threadpool_limits(1)
 
 
 def run_tasks(function: Callable[..., Any], tasks: Sequence[dict[str, Any]], workers: int, desc: str) -> list[Any]:
@@ -111,11 +115,12 @@ def run_tasks(function: Callable[..., Any], tasks: Sequence[dict[str, Any]], wor
     with tqdm(total=len(tasks), desc=desc, unit="task", dynamic_ncols=True) as progress:
         if workers == 1:
             threads = th.get_num_threads()
-            _init_worker()
             try:
-                for index, task in enumerate(tasks):
-                    results[index] = function(**task)
-                    progress.update()
+                with threadpool_limits(1):
+                    th.set_num_threads(1)
+                    for index, task in enumerate(tasks):
+                        results[index] = function(**task)
+                        progress.update()
             finally:
                 th.set_num_threads(threads)
             return results
@@ -183,21 +188,22 @@ def write_result(name: str, result: FigureResult, out: Path, options: RunOptions
     return [png, table, report]
 
 
-def new_figure(n_axes: int, width: float = 5.0, height: float = 3.8) -> tuple[Any, Any]:
+def new_figure(n_axes: int, width: float = 5.0, height: float = 3.8, n_rows: int = 1) -> tuple[Any, Any]:
     """
-    A figure with ``n_axes`` side-by-side axes, drawn off-screen.
+    A figure with ``n_axes`` side-by-side axes per row, drawn off-screen.
 
-    :param n_axes: number of panels
+    :param n_axes: number of panels per row
     :param width: width per panel, inches
-    :param height: height, inches
-    :return: the figure and its axes (an array when ``n_axes > 1``)
+    :param height: height per row, inches
+    :param n_rows: rows of panels
+    :return: the figure and its axes (an array when there is more than one panel, 2-D for several rows)
     """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    return plt.subplots(1, n_axes, figsize=(width * n_axes, height), layout="constrained")
+    return plt.subplots(n_rows, n_axes, figsize=(width * n_axes, height * n_rows), layout="constrained")
 
 
 def close_figure(figure: Any) -> None:

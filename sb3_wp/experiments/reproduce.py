@@ -19,6 +19,10 @@ FIGURES: dict[str, tuple[str, str]] = {
     "fig3": ("sb3_wp.experiments.fig3:fig3", "SNR vs shell radius under measurement noise, matched Gaussian"),
     "fig4": ("sb3_wp.experiments.fig4:fig4", "flapping plate: shell vs Gaussian sampling, 20 updates"),
     "shell-map": ("sb3_wp.experiments.fig3:shell_map", "SNR(shell) / SNR(Gaussian) over noise x radius, N = 2, 5, 10"),
+    "reshape-map": (
+        "sb3_wp.experiments.reshape_map:reshape_map",
+        "when reshaping helps: break-even cosine c*(N), tempering, floor, gradient estimators (bowl)",
+    ),
 }
 
 
