@@ -10,6 +10,7 @@ from sb3_wp.cli import main as cli_main
 from sb3_wp.distributions import make_distribution
 from sb3_wp.experiments.bowl import BowlBatch, run_wp
 from sb3_wp.experiments.fig1 import FIG1A
+from sb3_wp.experiments.fig4 import fig4_run
 from sb3_wp.experiments.figures import RunOptions, chunks
 from sb3_wp.experiments.reproduce import FIGURES, main, reproduce
 
@@ -82,6 +83,9 @@ def test_same_seed_same_numbers_whatever_the_workers(tmp_path):
         (["fig3", "--seeds", "0"], "expected an integer >= 2, got 0"),
         (["fig3", "--seeds", "many"], "expected an integer >= 2, got 'many'"),
         (["fig3", "--workers", "0"], "expected an integer >= 1, got 0"),
+        (["fig4", "--noise-std", "-0.1"], "expected a finite number >= 0, got -0.1"),
+        (["fig4", "--noise-std", "loud"], "expected a finite number >= 0, got 'loud'"),
+        (["fig3", "--noise-std", "0.2"], "--noise-std applies to fig4 only, not 'fig3'"),
     ],
 )
 def test_bad_arguments_give_a_one_line_error(argv, message, capsys):
@@ -97,3 +101,17 @@ def test_chunks_cover_the_range():
     assert chunks(7, 3) == [(0, 3), (3, 6), (6, 7)]
     assert RunOptions(quick=True).count(full=10, quick=2) == 2
     assert RunOptions(seeds=5).count(full=10, quick=2) == 5
+
+
+def test_fig4_noise_std_reaches_the_plate(monkeypatch, tmp_path):
+    # The noise level is the env's: equal at equal noise, different at another, and the run records it.
+    same = [fig4_run(0, "gaussian", 1, noise_std=0.0) for _ in range(2)]
+    np.testing.assert_array_equal(*same)
+    assert not np.allclose(fig4_run(0, "gaussian", 1, noise_std=0.5), same[0])
+    calls = []
+    monkeypatch.setattr(
+        "sb3_wp.experiments.fig4.learning_curve", lambda *args, **kwargs: calls.append(kwargs) or np.ones(6)
+    )
+    assert main(["fig4", "--quick", "--noise-std", "0.2", "--out", str(tmp_path)]) in (0, 1)
+    assert calls and all(call["env_kwargs"] == {"noise_std": 0.2} for call in calls)
+    assert json.loads((tmp_path / "fig4.json").read_text())["summary"]["protocol"]["noise_std"] == 0.2

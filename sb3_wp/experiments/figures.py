@@ -29,11 +29,14 @@ class RunOptions:
     :param quick: the CI-sized run (≤ 2 minutes on a 2-core machine) instead of the full one
     :param seeds: independent runs (or Monte Carlo samples per point) overriding the figure's default
     :param workers: worker processes for the figure's tasks (1: run in this process)
+    :param noise_std: the env's evaluation noise, for the figures that have one (fig4); None for the
+        figure's default
     """
 
     quick: bool = False
     seeds: int | None = None
     workers: int = 1
+    noise_std: float | None = None
 
     def count(self, full: int, quick: int) -> int:
         """

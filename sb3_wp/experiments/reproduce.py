@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -26,6 +27,10 @@ FIGURES: dict[str, tuple[str, str]] = {
 }
 
 
+#: figures whose env has an evaluation noise that ``--noise-std`` sets
+NOISE_STD_FIGURES = ("fig4",)
+
+
 class _Parser(argparse.ArgumentParser):
     """Argument errors as one line (no usage dump), exit code 2."""
 
@@ -44,6 +49,16 @@ def _int_at_least(minimum: int) -> Callable[[str], int]:
         return value
 
     return parse
+
+
+def _nonnegative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {value}")
+    return value
 
 
 def figure_function(name: str) -> Callable[[RunOptions], FigureResult]:
@@ -95,9 +110,17 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     parser.add_argument("--workers", type=_int_at_least(1), default=1, help="worker processes")
+    parser.add_argument(
+        "--noise-std",
+        type=_nonnegative_float,
+        default=None,
+        help=f"evaluation noise of the env (figures {', '.join(NOISE_STD_FIGURES)}; default: the figure's)",
+    )
     args = parser.parse_args(argv)
+    if args.noise_std is not None and args.figure not in NOISE_STD_FIGURES:
+        parser.error(f"--noise-std applies to {', '.join(NOISE_STD_FIGURES)} only, not {args.figure!r}")
 
-    options = RunOptions(quick=args.quick, seeds=args.seeds, workers=args.workers)
+    options = RunOptions(quick=args.quick, seeds=args.seeds, workers=args.workers, noise_std=args.noise_std)
     names = list(FIGURES) if args.figure == "all" else [args.figure]
     failed = [name for name in names if not reproduce(name, options, args.out).passed]
     if failed:
