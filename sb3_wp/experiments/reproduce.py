@@ -24,6 +24,10 @@ FIGURES: dict[str, tuple[str, str]] = {
         "sb3_wp.experiments.reshape_map:reshape_map",
         "when reshaping helps: break-even cosine c*(N), tempering, floor, gradient estimators (bowl)",
     ),
+    "reshape-cartpole": (
+        "sb3_wp.experiments.reshape_cartpole:reshape_cartpole",
+        "gradient estimators for reshaping on the cart-pole: cosine to a large probe at fixed weights",
+    ),
 }
 
 
