@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import sys
 import time
 from collections.abc import Callable
@@ -19,7 +20,19 @@ FIGURES: dict[str, tuple[str, str]] = {
     "fig3": ("sb3_wp.experiments.fig3:fig3", "SNR vs shell radius under measurement noise, matched Gaussian"),
     "fig4": ("sb3_wp.experiments.fig4:fig4", "flapping plate: shell vs Gaussian sampling, 20 updates"),
     "shell-map": ("sb3_wp.experiments.fig3:shell_map", "SNR(shell) / SNR(Gaussian) over noise x radius, N = 2, 5, 10"),
+    "reshape-map": (
+        "sb3_wp.experiments.reshape_map:reshape_map",
+        "when reshaping helps: break-even cosine c*(N), tempering, floor, gradient estimators (bowl)",
+    ),
+    "reshape-cartpole": (
+        "sb3_wp.experiments.reshape_cartpole:reshape_cartpole",
+        "gradient estimators for reshaping on the cart-pole: cosine to a large probe at fixed weights",
+    ),
 }
+
+
+#: figures whose env has an evaluation noise that ``--noise-std`` sets
+NOISE_STD_FIGURES = ("fig4",)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -40,6 +53,16 @@ def _int_at_least(minimum: int) -> Callable[[str], int]:
         return value
 
     return parse
+
+
+def _nonnegative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {value}")
+    return value
 
 
 def figure_function(name: str) -> Callable[[RunOptions], FigureResult]:
@@ -100,9 +123,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--strict", action="store_true", help="exit with code 1 if a required paper-claim check does not hold"
     )
+    parser.add_argument(
+        "--noise-std",
+        type=_nonnegative_float,
+        default=None,
+        help=f"evaluation noise of the env (figures {', '.join(NOISE_STD_FIGURES)}; default: the figure's)",
+    )
     args = parser.parse_args(argv)
+    if args.noise_std is not None and args.figure not in NOISE_STD_FIGURES:
+        parser.error(f"--noise-std applies to {', '.join(NOISE_STD_FIGURES)} only, not {args.figure!r}")
 
-    options = RunOptions(quick=args.quick, seeds=args.seeds, workers=args.workers)
+    options = RunOptions(quick=args.quick, seeds=args.seeds, workers=args.workers, noise_std=args.noise_std)
     names = list(FIGURES) if args.figure == "all" else [args.figure]
     not_holding = [name for name in names if not reproduce(name, options, args.out).passed]
     if not not_holding:
