@@ -10,19 +10,11 @@ import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 
+from sb3_wp.envs.mujoco_batch import TaskStep, instability_count
+
 DEFAULT_XML = str(Path(__file__).parent / "assets" / "cartpole_swingup.xml")
 
 DEFAULT_CAMERA_CONFIG: dict[str, Any] = {"distance": 4.8, "elevation": 0.0, "azimuth": 90.0, "lookat": [0.0, 0.0, 0.1]}
-
-#: Warnings MuJoCo raises when the state blows up; it then resets the data to the model's initial state.
-_INSTABILITY_WARNINGS = tuple(
-    int(warning)
-    for warning in (
-        mujoco.mjtWarning.mjWARN_BADQPOS,
-        mujoco.mjtWarning.mjWARN_BADQVEL,
-        mujoco.mjtWarning.mjWARN_BADQACC,
-    )
-)
 
 
 class CartPolePhysics:
@@ -57,8 +49,7 @@ class CartPolePhysics:
 
     def instability_count(self) -> int:
         """How often MuJoCo found a bad position, velocity or acceleration since the last reset."""
-        counts = self.data.warning.number
-        return int(sum(counts[warning] for warning in _INSTABILITY_WARNINGS))
+        return instability_count(self.data)
 
 
 class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
@@ -131,6 +122,13 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
       after which it resets its state), the episode is truncated and ``info["physics_unstable"]`` is
       True.
     * There is no termination: the end stops keep the cart on the track.
+
+    ## Batched stepping
+
+    The task (observation, reward, cost terms, success, truncation) is written once for arrays of sub-envs
+    (:class:`~sb3_wp.envs.mujoco_batch.BatchTask`): :meth:`step` runs it on one, and
+    :class:`~sb3_wp.envs.RolloutVecEnv` (``gym.make_vec(..., vectorization_mode="vector_entry_point")``)
+    on all sub-envs after one ``mujoco.rollout`` call, with the same results bit for bit.
 
     ``info["is_success"]`` is True once the pole has been within `upright_tolerance` of upright at every
     control step of the last `success_duration` seconds; at the end of an episode it says whether
@@ -219,7 +217,7 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         self.physics = CartPolePhysics(self.model, self.data)
         self.metadata = {**self.metadata, "render_fps": int(np.round(1.0 / self.dt))}
         self._success_steps = max(1, int(np.ceil(self.success_duration / self.dt - 1e-9)))
-        self._upright_steps = 0
+        self._task_state = self.initial_task_state()
 
     def _step_mujoco_simulation(self, ctrl: np.ndarray | float, n_frames: int) -> None:
         # MujocoEnv also runs mj_rnePostConstraint for contact-force sensors; this model has none.
@@ -229,41 +227,67 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         if np.shape(action) != (1,):
             raise ValueError(f"action must have shape (1,), got {np.shape(action)}")
-        control = min(max(float(action[0]), -1.0), 1.0)
+        controls = self.batch_controls(np.asarray(action)[None])
         instabilities = self.physics.instability_count()
-        self._step_mujoco_simulation(control, self.frame_skip)
-        unstable = self.physics.instability_count() > instabilities
-
-        dt = self.dt
-        angle_error = self.physics.angle_from_upright()
-        cost_angle = self.angle_cost_weight * angle_error**2 * dt
-        cost_position = self.position_cost_weight * self.physics.cart_position() ** 2 * dt
-        cost_control = self.control_cost_weight * control**2 * dt
-        reward = -(cost_angle + cost_position + cost_control)
-
-        self._upright_steps = self._upright_steps + 1 if abs(angle_error) <= self.upright_tolerance else 0
-        info = {
-            "cost_angle": cost_angle,
-            "cost_position": cost_position,
-            "cost_control": cost_control,
-            "is_success": self._upright_steps >= self._success_steps,
-            "physics_unstable": unstable,
-        }
+        self._step_mujoco_simulation(controls[0], self.frame_skip)
+        unstable = np.array([self.physics.instability_count() > instabilities])
+        result = self.batch_task_step(
+            self.data.qpos[None], self.data.qvel[None], controls, unstable, self._task_state[None]
+        )
+        self._task_state = result.task_state[0]
+        info = {key: value[0].item() for key, value in result.infos.items()}
         if self.render_mode == "human":
             self.render()
         # The time limit is gymnasium's TimeLimit (added by `make`); instability truncates here.
-        return self._get_obs(), reward, False, unstable, info
+        return self._get_obs(), float(result.rewards[0]), bool(result.terminated[0]), bool(result.truncated[0]), info
 
     def reset_model(self) -> np.ndarray:
         scale = self.reset_noise_scale
         qpos = self.init_qpos + self.np_random.uniform(low=-scale, high=scale, size=self.model.nq)
         qvel = self.init_qvel + self.np_random.uniform(low=-scale, high=scale, size=self.model.nv)
         self.set_state(qpos, qvel)
-        self._upright_steps = 0
+        self._task_state = self.initial_task_state()
         return self._get_obs()
 
     def _get_obs(self) -> np.ndarray:
-        return self.physics.state()
+        return self.batch_observations(self.data.qpos[None], self.data.qvel[None], self._task_state[None])[0]
+
+    # The task, for B sub-envs at once (sb3_wp.envs.mujoco_batch.BatchTask).
+
+    def initial_task_state(self) -> np.ndarray:
+        """:return: control steps spent upright in a row (0 at the start of an episode)"""
+        return np.zeros((), dtype=np.int64)
+
+    def batch_controls(self, actions: np.ndarray) -> np.ndarray:
+        """:return: the actions clipped to [-1, 1] as float64 controls, shape ``(B, 1)``"""
+        return np.clip(np.asarray(actions, dtype=np.float64).reshape(len(actions), 1), -1.0, 1.0)
+
+    def batch_observations(self, qpos: np.ndarray, qvel: np.ndarray, task_state: np.ndarray) -> np.ndarray:
+        """:return: ``(x, θ, ẋ, θ̇)`` per sub-env, with ``θ`` wrapped to ``[0, 2π)``"""
+        observations = np.concatenate([qpos, qvel], axis=1)
+        observations[:, 1] = qpos[:, 1] % (2 * np.pi)
+        return observations
+
+    def batch_task_step(
+        self, qpos: np.ndarray, qvel: np.ndarray, controls: np.ndarray, unstable: np.ndarray, task_state: np.ndarray
+    ) -> TaskStep:
+        """The cost terms, ``is_success`` and the truncation on instability; see the class docstring."""
+        dt = self.dt
+        angle_error = qpos[:, 1] % (2 * np.pi) - np.pi
+        control = controls[:, 0]
+        cost_angle = self.angle_cost_weight * angle_error**2 * dt
+        cost_position = self.position_cost_weight * qpos[:, 0] ** 2 * dt
+        cost_control = self.control_cost_weight * control**2 * dt
+        rewards = -(cost_angle + cost_position + cost_control)
+        upright_steps = np.where(np.abs(angle_error) <= self.upright_tolerance, task_state + 1, 0)
+        infos = {
+            "cost_angle": cost_angle,
+            "cost_position": cost_position,
+            "cost_control": cost_control,
+            "is_success": upright_steps >= self._success_steps,
+            "physics_unstable": unstable,
+        }
+        return TaskStep(rewards, np.zeros(len(rewards), dtype=bool), unstable, infos, upright_steps)
 
 
 def _check_number(value: Any, name: str, positive: bool = False) -> None:
