@@ -1,16 +1,22 @@
 """Gymnasium environments; importing :mod:`sb3_wp` registers them under the ``sb3_wp/`` namespace."""
 
+from functools import partial
+
 import gymnasium
 
 from sb3_wp.envs.cartpole_swingup_v0 import CartPoleSwingUpEnv
 from sb3_wp.envs.flapping_plate_v0 import FlappingPlateEnv
 from sb3_wp.envs.quadratic_bowl_v0 import QuadraticBowlEnv
+from sb3_wp.envs.rollout_vec_env import RolloutVecEnv, RolloutVectorEnv, make_rollout_vec_env
 
 _ENVS = {
     "sb3_wp/QuadraticBowl-v0": dict(entry_point="sb3_wp.envs.quadratic_bowl_v0:QuadraticBowlEnv"),
     "sb3_wp/FlappingPlate-v0": dict(entry_point="sb3_wp.envs.flapping_plate_v0:FlappingPlateEnv"),
     "sb3_wp/CartPoleSwingUp-v0": dict(
-        entry_point="sb3_wp.envs.cartpole_swingup_v0:CartPoleSwingUpEnv", max_episode_steps=200
+        entry_point="sb3_wp.envs.cartpole_swingup_v0:CartPoleSwingUpEnv",
+        max_episode_steps=200,
+        # gym.make_vec(..., vectorization_mode="vector_entry_point"): all sub-envs in one mujoco.rollout call.
+        vector_entry_point=partial(RolloutVectorEnv, "sb3_wp/CartPoleSwingUp-v0"),
     ),
 }
 
@@ -22,4 +28,12 @@ def register_envs() -> None:
             gymnasium.register(id=env_id, **kwargs)
 
 
-__all__ = ["CartPoleSwingUpEnv", "FlappingPlateEnv", "QuadraticBowlEnv", "register_envs"]
+__all__ = [
+    "CartPoleSwingUpEnv",
+    "FlappingPlateEnv",
+    "QuadraticBowlEnv",
+    "RolloutVecEnv",
+    "RolloutVectorEnv",
+    "make_rollout_vec_env",
+    "register_envs",
+]

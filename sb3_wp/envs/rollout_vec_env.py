@@ -148,27 +148,24 @@ class RolloutVecEnv(VecEnv):
             state=self._rollout_states,
             sensordata=self._rollout_sensordata,
         )
-        redo = self._may_need_own_data(start)
-        self._states[:] = self._rollout_states[:, -1]
-        unstable = np.zeros(self.num_envs, dtype=bool)
-        self._data_current &= redo
-        for index in np.flatnonzero(redo):
-            unstable[index] = self._step_own_data(index, start[index], controls[index])
-        self._start_near_limit = self._near_limit(self._states)
-        self._previous_states, self._previous_controls = start, controls
-        return unstable
-
-    def _may_need_own_data(self, start: np.ndarray) -> np.ndarray:
-        """:return: the sub-envs whose step may have met a joint limit or a MuJoCo warning, shape ``(B,)``"""
         states = self._rollout_states
         expected_time = start[:, 0]
         for _ in range(self.frame_skip):
             expected_time = expected_time + self.model.opt.timestep
         # A warning stops the rollout or resets the data: either way the clock is off.
-        flagged = (states[:, -1, 0] != expected_time) | self._start_near_limit
-        if self.frame_skip > 1:
-            flagged |= self._near_limit(states[:, :-1]).any(axis=1)
-        return flagged
+        redo = states[:, -1, 0] != expected_time
+        # The last state's verdict is about the next step's first physics step.
+        near_limit = self._near_limit(states)
+        redo |= self._start_near_limit | near_limit[:, :-1].any(axis=1)
+        self._start_near_limit = near_limit[:, -1]
+        self._states[:] = states[:, -1]
+        unstable = np.zeros(self.num_envs, dtype=bool)
+        self._data_current &= redo
+        for index in np.flatnonzero(redo):
+            unstable[index] = self._step_own_data(index, start[index], controls[index])
+            self._start_near_limit[index] = self._near_limit(self._states[index])
+        self._previous_states, self._previous_controls = start, controls
+        return unstable
 
     def _near_limit(self, states: np.ndarray) -> np.ndarray:
         """
@@ -245,7 +242,8 @@ class RolloutVecEnv(VecEnv):
         for index in np.flatnonzero(dones):
             infos[index]["terminal_observation"] = observations[index].copy()
             observations[index], self.reset_infos[index] = self._reset_sub_env(index)
-        return observations, rewards, dones, infos
+        # DummyVecEnv stores rewards as float32.
+        return observations, rewards.astype(np.float32), dones, infos
 
     def step_arrays(
         self, actions: np.ndarray
@@ -254,7 +252,7 @@ class RolloutVecEnv(VecEnv):
         One control step of every sub-env, without auto-reset.
 
         :param actions: shape ``(num_envs, *action_shape)``
-        :return: observations, rewards (float32, as ``DummyVecEnv`` stores them), terminated, truncated
+        :return: observations, rewards, terminated, truncated
             (time limit included) and the task's ``info`` entries, one array of shape ``(num_envs,)`` each
         """
         actions = np.asarray(actions).reshape(self.num_envs, *self.action_space.shape)
@@ -268,7 +266,7 @@ class RolloutVecEnv(VecEnv):
         if self.max_episode_steps is not None:
             truncated |= self._elapsed_steps >= self.max_episode_steps
         observations = self.task.batch_observations(qpos, qvel, self._task_states)
-        return observations, result.rewards.astype(np.float32), result.terminated, truncated, dict(result.infos)
+        return observations, result.rewards, result.terminated, truncated, dict(result.infos)
 
     def close(self) -> None:
         if self._pool is not None:
@@ -425,24 +423,30 @@ class RolloutVectorEnv(VectorEnv):
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         observations, rewards, terminated, truncated, columns = self.vec_env.step_arrays(actions)
-        present = np.ones(self.num_envs, dtype=bool)
-        infos: dict[str, Any] = {}
-        for key, column in columns.items():
-            infos[key], infos[f"_{key}"] = column, present
         done = terminated | truncated
+        # As gymnasium's SAME_STEP vector envs: a finished sub-env's step info moves to final_info, and its
+        # top-level info is that of the reset (empty).
+        infos = _masked(columns, ~done)
         if done.any():
             final_obs = np.full(self.num_envs, None, dtype=object)
-            final_info: dict[str, Any] = {}
-            for key, column in columns.items():
-                final_info[key], final_info[f"_{key}"] = column, done
             for index in np.flatnonzero(done):
                 final_obs[index] = observations[index].copy()
                 observations[index], _ = self.vec_env._reset_sub_env(index)
-            infos.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
-        return observations, rewards.astype(np.float64), terminated, truncated, infos
+            infos.update(final_obs=final_obs, _final_obs=done, final_info=_masked(columns, done), _final_info=done)
+        return observations, rewards, terminated, truncated, infos
 
     def render(self) -> tuple[Any, ...] | None:
         return tuple(self.vec_env.get_images())
 
     def close_extras(self, **kwargs: Any) -> None:
         self.vec_env.close()
+
+
+def _masked(columns: dict[str, np.ndarray], present: np.ndarray) -> dict[str, Any]:
+    """Per-key arrays over sub-envs as gymnasium's vector ``infos`` hold them, each with its ``_key`` mask."""
+    if not present.any():
+        return {}
+    infos: dict[str, Any] = {}
+    for key, column in columns.items():
+        infos[key], infos[f"_{key}"] = column, present
+    return infos
