@@ -1,0 +1,326 @@
+import os
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
+from stable_baselines3.common.vec_env import VecNormalize
+
+import sb3_wp.envs.rollout_vec_env as rollout_vec_env
+from sb3_wp import WeightPerturbation
+from sb3_wp.envs import RolloutVecEnv, RolloutVectorEnv, make_rollout_vec_env
+from sb3_wp.envs.cartpole_swingup_v0 import DEFAULT_XML
+
+ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
+N_ENVS = 5
+
+
+def bang_bang_actions(n_steps: int, n_envs: int, seed: int) -> np.ndarray:
+    """Random actions, with some sub-envs driven into the end stops (joint limits) again and again."""
+    rng = np.random.default_rng(seed)
+    actions = rng.uniform(-1.3, 1.3, size=(n_steps, n_envs, 1)).astype(np.float32)
+    pushing = np.sign(np.sin(np.arange(n_steps) / 35.0))[:, None]
+    actions[:, : n_envs // 2 + 1, 0] = pushing
+    return actions
+
+
+def single_env_trajectories(actions: np.ndarray, seed: int, **env_kwargs) -> list[list[tuple]]:
+    """The reference: one gymnasium env per sub-env, seeded ``seed + i``, reset by hand at each episode end."""
+    trajectories = []
+    for index in range(actions.shape[1]):
+        env = gym.make(ENV_ID, **env_kwargs)
+        obs, _ = env.reset(seed=seed + index)
+        steps = [(obs, None, None, None, None)]
+        for action in actions[:, index]:
+            obs, reward, terminated, truncated, info = env.step(action)
+            steps.append((obs, reward, terminated, truncated, info))
+            if terminated or truncated:
+                obs, _ = env.reset()
+                steps.append((obs, None, None, None, None))
+        trajectories.append(steps)
+    return trajectories
+
+
+def batched_trajectories(venv: RolloutVecEnv, actions: np.ndarray, seed: int) -> list[list[tuple]]:
+    venv.seed(seed)
+    obs = venv.reset()
+    trajectories = [[(obs[index], None, None, None, None)] for index in range(venv.num_envs)]
+    for action in actions:
+        new_obs, rewards, terminated, truncated, infos = venv.step_arrays(action)
+        for index in range(venv.num_envs):
+            info = {key: column[index].item() for key, column in infos.items()}
+            done = terminated[index] or truncated[index]
+            entry = (
+                new_obs[index].copy(),
+                float(rewards[index]),
+                bool(terminated[index]),
+                bool(truncated[index]),
+                info,
+            )
+            trajectories[index].append(entry)
+            if done:
+                reset_obs, _ = venv._reset_sub_env(index)
+                trajectories[index].append((reset_obs, None, None, None, None))
+                new_obs[index] = reset_obs
+    return trajectories
+
+
+def assert_same_trajectories(batched: list[list[tuple]], single: list[list[tuple]]) -> None:
+    assert len(batched) == len(single)
+    for index, (ours, theirs) in enumerate(zip(batched, single, strict=True)):
+        assert len(ours) == len(theirs), f"sub-env {index}: {len(ours)} vs {len(theirs)} entries"
+        for step, (a, b) in enumerate(zip(ours, theirs, strict=True)):
+            np.testing.assert_array_equal(a[0], b[0], err_msg=f"sub-env {index}, entry {step}: observation")
+            assert a[1:] == b[1:], f"sub-env {index}, entry {step}: {a[1:]} != {b[1:]}"
+
+
+def test_each_sub_env_follows_the_single_env_bit_for_bit_through_end_stops_and_resets():
+    actions = bang_bang_actions(450, N_ENVS, seed=0)
+    venv = RolloutVecEnv(ENV_ID, N_ENVS, n_threads=2, env_kwargs=dict(reset_noise_scale=0.2))
+    batched = batched_trajectories(venv, actions, seed=11)
+    single = single_env_trajectories(actions, seed=11, reset_noise_scale=0.2)
+    assert_same_trajectories(batched, single)
+    # The test means something only if the cart hit the stops and episodes ended on the time limit.
+    positions = np.array([entry[0][0] for entry in batched[0]])
+    assert np.abs(positions).max() > 2.0
+    assert sum(entry[3] is True for entry in batched[0]) == 2
+
+
+@pytest.mark.parametrize("n_threads", [0, 1, 3])
+def test_thread_count_does_not_change_the_trajectories(n_threads):
+    actions = bang_bang_actions(120, 4, seed=1)
+    reference = batched_trajectories(RolloutVecEnv(ENV_ID, 4, n_threads=2), actions, seed=0)
+    assert_same_trajectories(batched_trajectories(RolloutVecEnv(ENV_ID, 4, n_threads=n_threads), actions, 0), reference)
+
+
+def test_sb3_api_matches_dummy_vec_env_with_auto_reset():
+    env_kwargs = dict(reset_noise_scale=0.1)
+    ours = make_rollout_vec_env(ENV_ID, N_ENVS, seed=3, n_threads=2, env_kwargs=env_kwargs)
+    theirs = make_vec_env(ENV_ID, n_envs=N_ENVS, seed=3, env_kwargs=env_kwargs)
+    np.testing.assert_array_equal(ours.reset(), theirs.reset())
+    n_dones = 0
+    for action in bang_bang_actions(230, N_ENVS, seed=2):
+        obs, rewards, dones, infos = ours.step(action)
+        ref_obs, ref_rewards, ref_dones, ref_infos = theirs.step(action)
+        np.testing.assert_array_equal(obs, ref_obs)
+        np.testing.assert_array_equal(rewards, ref_rewards)
+        assert rewards.dtype == ref_rewards.dtype
+        np.testing.assert_array_equal(dones, ref_dones)
+        for info, ref_info in zip(infos, ref_infos, strict=True):
+            episode, ref_episode = info.pop("episode", None), ref_info.pop("episode", None)
+            assert info.keys() == ref_info.keys()
+            for key, value in ref_info.items():
+                np.testing.assert_array_equal(info[key], value)
+                assert type(info[key]) is type(value), key
+            assert (episode is None) == (ref_episode is None)
+            if episode is not None:
+                n_dones += 1
+                # VecMonitor sums the float32 rewards of the VecEnv, Monitor the float64 ones of the env.
+                assert episode["l"] == ref_episode["l"] == 200
+                assert episode["r"] == pytest.approx(ref_episode["r"], abs=1e-4)
+                assert info["TimeLimit.truncated"] and "terminal_observation" in info
+    assert n_dones == N_ENVS
+
+
+def test_seeding_reproduces_and_distinguishes():
+    actions = bang_bang_actions(40, 3, seed=4)
+    venv = RolloutVecEnv(ENV_ID, 3, n_threads=2, env_kwargs=dict(reset_noise_scale=0.1))
+    first = batched_trajectories(venv, actions, seed=7)
+    assert_same_trajectories(batched_trajectories(venv, actions, seed=7), first)
+    other = batched_trajectories(venv, actions, seed=8)
+    assert not np.array_equal(first[0][0][0], other[0][0][0])
+    # Sub-env i starts from seed + i, as with make_vec_env.
+    np.testing.assert_array_equal(first[1][0][0], other[0][0][0])
+
+
+def test_instability_truncates_the_sub_env_that_blew_up_only():
+    # Beyond MuJoCo's largest allowed velocity (1e10): it warns and resets that sub-env's state.
+    actions = np.zeros((12, 3, 1), dtype=np.float32)
+    actions[5, 1] = 1.0
+    env_kwargs = dict(force_limit=1e13)
+    venv = RolloutVecEnv(ENV_ID, 3, n_threads=2, env_kwargs=env_kwargs)
+    batched = batched_trajectories(venv, actions, seed=0)
+    assert_same_trajectories(batched, single_env_trajectories(actions, seed=0, **env_kwargs))
+    flags = [[entry[4]["physics_unstable"] for entry in steps if entry[4] is not None] for steps in batched]
+    assert flags[1][5] and sum(flags[1]) == 1 and batched[1][6][3] is True
+    assert not any(flags[0]) and not any(flags[2])
+
+
+def test_vec_normalize_on_top_matches_and_round_trips(tmp_path):
+    ours = VecNormalize(make_rollout_vec_env(ENV_ID, 3, seed=0, n_threads=2))
+    theirs = VecNormalize(make_vec_env(ENV_ID, n_envs=3, seed=0))
+    np.testing.assert_array_equal(ours.reset(), theirs.reset())
+    for action in bang_bang_actions(220, 3, seed=5):
+        obs, rewards, _, infos = ours.step(action)
+        ref_obs, ref_rewards, _, ref_infos = theirs.step(action)
+        np.testing.assert_array_equal(obs, ref_obs)
+        np.testing.assert_array_equal(rewards, ref_rewards)
+        for info, ref_info in zip(infos, ref_infos, strict=True):
+            if "terminal_observation" in ref_info:
+                np.testing.assert_array_equal(info["terminal_observation"], ref_info["terminal_observation"])
+    ours.save(tmp_path / "vecnormalize.pkl")
+    loaded = VecNormalize.load(tmp_path / "vecnormalize.pkl", make_rollout_vec_env(ENV_ID, 3, n_threads=2))
+    np.testing.assert_array_equal(loaded.obs_rms.mean, ours.obs_rms.mean)
+
+
+def test_pickled_env_continues_identically():
+    venv = RolloutVecEnv(ENV_ID, 3, n_threads=2, env_kwargs=dict(reset_noise_scale=0.1))
+    venv.seed(0)
+    venv.reset()
+    actions = bang_bang_actions(60, 3, seed=6)
+    for action in actions[:30]:
+        venv.step(action)
+    clone = pickle.loads(pickle.dumps(venv))
+    for action in actions[30:]:
+        obs, rewards, _, _ = venv.step(action)
+        clone_obs, clone_rewards, _, _ = clone.step(action)
+        np.testing.assert_array_equal(obs, clone_obs)
+        np.testing.assert_array_equal(rewards, clone_rewards)
+
+
+def test_make_vec_uses_the_vector_entry_point_and_matches_sync_vector_env():
+    kwargs = dict(num_envs=3, reset_noise_scale=0.1)
+    ours = gym.make_vec(ENV_ID, vectorization_mode="vector_entry_point", n_threads=2, **kwargs)
+    assert isinstance(ours, RolloutVectorEnv) and ours.vec_env.max_episode_steps == 200
+    same_step = dict(autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    theirs = gym.make_vec(ENV_ID, vectorization_mode="sync", vector_kwargs=same_step, **kwargs)
+    np.testing.assert_array_equal(ours.reset(seed=5)[0], theirs.reset(seed=5)[0])
+    n_final = 0
+    for action in bang_bang_actions(210, 3, seed=7):
+        step, ref_step = ours.step(action), theirs.step(action)
+        for value, ref_value in zip(step[:4], ref_step[:4], strict=True):
+            np.testing.assert_array_equal(value, ref_value)
+        infos, ref_infos = step[4], ref_step[4]
+        assert infos.keys() == ref_infos.keys()
+        for key, ref_value in ref_infos.items():
+            if key == "final_obs":
+                n_final += 1
+                for final, ref_final in zip(infos[key], ref_value, strict=True):
+                    np.testing.assert_array_equal(final, ref_final)
+            elif key == "final_info":
+                assert infos[key].keys() == ref_value.keys()
+                for info_key in ref_value:
+                    np.testing.assert_array_equal(infos[key][info_key], ref_value[info_key])
+            else:
+                np.testing.assert_array_equal(infos[key], ref_value)
+    assert n_final == 1
+
+
+def test_weight_perturbation_learns_the_same_weights_as_on_dummy_vec_env():
+    config = dict(
+        policy="BarycentricPolicy",
+        learning_rate=0.5,
+        noise_kwargs={"sigma": 0.3},
+        n_perturbations=6,
+        policy_kwargs={"low": [-2, 0, -4, -10], "high": [2, 2 * np.pi, 4, 10], "n_points": [2, 8, 2, 9]},
+        seed=0,
+    )
+    ours = WeightPerturbation(env=make_rollout_vec_env(ENV_ID, 7, seed=0, n_threads=2), **config)
+    theirs = WeightPerturbation(env=make_vec_env(ENV_ID, n_envs=7, seed=0), **config)
+    ours.learn(4 * 7 * 200)
+    theirs.learn(4 * 7 * 200)
+    assert ours.num_timesteps == theirs.num_timesteps
+    assert th.equal(ours.policy.flat_parameters(), theirs.policy.flat_parameters())
+    assert not th.equal(ours.policy.flat_parameters(), th.zeros(ours.policy.n_params))
+    assert len(ours.ep_info_buffer) == len(theirs.ep_info_buffer) > 0
+
+
+def test_evaluate_policy_sees_monitor_episodes():
+    model = WeightPerturbation("LinearPolicy", make_rollout_vec_env(ENV_ID, 2, n_threads=2), seed=0)
+    returns, lengths = evaluate_policy(
+        model, make_rollout_vec_env(ENV_ID, 2, n_threads=2), n_eval_episodes=2, return_episode_rewards=True
+    )
+    # The zero policy hangs still: -4π² (float32 sums).
+    np.testing.assert_allclose(returns, -4 * np.pi**2, rtol=1e-5)
+    assert lengths == [200, 200]
+
+
+def test_attributes_and_methods_reach_the_sub_envs():
+    venv = RolloutVecEnv(ENV_ID, 3, n_threads=0, env_kwargs=dict(force_limit=80.0))
+    assert venv.get_attr("force_limit") == [80.0] * 3
+    venv.set_attr("reset_noise_scale", 0.1)
+    assert venv.get_attr("reset_noise_scale", indices=[2]) == [0.1]
+    assert venv.env_method("initial_task_state", indices=0)[0] == 0
+    assert venv.env_is_wrapped(gym.wrappers.TimeLimit) == [True] * 3
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "name"),
+    [
+        (dict(num_envs=0), "num_envs"),
+        (dict(n_threads=-1), "n_threads"),
+        (dict(max_episode_steps=0), "max_episode_steps"),
+    ],
+)
+def test_bad_arguments_raise(kwargs, name):
+    with pytest.raises(ValueError, match=name):
+        RolloutVecEnv(ENV_ID, **{"num_envs": 2, **kwargs})
+
+
+def test_models_with_other_constraints_are_refused(tmp_path):
+    xml = (
+        Path(DEFAULT_XML)
+        .read_text()
+        .replace('limited="true" range="-2 2"', 'limited="true" range="-2 2" frictionloss="1"')
+    )
+    assert "frictionloss" in xml
+    (tmp_path / "cartpole.xml").write_text(xml)
+    with pytest.raises(ValueError, match="friction loss"):
+        RolloutVecEnv(ENV_ID, 2, env_kwargs=dict(xml_file=str(tmp_path / "cartpole.xml")))
+    for env_id in ("sb3_wp/FlappingPlate-v0", "sb3_wp/QuadraticBowl-v0"):
+        with pytest.raises(ValueError, match="BatchTask"):
+            RolloutVecEnv(env_id, 2)
+
+
+def test_limit_check_is_what_keeps_the_end_stops_exact(monkeypatch):
+    # Without the slack and the velocity reach, steps that touch the stops go through mujoco.rollout with a
+    # cold solver warm start, and the trajectories part from the single env's.
+    monkeypatch.setattr(
+        rollout_vec_env.RolloutVecEnv, "_near_limit", lambda self, states: np.zeros(states.shape[:-1], bool)
+    )
+    actions = bang_bang_actions(150, 2, seed=0)
+    with pytest.raises(AssertionError):
+        assert_same_trajectories(
+            batched_trajectories(RolloutVecEnv(ENV_ID, 2, n_threads=2), actions, 0), single_env_trajectories(actions, 0)
+        )
+
+
+RENDER_SCRIPT = """
+import numpy as np, gymnasium as gym, sb3_wp
+from sb3_wp.envs import RolloutVecEnv
+venv = RolloutVecEnv("sb3_wp/CartPoleSwingUp-v0", 2, env_kwargs=dict(render_mode="rgb_array", width=96, height=64))
+venv.reset()
+single = gym.make("sb3_wp/CartPoleSwingUp-v0", render_mode="rgb_array", width=96, height=64)
+single.reset(seed=0)
+for _ in range(30):
+    venv.step(np.ones((2, 1), dtype=np.float32))
+    single.step(np.ones(1, dtype=np.float32))
+frames = venv.get_images()
+assert np.array_equal(frames[1], single.render()), "frame differs from the single env's"
+assert frames[1].std() > 1.0
+print("ok")
+"""
+
+
+def test_rendering_shows_the_batch_state():
+    backends = [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else ["egl", "osmesa"]
+    errors = []
+    for backend in backends:
+        result = subprocess.run(
+            [sys.executable, "-c", RENDER_SCRIPT],
+            env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        if result.returncode == 0 and result.stdout.strip().endswith("ok"):
+            return
+        assert "frame differs" not in result.stderr, result.stderr
+        errors.append(f"{backend}: {result.stderr.strip().splitlines()[-1:] or result.returncode}")
+    pytest.skip(f"no OpenGL backend renders here ({'; '.join(map(str, errors))})")
