@@ -262,3 +262,36 @@ def test_default_grid_represents_a_swingup_controller():
     assert success_rate == 1.0
     assert np.abs(values).max() > 5.0
     assert mean_return > -8.0
+
+
+@pytest.mark.parametrize(
+    ("low", "high", "n_points", "periodic", "output_dim"),
+    [
+        ([-2.0, 0.0, -4.0, -10.0], [2.0, 2 * np.pi, 4.0, 10.0], [5, 8, 5, 9], [False, True, False, False], 1),
+        ([-2.0, 0.0, -4.0, -10.0], [2.0, 2 * np.pi, 4.0, 10.0], [2, 8, 2, 9], [False, True, False, False], 1),
+        ([-1.0], [1.0], [4], None, 2),
+        (
+            [0.0, -1.0, -1.0, 0.0, -3.0, 1.0],
+            [1.0, 1.0, 2.0, 1.0, 3.0, 2.0],
+            [3, 4, 3, 5, 2, 3],
+            [True] + [False] * 5,
+            3,
+        ),
+    ],
+)
+def test_numpy_forward_equals_torch_bit_for_bit(low, high, n_points, periodic, output_dim):
+    policy = make_policy(low, high, n_points, periodic, output_dim)
+    low_array, high_array = np.array(low), np.array(high)
+    rng = np.random.default_rng(0)
+    states = rng.uniform(low_array - 1.0, high_array + 1.0, size=(2000, len(low)))
+    # Vertices, faces and the seam of periodic dimensions, where the rounding cases live.
+    cells = np.array(n_points) - np.where(np.array(periodic or [False] * len(low)), 0, 1)
+    states[:400] = low_array + rng.integers(0, cells + 1, size=(400, len(low))) * (high_array - low_array) / cells
+    states[400:500, 0] = high_array[0] + rng.choice([0.0, -1e-16, 1e-16], size=100)
+    params = th.randn(len(states), policy.n_params, generator=th.Generator().manual_seed(1))
+    with th.inference_mode():
+        expected = policy.forward_batch(th.from_numpy(states.astype(np.float32)), params).numpy()
+    np.testing.assert_array_equal(policy.forward_batch_numpy(states.astype(np.float32), params.numpy()), expected)
+    with th.inference_mode():
+        outputs = policy.outputs_to_actions(th.from_numpy(expected)).numpy()
+    np.testing.assert_array_equal(policy.batched_actions(states, params), np.clip(outputs, -1.0, 1.0))

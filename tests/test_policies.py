@@ -130,3 +130,29 @@ def test_linear_initial_weight_sets_every_weight_and_round_trips(tmp_path):
     assert LinearPolicy.load(tmp_path / "policy.pth").initial_weight == 1.5
     with pytest.raises(ValueError, match="initial_weight must be a finite number"):
         LinearPolicy(OBS, BOX, initial_weight=float("nan"))
+
+
+def torch_actions(policy, obs, params):
+    """The torch path of ``batched_actions``: ``forward_batch``, then what ``predict`` does to the outputs."""
+    with th.inference_mode():
+        obs_tensor = th.from_numpy(np.asarray(obs, dtype=np.float32)).to(params.dtype).reshape(len(obs), -1)
+        actions = policy.outputs_to_actions(policy.forward_batch(obs_tensor, params)).numpy()
+    if isinstance(policy.action_space, spaces.Discrete):
+        return actions
+    return np.clip(actions, policy.action_space.low, policy.action_space.high)
+
+
+@pytest.mark.parametrize("dtype", [th.float32, th.float64])
+@pytest.mark.parametrize(
+    ("obs_dim", "action_space", "bias"), [(3, BOX, False), (3, BOX, True), (17, BOX, True), (40, DISCRETE, True)]
+)
+def test_linear_numpy_forward_equals_torch_bit_for_bit(obs_dim, action_space, bias, dtype):
+    observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+    policy = LinearPolicy(observation_space, action_space, bias=bias).to(dtype)
+    generator = th.Generator().manual_seed(obs_dim)
+    params = 3 * th.randn(500, policy.n_params, generator=generator, dtype=dtype)
+    obs = np.random.default_rng(0).normal(scale=4.0, size=(500, obs_dim))
+    with th.inference_mode():
+        expected = policy.forward_batch(th.from_numpy(obs.astype(np.float32)).to(dtype), params).numpy()
+    np.testing.assert_array_equal(policy.forward_batch_numpy(obs.astype(np.float32), params.numpy()), expected)
+    np.testing.assert_array_equal(policy.batched_actions(obs, params), torch_actions(policy, obs, params))

@@ -93,6 +93,16 @@ class BarycentricPolicy(PerturbablePolicy):
         strides = np.cumprod([1, *self.n_points[:0:-1]])[::-1].copy()
         self.register_buffer("_strides", th.as_tensor(strides, dtype=th.int64), persistent=False)
         self.vertex_values = th.nn.Parameter(th.zeros(self.n_vertices, self.output_dim))
+        # The same grid as numpy arrays, for forward_batch_numpy.
+        self._numpy_grid = {
+            "low": low_array,
+            "cells_per_unit": cells / (high_array - low_array),
+            "n_cells": cells.astype(np.float64),
+            "n_points": points.astype(np.int64),
+            "periodic": periodic_array,
+            "strides": strides.astype(np.int64),
+            "steps": np.concatenate([np.zeros((1, dims), np.int64), np.tril(np.ones((dims, dims), np.int64))]),
+        }
 
     @staticmethod
     def _bound(value: list[float] | None, space_bound: np.ndarray, name: str, dims: int) -> np.ndarray:
@@ -130,6 +140,35 @@ class BarycentricPolicy(PerturbablePolicy):
         (values,) = self.unflatten(params)
         touched = th.gather(values, 1, vertices.unsqueeze(2).expand(-1, -1, self.output_dim))
         return th.einsum("kv,kvo->ko", weights.to(values.dtype), touched)
+
+    def forward_batch_numpy(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
+        # vertices_and_weights and forward_batch step by step, in numpy (the same operations, so the same bits).
+        grid_arrays = self._numpy_grid
+        n_cells = grid_arrays["n_cells"]
+        grid = (obs.astype(np.float64) - grid_arrays["low"]) * grid_arrays["cells_per_unit"]
+        grid = np.where(
+            grid_arrays["periodic"], np.remainder(grid, n_cells), np.minimum(np.maximum(grid, 0.0), n_cells)
+        )
+        base = np.minimum(np.floor(grid), n_cells - 1)
+        fraction = grid - base
+        order = np.argsort(-fraction, axis=1, kind="stable")
+        rows = np.arange(len(obs))[:, None]
+        sorted_fraction = fraction[rows, order]
+        dims = obs.shape[1]
+        weights = np.empty((len(obs), dims + 1))
+        weights[:, 0] = 1.0 - sorted_fraction[:, 0]
+        weights[:, 1:dims] = sorted_fraction[:, :-1] - sorted_fraction[:, 1:]
+        weights[:, dims] = sorted_fraction[:, -1]
+        # Vertex k adds one grid step along each of the k largest fractional coordinates: row k of the
+        # lower-triangular `steps`, permuted by the order.
+        steps = np.zeros((len(obs), dims + 1, dims), dtype=np.int64)
+        steps[rows[:, :, None], np.arange(dims + 1)[None, :, None], order[:, None, :]] = grid_arrays["steps"]
+        coordinates = base.astype(np.int64)[:, None, :] + steps
+        vertices = np.remainder(coordinates, grid_arrays["n_points"]) @ grid_arrays["strides"]
+        values = params.reshape(len(params), self.n_vertices, self.output_dim)
+        touched = values[rows, vertices]
+        # Accumulated in vertex order, as torch's einsum adds the products on CPU.
+        return np.add.accumulate(weights.astype(values.dtype)[:, :, None] * touched, axis=1)[:, -1]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from abc import abstractmethod
+from functools import cached_property
 from typing import Any, ClassVar
 
 import numpy as np
@@ -46,11 +47,12 @@ class PerturbablePolicy(BasePolicy):
             raise ValueError("squash_output=True needs finite action bounds")
         super().__init__(observation_space, action_space, squash_output=squash_output)
 
-    @property
+    # Cached: the spaces never change, and the forward passes read these at every call.
+    @cached_property
     def obs_dim(self) -> int:
         return int(np.prod(self.observation_space.shape))
 
-    @property
+    @cached_property
     def output_dim(self) -> int:
         """One output per action dimension (Box) or per action (Discrete)."""
         if isinstance(self.action_space, spaces.Discrete):
@@ -123,6 +125,18 @@ class PerturbablePolicy(BasePolicy):
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return self.outputs_to_actions(self.forward(observation))
 
+    def forward_batch_numpy(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray | None:
+        """
+        :meth:`forward_batch` in numpy, bit for bit, for policies so small that torch's per-call overhead
+        would cost more than the arithmetic (benchmarks/barycentric.py measures both). Products are summed in
+        index order, as torch's CPU kernels sum them, so that both paths agree exactly (tests check it).
+
+        :param obs: float32 observations, shape ``(K, obs_dim)``
+        :param params: parameter vectors, shape ``(K, n_params)``
+        :return: outputs, shape ``(K, output_dim)``, or None where the policy has no numpy forward (the default)
+        """
+        return None
+
     def batched_actions(self, obs: np.ndarray, params: th.Tensor) -> np.ndarray:
         """
         Environment actions of K policies at once: one call per vector-env step.
@@ -131,15 +145,25 @@ class PerturbablePolicy(BasePolicy):
         :param params: parameter vectors, shape ``(K, n_params)``, on the policy's device
         :return: actions ready for ``VecEnv.step``, exactly what :meth:`predict` would return per policy
         """
-        with th.inference_mode():
-            obs_tensor = th.from_numpy(np.asarray(obs, dtype=np.float32)).to(params.device, params.dtype)
-            obs_tensor = obs_tensor.reshape(len(obs), -1)
-            actions = self.outputs_to_actions(self.forward_batch(obs_tensor, params)).cpu().numpy()
+        obs_array = np.asarray(obs, dtype=np.float32).reshape(len(obs), -1)
+        outputs = None
+        # tanh differs between numpy and torch in the last bit: squashed actions take the torch path.
+        if params.device.type == "cpu" and not self.squash_output:
+            outputs = self.forward_batch_numpy(obs_array, params.detach().numpy())
+        if outputs is None:
+            with th.inference_mode():
+                obs_tensor = th.from_numpy(obs_array).to(params.device, params.dtype)
+                actions = self.outputs_to_actions(self.forward_batch(obs_tensor, params)).cpu().numpy()
+        elif isinstance(self.action_space, spaces.Discrete):
+            actions = outputs.argmax(axis=1)
+        else:
+            actions = outputs.reshape(-1, *self.action_space.shape)
         if isinstance(self.action_space, spaces.Discrete):
             return actions
         if self.squash_output:
             return self.unscale_action(actions)
-        return np.clip(actions, self.action_space.low, self.action_space.high)
+        # np.clip's own definition, without its Python wrapper's cost.
+        return np.minimum(np.maximum(actions, self.action_space.low), self.action_space.high)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

@@ -55,6 +55,12 @@ class LinearPolicy(PerturbablePolicy):
         outputs = th.bmm(weight, obs.unsqueeze(-1)).squeeze(-1)
         return outputs + bias[0] if bias else outputs
 
+    def forward_batch_numpy(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
+        weight = params[:, : self.output_dim * self.obs_dim].reshape(len(params), self.output_dim, self.obs_dim)
+        # Accumulated in index order, as torch's bmm adds the products on CPU.
+        outputs = np.add.accumulate(weight * obs[:, None, :], axis=2)[:, :, -1]
+        return outputs + params[:, self.output_dim * self.obs_dim :] if self.bias else outputs
+
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
         data.update(bias=self.bias, initial_weight=self.initial_weight)
