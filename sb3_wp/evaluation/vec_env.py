@@ -46,17 +46,20 @@ class VecEnvEvaluator(CandidateEvaluator):
             running_length += 1
             if not on_step(n_envs, {"dones": dones, "infos": infos, "rewards": rewards, "new_obs": obs}):
                 return None
-            for env_index in np.flatnonzero(dones):
-                job = job_of_env[env_index]
-                if job >= 0:
-                    episode_returns[job % n_candidates, job // n_candidates] = running_return[env_index]
-                    episode_lengths[job % n_candidates, job // n_candidates] = running_length[env_index]
-                    n_done += 1
-                running_return[env_index], running_length[env_index] = 0.0, 0
-                if next_job < n_jobs:
-                    job_of_env[env_index] = next_job
-                    params[env_index] = candidates[next_job % n_candidates]
-                    next_job += 1
-                else:
-                    job_of_env[env_index] = -1
+            finished = np.flatnonzero(dones)
+            if len(finished) == 0:
+                continue
+            # All finished sub-envs at once, in index order: record their episodes, then hand them the next jobs.
+            jobs = job_of_env[finished]
+            counted, counted_jobs = finished[jobs >= 0], jobs[jobs >= 0]
+            episode_returns[counted_jobs % n_candidates, counted_jobs // n_candidates] = running_return[counted]
+            episode_lengths[counted_jobs % n_candidates, counted_jobs // n_candidates] = running_length[counted]
+            n_done += len(counted)
+            running_return[finished], running_length[finished] = 0.0, 0
+            n_new = min(len(finished), n_jobs - next_job)
+            new_jobs = np.arange(next_job, next_job + n_new)
+            job_of_env[finished[:n_new]] = new_jobs
+            job_of_env[finished[n_new:]] = -1
+            params[th.from_numpy(finished[:n_new])] = candidates[th.from_numpy(new_jobs % n_candidates)]
+            next_job += n_new
         return Evaluation(episode_returns, episode_lengths, n_steps)
