@@ -13,10 +13,11 @@ HANGING_RETURN = -39.48
 
 def main(argv: list[str] | None = None) -> int:
     """
-    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v0`` from the zero policy, then
+    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v0`` from the zero policy (the 17
+    sub-envs stepped as one batch by ``mujoco.rollout`` on ``--n-threads`` C threads), then
     evaluate it, plot its learning curve and render a GIF of one episode.
 
-    :param argv: command-line arguments (``--out``, ``--timesteps``, ``--seed``)
+    :param argv: command-line arguments (``--out``, ``--timesteps``, ``--seed``, ``--n-threads``)
     :return: exit code
     """
     parser = argparse.ArgumentParser(prog="sb3-wp demo", description=main.__doc__)
@@ -25,14 +26,20 @@ def main(argv: list[str] | None = None) -> int:
         "--timesteps", type=int, default=SWINGUP_CONFIG["n_timesteps"], help="training budget in env steps"
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--n-threads", type=int, default=None, help="C threads stepping the sub-envs (default: all cores)"
+    )
     args = parser.parse_args(argv)
     if args.timesteps < 1:
         parser.error(f"--timesteps must be >= 1, got {args.timesteps}")
+    if args.n_threads is not None and args.n_threads < 0:
+        parser.error(f"--n-threads must be >= 0, got {args.n_threads}")
 
     curve = LearningCurveCallback(eval_freq=50_000)
     result = train_swingup(
         seed=args.seed,
         timesteps=args.timesteps,
+        config={**SWINGUP_CONFIG, "n_threads": args.n_threads},
         callback=curve,
         tensorboard_log=str(args.out / "tb"),
         progress_bar=True,

@@ -33,9 +33,11 @@ from rl_zoo3 import ALGOS
 from rl_zoo3.exp_manager import ExperimentManager
 from rl_zoo3.hyperparams_opt import HYPERPARAMS_CONVERTER, HYPERPARAMS_SAMPLER
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_wp.algorithm import BASELINES, WeightPerturbation
 from sb3_wp.distributions import NOISE_REGISTRY
+from sb3_wp.envs import make_rollout_vec_env
 from sb3_wp.experiments.reproduce import _Parser
 
 ALGO = "wp"
@@ -104,11 +106,17 @@ def sample_wp_params(
 
 class ZooExperimentManager(ExperimentManager):
     """
-    rl_zoo3's experiment manager, with three changes: ``noise_kwargs`` may be a Python string in
-    YAML, like ``policy_kwargs``; keys the algorithm does not take are rejected by name; and the
-    evaluation env gets the config's ``env_kwargs`` unless ``--eval-env-kwargs`` says otherwise.
+    rl_zoo3's experiment manager, with four changes: ``noise_kwargs`` may be a Python string in
+    YAML, like ``policy_kwargs``; keys the algorithm does not take are rejected by name; the
+    evaluation env gets the config's ``env_kwargs`` unless ``--eval-env-kwargs`` says otherwise; and a
+    config may say ``vec_env: rollout`` (with ``n_threads``, default all cores) to train on
+    :class:`~sb3_wp.envs.RolloutVecEnv`, all sub-envs in one ``mujoco.rollout`` call per step, instead of
+    rl_zoo3's ``DummyVecEnv`` (evaluation envs stay rl_zoo3's).
     Any error while reading the config and building the envs, callbacks and model is a :class:`ConfigError`.
     """
+
+    rollout_vec_env: bool = False
+    n_threads: int | None = None
 
     def setup_experiment(self) -> tuple[Any, dict[str, Any]] | None:
         try:
@@ -119,7 +127,14 @@ class ZooExperimentManager(ExperimentManager):
     def _preprocess_hyperparams(
         self, hyperparams: dict[str, Any]
     ) -> tuple[dict[str, Any], Callable | None, list[BaseCallback], Callable | None]:
+        vec_env = hyperparams.pop("vec_env", "dummy")
+        if vec_env not in ("dummy", "rollout"):
+            raise ValueError(f"vec_env must be 'dummy' or 'rollout', got {vec_env!r}")
+        self.rollout_vec_env = vec_env == "rollout"
+        self.n_threads = hyperparams.pop("n_threads", None)
         hyperparams, env_wrapper, callbacks, vec_env_wrapper = super()._preprocess_hyperparams(hyperparams)
+        if self.rollout_vec_env and env_wrapper is not None:
+            raise ValueError("vec_env: rollout steps the registered env itself: it takes no env_wrapper")
         if self._eval_env_kwargs_args is None:
             # rl_zoo3 chose the evaluation env's kwargs before reading the config's env_kwargs; without
             # this, an env configured in YAML (e.g. the bowl's n_params) is evaluated with its defaults.
@@ -129,6 +144,27 @@ class ZooExperimentManager(ExperimentManager):
             hyperparams["noise_kwargs"] = eval(hyperparams["noise_kwargs"], dict(vars(rl_zoo3.exp_manager)))
         _check_keys(ALGOS[self.algo], hyperparams)
         return hyperparams, env_wrapper, callbacks, vec_env_wrapper
+
+    def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> VecEnv:
+        if eval_env or not self.rollout_vec_env:
+            return super().create_envs(n_envs, eval_env, no_log)
+        gym_id, n_threads = self.env_name.gym_id, self.n_threads
+
+        def make_rollout(
+            env_id: Any,
+            n_envs: int,
+            seed: int | None,
+            env_kwargs: dict[str, Any] | None,
+            monitor_dir: str | None,
+            **_: Any,
+        ) -> VecEnv:
+            return make_rollout_vec_env(
+                gym_id, n_envs, seed, n_threads, env_kwargs, monitor_dir, monitor_kwargs=self.monitor_kwargs
+            )
+
+        # rl_zoo3 builds the training env with make_vec_env, then adds its VecEnv wrappers: replace the first step.
+        with _replaced(rl_zoo3.exp_manager, "make_vec_env", make_rollout):
+            return super().create_envs(n_envs, eval_env, no_log)
 
 
 def _check_keys(algorithm: type, hyperparams: dict[str, Any]) -> None:
@@ -222,6 +258,16 @@ def _with_defaults(argv: list[str], known: argparse.Namespace, log_folder: bool)
     if log_folder and known.log_folder is None:
         argv += ["-f", DEFAULT_LOG_FOLDER]
     return argv
+
+
+@contextmanager
+def _replaced(module: Any, name: str, value: Any) -> Iterator[None]:
+    saved = getattr(module, name)
+    setattr(module, name, value)
+    try:
+        yield
+    finally:
+        setattr(module, name, saved)
 
 
 @contextmanager

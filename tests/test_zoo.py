@@ -226,3 +226,35 @@ def test_default_config_is_ours_where_we_have_an_entry_else_rl_zoo3s():
     assert zoo_config("ppo", "sb3_wp/CartPoleSwingUp-v0") == CONFIG_DIR / "ppo.yml"
     assert zoo_config("ppo", "CartPole-v1") == rl_zoo3_dir / "ppo.yml"
     assert zoo_config("sac", "sb3_wp/CartPoleSwingUp-v0") == rl_zoo3_dir / "sac.yml"
+
+
+def test_rollout_vec_env_from_the_config_trains_the_same_weights_as_dummy_vec_env(tmp_path):
+    weights = {}
+    for vec_env in ("rollout", "dummy"):
+        folder = tmp_path / vec_env
+        code = train(
+            ["--env", "sb3_wp/CartPoleSwingUp-v0", "-f", str(folder), "-n", "6800", "--seed", "1", "--eval-freq", "-1",
+             "--verbose", "0", "-params", f"vec_env:'{vec_env}'", "n_envs:17"]
+        )  # fmt: skip
+        assert code == 0
+        run = folder / "wp" / "sb3_wp-CartPoleSwingUp-v0_1"
+        model = WeightPerturbation.load(run / "sb3_wp-CartPoleSwingUp-v0.zip")
+        weights[vec_env] = model.policy.flat_parameters()
+        # Episode statistics reach the monitor file either way.
+        assert sum(1 for _ in run.glob("*monitor.csv")) >= 1
+    assert np.array_equal(weights["rollout"].numpy(), weights["dummy"].numpy())
+    assert np.abs(weights["rollout"].numpy()).max() > 0
+
+
+def test_packaged_swingup_entry_trains_on_the_rollout_vec_env(tmp_path):
+    from sb3_wp.envs import RolloutVecEnv
+
+    register()
+    env_id = "sb3_wp/CartPoleSwingUp-v0"
+    args = argparse.Namespace(algo="wp", env=env_id)
+    manager = ZooExperimentManager(
+        args, "wp", env_id, str(tmp_path / "logs"), eval_freq=-1, config=str(CONFIG_DIR / "wp.yml"), verbose=0
+    )
+    model, _ = manager.setup_experiment()
+    assert isinstance(model.get_env().unwrapped, RolloutVecEnv)
+    model.get_env().close()

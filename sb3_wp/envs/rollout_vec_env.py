@@ -349,6 +349,7 @@ def make_rollout_vec_env(
     n_threads: int | None = None,
     env_kwargs: dict[str, Any] | None = None,
     monitor_dir: str | None = None,
+    monitor_kwargs: dict[str, Any] | None = None,
 ) -> VecMonitor:
     """
     The batched counterpart of SB3's ``make_vec_env``: a :class:`RolloutVecEnv` under a ``VecMonitor``, seeded
@@ -360,16 +361,17 @@ def make_rollout_vec_env(
     :param n_threads: threads of the rollout pool (default: all cores)
     :param env_kwargs: keyword arguments of ``gym.make`` for every sub-env
     :param monitor_dir: folder of the ``VecMonitor`` log file, or None for no file
+    :param monitor_kwargs: keyword arguments of ``VecMonitor`` (e.g. ``info_keywords``)
     :return: the vector env, with Monitor-style ``info["episode"]`` at every episode end
     """
     venv = RolloutVecEnv(env_id, n_envs, n_threads=n_threads, env_kwargs=env_kwargs)
     if seed is not None:
         venv.seed(seed)
         venv.action_space.seed(seed)
-    filename = None if monitor_dir is None else os.path.join(monitor_dir, "monitor.csv")
+    filename = None if monitor_dir is None else os.path.join(monitor_dir, "rollout")
     if monitor_dir is not None:
         os.makedirs(monitor_dir, exist_ok=True)
-    return VecMonitor(venv, filename=filename)
+    return VecMonitor(venv, filename=filename, **(monitor_kwargs or {}))
 
 
 class RolloutVectorEnv(VectorEnv):

@@ -21,6 +21,7 @@ from stable_baselines3.common.type_aliases import MaybeCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_wp.algorithm import WeightPerturbation
+from sb3_wp.envs import make_rollout_vec_env
 from sb3_wp.experiments.stats import mean_std
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
@@ -30,12 +31,16 @@ SIGMA = 0.3
 #: The best WP configuration found for ``sb3_wp/CartPoleSwingUp-v0`` (docs/RESULTS.md, "Cart-pole
 #: swing-up"): zoo-style keys, the environment's (``n_envs``, ``n_timesteps``) next to the algorithm's.
 #: The update has no 1/σ² factor: the rate is η / σ² with η = 0.05 (the expected step is η ∇R).
-#: 17 sub-envs run the 16 candidates and the unperturbed weights of an update side by side. The grid
+#: 17 sub-envs run the 16 candidates and the unperturbed weights of an update side by side, stepped as one
+#: batch by :class:`~sb3_wp.envs.RolloutVecEnv` (``"vec_env": "rollout"``, on ``n_threads`` C threads, None:
+#: all cores; ``"dummy"`` gives SB3's DummyVecEnv, with the same weights bit for bit). The grid
 #: has two vertices on x and on ẋ, so the policy is linear in them and its 288 parameters resolve the
 #: angle and the angular velocity: fewer parameters, a higher SNR ((n + 2)/(N − 1), SPEC §2).
 SWINGUP_CONFIG: dict[str, Any] = {
     "n_envs": 17,
     "n_timesteps": 1_000_000,
+    "vec_env": "rollout",
+    "n_threads": None,
     "policy": "BarycentricPolicy",
     "learning_rate": 0.05 / SIGMA**2,
     "noise": "gaussian",
@@ -79,7 +84,10 @@ PPO_SWINGUP_CONFIG: dict[str, Any] = {
     "sde_sample_freq": 4,
 }
 
-_ENV_KEYS = ("n_envs", "n_timesteps")
+_ENV_KEYS = ("n_envs", "n_timesteps", "vec_env", "n_threads")
+
+#: The values of a config's ``vec_env`` key.
+VEC_ENVS = ("rollout", "dummy")
 
 
 def angle_as_cos_sin(env: gym.Env) -> gym.Env:
@@ -133,9 +141,29 @@ def make_model(
     :return: the model, on ``config["n_envs"]`` sub-envs (one candidate per sub-env and vector step)
     """
     config = dict(SWINGUP_CONFIG if config is None else config)
-    env = make_vec_env(ENV_ID, n_envs=config["n_envs"], seed=seed)
+    env = make_swingup_vec_env(config["n_envs"], seed, config.get("vec_env", "rollout"), config.get("n_threads"))
     hyperparameters = {key: value for key, value in config.items() if key not in _ENV_KEYS}
     return WeightPerturbation(env=env, seed=seed, tensorboard_log=tensorboard_log, verbose=verbose, **hyperparameters)
+
+
+def make_swingup_vec_env(
+    n_envs: int, seed: int | None, vec_env: str = "rollout", n_threads: int | None = None
+) -> VecEnv:
+    """
+    The swing-up's training env, with episode statistics.
+
+    :param n_envs: number of sub-envs
+    :param seed: seed of the first reset (sub-env ``i`` gets ``seed + i``), or None
+    :param vec_env: ``"rollout"`` (:func:`~sb3_wp.envs.make_rollout_vec_env`: one ``mujoco.rollout`` call
+        per step) or ``"dummy"`` (SB3's ``make_vec_env``); both give the same trajectories bit for bit
+    :param n_threads: threads of the rollout pool (None: all cores); ignored by ``"dummy"``
+    :return: the vector env
+    """
+    if vec_env not in VEC_ENVS:
+        raise ValueError(f"vec_env must be one of {VEC_ENVS}, got {vec_env!r}")
+    if vec_env == "rollout":
+        return make_rollout_vec_env(ENV_ID, n_envs, seed=seed, n_threads=n_threads)
+    return make_vec_env(ENV_ID, n_envs=n_envs, seed=seed)
 
 
 def evaluate_swingup(model: BaseAlgorithm, n_episodes: int = 1, env: VecEnv | None = None) -> tuple[float, float]:

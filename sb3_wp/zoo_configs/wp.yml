@@ -24,8 +24,12 @@ sb3_wp/QuadraticBowl-v0:
 # SWINGUP_CONFIG of sb3_wp/experiments/swingup.py (docs/RESULTS.md, "Cart-pole swing-up"):
 # barycentric policy on a 2 x 8 x 2 x 9 grid (288 parameters), sigma = 0.3, rate = 0.05 / sigma^2 (the
 # update has no 1/sigma^2): the issue's calibration values, balanced in 10 of 10 seeds within 1e6 steps.
+# vec_env: rollout steps the 17 sub-envs with one mujoco.rollout call per step (sb3_wp.envs.RolloutVecEnv;
+# n_threads: C threads, default all cores); `-params vec_env:"'dummy'"` gives DummyVecEnv, same weights.
 sb3_wp/CartPoleSwingUp-v0:
   n_envs: 17
+  vec_env: rollout
+  n_threads: null
   n_timesteps: !!float 1e6
   policy: BarycentricPolicy
   policy_kwargs: "dict(low=[-2.0, 0.0, -4.0, -10.0], high=[2.0, 2 * np.pi, 4.0, 10.0], n_points=[2, 8, 2, 9], periodic=[False, True, False, False])"
