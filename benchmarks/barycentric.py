@@ -1,8 +1,13 @@
 """Throughput of the barycentric policy's batched forward: K states under K parameter vectors per call.
 
-The grid is the swing-up's (5 × 8 × 5 × 9 vertices, 1 800 parameters). *Batched* is one
+The grid is the swing-up's (2 × 8 × 2 × 9 vertices, 288 parameters). *Batched* is one
 ``forward_batch`` call for K candidates, as the evaluator makes once per vector step; *loop* is the
-same K outputs from K calls with one candidate each. Runs are interleaved; medians of the repeats.
+same K outputs from K calls with one candidate each.
+
+*Actions per vector step* is ``batched_actions``, what the evaluator calls once per vector step (observations
+in, clipped actions out): for the swing-up's 288-parameter grid at K = 17 (the WP batch), and for the
+linear policy on Pendulum-v1's shapes (3 observations, 1 action) at K = 4, each by its numpy forward (the
+default on CPU) and by the torch forward it reproduces bit for bit. Runs are interleaved; medians of the repeats.
 
     python -m benchmarks.barycentric [--repeats 7] [--calls 2000]
 """
@@ -10,6 +15,7 @@ same K outputs from K calls with one candidate each. Runs are interleaved; media
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -19,7 +25,8 @@ from gymnasium import spaces
 from benchmarks.common import interleaved, machine, median, timed, write_json
 from benchmarks.envs import update_section
 from sb3_wp.experiments.swingup import SWINGUP_CONFIG
-from sb3_wp.policies import BarycentricPolicy
+from sb3_wp.policies import BarycentricPolicy, LinearPolicy
+from sb3_wp.policies.base import PerturbablePolicy
 
 CANDIDATES = (1, 8, 64)
 
@@ -28,6 +35,18 @@ def make_policy() -> BarycentricPolicy:
     observation_space = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
     action_space = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)
     return BarycentricPolicy(observation_space, action_space, **SWINGUP_CONFIG["policy_kwargs"])
+
+
+def actions(policy: PerturbablePolicy, obs: np.ndarray, params: th.Tensor, n_calls: int, numpy: bool) -> tuple[int]:
+    """``batched_actions`` by the numpy forward, or with it switched off (the torch forward)."""
+    if not numpy:
+        policy.forward_batch_numpy = lambda obs, params: None
+    try:
+        for _ in range(n_calls):
+            policy.batched_actions(obs, params)
+    finally:
+        policy.__dict__.pop("forward_batch_numpy", None)
+    return (n_calls,)
 
 
 def batched(policy: BarycentricPolicy, states: th.Tensor, params: th.Tensor, n_calls: int) -> tuple[int]:
@@ -65,8 +84,24 @@ def main(argv: list[str] | None = None) -> dict:
         runs[f"loop {n_candidates}"] = lambda s=states, p=params, c=loop_calls: timed(lambda: looped(policy, s, p, c))[
             0
         ]
+    swingup_policy = policy
+    linear_policy = LinearPolicy(
+        spaces.Box(-np.inf, np.inf, shape=(3,), dtype=np.float32), spaces.Box(-2.0, 2.0, shape=(1,), dtype=np.float32)
+    )
+    action_cases = {
+        "barycentric 17": (swingup_policy, 17),
+        "linear 4": (linear_policy, 4),
+    }
+    for case, (case_policy, n_candidates) in action_cases.items():
+        states = np.random.default_rng(0).uniform(-3.0, 3.0, size=(n_candidates, case_policy.obs_dim))
+        params = th.randn(n_candidates, case_policy.n_params, generator=generator)
+        for numpy in (True, False):
+            runs[f"actions {case} {'numpy' if numpy else 'torch'}"] = (
+                lambda p=case_policy, s=states, w=params, n=numpy: timed(lambda: actions(p, s, w, args.calls, n))[0]
+            )
     rates = interleaved(runs, args.repeats)
     medians = {name: median(values) for name, values in rates.items()}
+    call_us = {name: 1e6 / medians[name] for name in medians if name.startswith("actions")}
     speedups = {
         n_candidates: median(
             [b / loop for b, loop in zip(rates[f"batched {n_candidates}"], rates[f"loop {n_candidates}"])]
@@ -81,6 +116,10 @@ def main(argv: list[str] | None = None) -> dict:
         "states_per_second": rates,
         "median_states_per_second": medians,
         "batched_over_loop": {str(k): v for k, v in speedups.items()},
+        "actions_us_per_call": call_us,
+        "barycentric_actions_us_per_state_k17": call_us["actions barycentric 17 numpy"] / 17,
+        "targets": {"barycentric_actions_us_per_state_k17": 2.0, "linear_actions_us_per_call": 10.0},
+        "load_average_1min": os.getloadavg()[0],
         "machine": machine(),
     }
     rows = "\n".join(
@@ -97,6 +136,24 @@ parameters, float32, {result["machine"]["torch_threads"]} torch threads; median 
 | K (states per call) | batched states/s | µs per batched call | K single calls, states/s | batched / loop |
 |---|---|---|---|---|
 {rows}
+"""
+    per_state = result["barycentric_actions_us_per_state_k17"]
+    bary_numpy, bary_torch = call_us["actions barycentric 17 numpy"], call_us["actions barycentric 17 torch"]
+    linear_numpy, linear_torch = call_us["actions linear 4 numpy"], call_us["actions linear 4 torch"]
+    bary_verdict = "met" if per_state <= 2 else "MISSED"
+    linear_verdict = "met" if linear_numpy <= 10 else "MISSED"
+    table += f"""
+### Policy forward per vector step
+
+`batched_actions` (observations in, actions out), µs per call, same run as above. Load average
+{result["load_average_1min"]:.1f} on {result["machine"]["cores"]} cores.
+
+| policy | K | numpy forward (default) | torch forward | target | |
+|---|---|---|---|---|---|
+| barycentric, swing-up grid ({swingup_policy.n_params} parameters) | 17 | {bary_numpy:.1f} | {bary_torch:.1f} \
+| {per_state:.2f} µs per state ≤ 2 | {bary_verdict} |
+| linear, Pendulum-v1 shapes | 4 | {linear_numpy:.1f} | {linear_torch:.1f} | {linear_numpy:.1f} µs per call ≤ 10 \
+| {linear_verdict} |
 """
     table += f"\nWall time of this benchmark: {time.perf_counter() - start:.0f} s.\n"
     result["markdown"] = table.strip() + "\n"

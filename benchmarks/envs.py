@@ -1,9 +1,14 @@
-"""Cart-pole env overhead over raw MuJoCo (InvertedPendulum-v5 as the peer) and SubprocVecEnv scaling.
+"""Cart-pole env overhead over raw MuJoCo (InvertedPendulum-v5 as the peer), SubprocVecEnv scaling, and the batched env.
 
 *Env / raw* is the time of one ``env.step`` (the unwrapped env, fixed action) over the time of the
 ``mujoco.mj_step(model, data, nstep=frame_skip)`` call that does the same physics on the same model.
 *Subproc 2 / 1* is the env steps per second of a ``SubprocVecEnv`` with two workers over one worker
-(one env per worker, fixed actions, auto-reset included). Runs are interleaved; medians of the repeats.
+(one env per worker, fixed actions, auto-reset included).
+
+*Batched / raw rollout* is the time of one ``RolloutVecEnv.step`` of 17 cart-poles over the time of the
+``mujoco.rollout`` call that does the same physics (same batch, same pool, preallocated outputs); *batched
+2 / 1 threads* is the batched env's steps per second on 2 threads over 1 thread. Runs are interleaved;
+medians of the repeats (of per-repeat ratios for the ratios).
 
     python -m benchmarks.envs [--repeats 7] [--steps 20000]
 """
@@ -17,12 +22,14 @@ import time
 
 import gymnasium as gym
 import mujoco
+import mujoco.rollout
 import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import sb3_wp  # noqa: F401  (registers the env)
 from benchmarks.common import RESULTS, interleaved, machine, median, timed, update_doc_section, write_json
+from sb3_wp.envs import RolloutVecEnv
 
 ENVS = ("sb3_wp/CartPoleSwingUp-v0", "InvertedPendulum-v5")
 SECTION = "Cart-pole env and barycentric policy"
@@ -67,6 +74,39 @@ def vec_steps(env, n_steps: int) -> tuple[int]:
     return (n_steps // env.num_envs * env.num_envs,)
 
 
+#: The batch of the swing-up's WP configuration: 16 candidates and the unperturbed weights.
+BATCH = 17
+
+
+def rollout_steps(venv: RolloutVecEnv, n_steps: int) -> tuple[int]:
+    """The physics of ``n_steps // BATCH`` batched env steps, as bare ``mujoco.rollout`` calls on the env's pool."""
+    pool = mujoco.rollout.Rollout(nthread=venv.n_threads)
+    data = [mujoco.MjData(venv.model) for _ in range(max(1, venv.n_threads))]
+    states = np.zeros_like(venv._states)
+    for index in range(BATCH):
+        mujoco.mj_getState(
+            venv.model, venv.envs[index].unwrapped.data, states[index], mujoco.mjtState.mjSTATE_FULLPHYSICS
+        )
+    controls = np.zeros((BATCH, venv.frame_skip, venv.model.nu))
+    outputs = np.zeros((BATCH, venv.frame_skip, states.shape[1]))
+    sensordata = np.zeros((BATCH, venv.frame_skip, venv.model.nsensordata))
+    models = [venv.model] * BATCH
+    for _ in range(n_steps // BATCH):
+        pool.rollout(
+            models,
+            data,
+            states,
+            controls,
+            skip_checks=True,
+            nstep=venv.frame_skip,
+            state=outputs,
+            sensordata=sensordata,
+        )
+        states[:] = outputs[:, -1]
+    pool.close()
+    return (n_steps // BATCH * BATCH,)
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=7)
@@ -85,8 +125,16 @@ def main(argv: list[str] | None = None) -> dict:
     }
     for n_workers, vec_env in vec_envs.items():
         runs[f"subproc {n_workers}"] = lambda vec_env=vec_env: timed(lambda: vec_steps(vec_env, args.steps))[0]
+    batched = {
+        n_threads: RolloutVecEnv("sb3_wp/CartPoleSwingUp-v0", BATCH, n_threads=n_threads) for n_threads in (1, 2)
+    }
+    for n_threads, venv in batched.items():
+        runs[f"batched {n_threads}"] = lambda venv=venv: timed(lambda: vec_steps(venv, args.steps))[0]
+    runs["raw rollout 2"] = lambda: timed(lambda: rollout_steps(batched[2], args.steps))[0]
+    dummy = make_vec_env("sb3_wp/CartPoleSwingUp-v0", n_envs=BATCH, seed=0)
+    runs["dummy"] = lambda: timed(lambda: vec_steps(dummy, args.steps))[0]
     rates = interleaved(runs, args.repeats)
-    for vec_env in vec_envs.values():
+    for vec_env in [*vec_envs.values(), *batched.values(), dummy]:
         vec_env.close()
 
     overhead = {
@@ -94,6 +142,9 @@ def main(argv: list[str] | None = None) -> dict:
         for env_id in envs
     }
     scaling = median([two / one for one, two in zip(rates["subproc 1"], rates["subproc 2"])])
+    batched_over_rollout = median([raw / env for env, raw in zip(rates["batched 2"], rates["raw rollout 2"])])
+    batched_scaling = median([two / one for one, two in zip(rates["batched 1"], rates["batched 2"])])
+    batched_over_dummy = median([env / dummy for env, dummy in zip(rates["batched 2"], rates["dummy"])])
     cartpole = envs["sb3_wp/CartPoleSwingUp-v0"]
     result = {
         "steps_per_run": args.steps,
@@ -103,13 +154,23 @@ def main(argv: list[str] | None = None) -> dict:
         "median_steps_per_second": {name: median(values) for name, values in rates.items()},
         "env_over_raw_time": overhead,
         "subproc_2_over_1": scaling,
-        "targets": {"env_over_raw_time": 1.5, "subproc_2_over_1": 1.7},
+        "batched_over_raw_rollout_time": batched_over_rollout,
+        "batched_2_over_1_threads": batched_scaling,
+        "batched_over_dummy_steps_per_second": batched_over_dummy,
+        "targets": {
+            "env_over_raw_time": 1.5,
+            "subproc_2_over_1": 1.7,
+            "batched_over_raw_rollout_time": 1.2,
+            "batched_2_over_1_threads": 1.7,
+        },
         "load_average_1min": os.getloadavg()[0],
         "machine": machine(),
     }
     medians = result["median_steps_per_second"]
     met_overhead = "met" if overhead["sb3_wp/CartPoleSwingUp-v0"] <= 1.5 else "MISSED"
     met_scaling = "met" if scaling >= 1.7 else "MISSED"
+    met_batched = "met" if batched_over_rollout <= 1.2 else "MISSED"
+    met_batched_scaling = "met" if batched_scaling >= 1.7 else "MISSED"
     cartpole_id = "sb3_wp/CartPoleSwingUp-v0"
     raw_us = 1e6 / medians[f"{cartpole_id} raw"]
     python_us = 1e6 / medians[f"{cartpole_id} env"] - raw_us
@@ -134,8 +195,15 @@ repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]}, MuJoCo {r
 |---|---|---|---|
 | cart-pole env / raw `mj_step` time | {overhead["sb3_wp/CartPoleSwingUp-v0"]:.2f} | ≤ 1.5 | {met_overhead} |
 | `SubprocVecEnv` 2 workers / 1 worker, steps/s | {scaling:.2f} | ≥ 1.7 | {met_scaling} |
+| batched env / raw `mujoco.rollout`, time ({BATCH} sub-envs, 2 threads) \
+| {batched_over_rollout:.2f} | ≤ 1.2 | {met_batched} |
+| batched env 2 threads / 1 thread, steps/s | {batched_scaling:.2f} | ≥ 1.7 | {met_batched_scaling} |
 
 `SubprocVecEnv`: {medians["subproc 1"]:,.0f} steps/s with 1 worker, {medians["subproc 2"]:,.0f} with 2.
+{BATCH} cart-poles: `RolloutVecEnv` {medians["batched 1"]:,.0f} env steps/s on 1 thread, {medians["batched 2"]:,.0f}
+on 2; the bare `mujoco.rollout` calls {medians["raw rollout 2"]:,.0f} on 2; `DummyVecEnv` {medians["dummy"]:,.0f}
+(batched / Dummy: {batched_over_dummy:.1f}×). Fixed zero actions: no sub-env meets an end stop, so every step
+goes through `mujoco.rollout` (a step near a stop is redone on the sub-env's own `MjData`).
 Load average during the run: {result["load_average_1min"]:.1f} on {result["machine"]["cores"]} cores.
 
 The cart-pole's step adds {python_us:.1f} µs of Python to {raw_us:.1f} µs of physics (action check,

@@ -9,12 +9,17 @@ counts only the steps of the 16 candidate episodes per update that enter the upd
 one candidate at a time through ``evaluate_policy``, which steps all sub-envs while only one
 episode counts, so its env steps/s overstates the work it gets done.
 
-    python -m benchmarks.throughput [--repeats 7] [--steps 32000]
+On the cart-pole, *WP / raw physics* is WP training with ``SWINGUP_CONFIG`` (17 sub-envs of
+``RolloutVecEnv`` on 2 threads, barycentric policy, evaluations and updates included) over bare
+``mujoco.rollout`` calls advancing the same batch for the same number of env steps on the same threads.
+
+    python -m benchmarks.throughput [--repeats 7] [--steps 32000] [--cartpole-steps 34000]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 
 import gymnasium as gym
 import numpy as np
@@ -22,7 +27,10 @@ from sb3_contrib import ARS
 from stable_baselines3.common.env_util import make_vec_env
 
 from benchmarks.common import interleaved, machine, median, timed, update_doc_section, write_json
+from benchmarks.envs import rollout_steps
 from sb3_wp import WeightPerturbation
+from sb3_wp.envs import RolloutVecEnv
+from sb3_wp.experiments.swingup import SWINGUP_CONFIG, make_model
 
 N_ENVS = 4
 
@@ -74,24 +82,51 @@ def run_bare(budget: int) -> tuple[int, int]:
     return steps_of(env), steps_of(env)
 
 
+#: Threads of the cart-pole runs, the physics and WP's alike.
+CARTPOLE_THREADS = 2
+
+
+def run_wp_cartpole(budget: int) -> tuple[int]:
+    model = make_model(0, {**SWINGUP_CONFIG, "n_threads": CARTPOLE_THREADS})
+    model.learn(budget)
+    return (model.num_timesteps,)
+
+
+def run_raw_cartpole(venv: RolloutVecEnv, budget: int) -> tuple[int]:
+    return rollout_steps(venv, budget)
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--steps", type=int, default=32_000, help="env steps per run (10 updates of 16 x 200)")
+    parser.add_argument(
+        "--cartpole-steps", type=int, default=34_000, help="cart-pole env steps per run (10 updates of 17 x 200)"
+    )
     args = parser.parse_args(argv)
 
-    runners = {"wp": run_wp, "ars": run_ars, "bare_loop": run_bare}
+    physics_env = RolloutVecEnv("sb3_wp/CartPoleSwingUp-v0", SWINGUP_CONFIG["n_envs"], n_threads=CARTPOLE_THREADS)
+    runners = {
+        "wp": run_wp,
+        "ars": run_ars,
+        "bare_loop": run_bare,
+        "wp_cartpole": lambda budget: run_wp_cartpole(args.cartpole_steps),
+        "raw_cartpole": lambda budget: run_raw_cartpole(physics_env, args.cartpole_steps),
+    }
     rates = interleaved(
         {name: (lambda run=run: timed(lambda: run(args.steps))) for name, run in runners.items()}, args.repeats
     )
     measured = {name: [rate[0] for rate in values] for name, values in rates.items()}
-    useful = {name: [rate[1] for rate in values] for name, values in rates.items()}
+    useful = {name: [rate[-1] for rate in values] for name, values in rates.items()}
     medians = {name: median(values) for name, values in measured.items()}
     useful_medians = {name: median(values) for name, values in useful.items()}
     ratios = {
         "wp_over_ars": median([w / a for w, a in zip(measured["wp"], measured["ars"])]),
         "wp_over_bare_loop": median([w / b for w, b in zip(measured["wp"], measured["bare_loop"])]),
         "candidate_steps_wp_over_ars": median([w / a for w, a in zip(useful["wp"], useful["ars"])]),
+        "wp_cartpole_over_raw_physics": median(
+            [w / r for w, r in zip(measured["wp_cartpole"], measured["raw_cartpole"])]
+        ),
     }
     result = {
         "env": "Pendulum-v1",
@@ -104,7 +139,10 @@ def main(argv: list[str] | None = None) -> dict:
         "candidate_steps_per_second": useful,
         "median_candidate_steps_per_second": useful_medians,
         "median_ratios": ratios,
-        "targets": {"wp_over_ars": 1.5, "wp_over_bare_loop": 0.6},
+        "targets": {"wp_over_ars": 1.5, "wp_over_bare_loop": 0.8, "wp_cartpole_over_raw_physics": 0.6},
+        "cartpole_steps_per_run": args.cartpole_steps,
+        "cartpole_threads": CARTPOLE_THREADS,
+        "load_average_1min": os.getloadavg()[0],
         "machine": machine(),
     }
     write_json("throughput", result)
@@ -124,8 +162,16 @@ torch {result["machine"]["torch"]}, {result["machine"]["torch_threads"]} torch t
 | ratio (median of per-repeat ratios) | value | target | |
 |---|---|---|---|
 | WP / ARS | {ratios["wp_over_ars"]:.2f} | ≥ 1.5 | {verdict["wp_over_ars"]} |
-| WP / bare loop | {ratios["wp_over_bare_loop"]:.2f} | ≥ 0.6 | {verdict["wp_over_bare_loop"]} |
+| WP / bare loop | {ratios["wp_over_bare_loop"]:.2f} | ≥ 0.8 | {verdict["wp_over_bare_loop"]} |
 | WP / ARS, candidate steps/s | {ratios["candidate_steps_wp_over_ars"]:.2f} | | |
+| cart-pole: WP training / raw batched physics, env steps/s | {ratios["wp_cartpole_over_raw_physics"]:.2f} | ≥ 0.6 \
+| {verdict["wp_cartpole_over_raw_physics"]} |
+
+Cart-pole (`--cartpole-steps {args.cartpole_steps}`): WP with `SWINGUP_CONFIG` on `RolloutVecEnv`
+({CARTPOLE_THREADS} threads) trains at {medians["wp_cartpole"]:,.0f} env steps/s, evaluations and updates
+included; bare `mujoco.rollout` calls advance the same 17 cart-poles at {medians["raw_cartpole"]:,.0f}
+env steps/s on the same threads. Load average during the run: {result["load_average_1min"]:.1f} on
+{result["machine"]["cores"]} cores.
 """
     update_doc_section("Throughput: WP vs ARS vs a bare VecEnv loop", table)
     print(table)
