@@ -1,5 +1,10 @@
+import os
+import subprocess
+import sys
+
 import gymnasium as gym
 import numpy as np
+import pytest
 
 import sb3_wp  # noqa: F401  (registers the envs)
 
@@ -40,3 +45,25 @@ class DriftEnv(gym.Env):
         self.t += 1
         reward = -((self.x - 1.0) ** 2)
         return self._obs(), reward, abs(self.x) > 2, self.t >= 20, {}
+
+
+def run_render_script(script: str) -> None:
+    """
+    Run a rendering script (which prints "ok" at its end) in a fresh interpreter under each OpenGL backend
+    that may work here; skip if none can render, fail if one renders and the script's assertions fail.
+    """
+    backends = [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else ["egl", "osmesa"]
+    errors = []
+    for backend in backends:
+        result = subprocess.run(
+            [sys.executable, "-c", script],
+            env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        if result.returncode == 0 and result.stdout.strip().endswith("ok"):
+            return
+        assert "AssertionError" not in result.stderr, result.stderr
+        errors.append(f"{backend}: {result.stderr.strip().splitlines()[-1:] or result.returncode}")
+    pytest.skip(f"no OpenGL backend renders here ({'; '.join(map(str, errors))})")

@@ -1,12 +1,10 @@
-import os
 import pickle
-import subprocess
-import sys
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
+from conftest import run_render_script
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -255,20 +253,7 @@ print("ok")
 
 
 def test_rgb_array_rendering():
-    backends = [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else ["egl", "osmesa"]
-    errors = []
-    for backend in backends:
-        result = subprocess.run(
-            [sys.executable, "-c", RENDER_SCRIPT],
-            env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        if result.returncode == 0 and result.stdout.strip().endswith("ok"):
-            return
-        errors.append(f"{backend}: {result.stderr.strip().splitlines()[-1:] or result.returncode}")
-    pytest.skip(f"no OpenGL backend renders here ({'; '.join(map(str, errors))})")
+    run_render_script(RENDER_SCRIPT)
 
 
 def test_swingup_config_trains_deterministically_and_improves():

@@ -1,13 +1,11 @@
-import os
 import pickle
-import subprocess
-import sys
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from conftest import run_render_script
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecNormalize
@@ -309,18 +307,4 @@ print("ok")
 
 
 def test_rendering_shows_the_batch_state():
-    backends = [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else ["egl", "osmesa"]
-    errors = []
-    for backend in backends:
-        result = subprocess.run(
-            [sys.executable, "-c", RENDER_SCRIPT],
-            env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
-        if result.returncode == 0 and result.stdout.strip().endswith("ok"):
-            return
-        assert "frame differs" not in result.stderr, result.stderr
-        errors.append(f"{backend}: {result.stderr.strip().splitlines()[-1:] or result.returncode}")
-    pytest.skip(f"no OpenGL backend renders here ({'; '.join(map(str, errors))})")
+    run_render_script(RENDER_SCRIPT)

@@ -48,7 +48,9 @@ class RolloutVecEnv(VecEnv):
     loss, equalities, tendon limits) are refused.
 
     Episode statistics (``info["episode"]``) come from SB3's ``VecMonitor`` on top (see
-    :func:`make_rollout_vec_env`); ``VecNormalize`` goes on top of that, as usual.
+    :func:`make_rollout_vec_env`); ``VecNormalize`` goes on top of that, as usual. ``get_attr``,
+    ``set_attr`` and ``env_method`` reach the sub-env objects, as with ``DummyVecEnv``; the task code of
+    sub-env 0 serves all sub-envs, so a task parameter changed with ``set_attr`` must be changed on all.
 
     :param env_id: a registered env whose unwrapped env is a ``MujocoEnv`` implementing ``BatchTask``
     :param num_envs: number of sub-envs
