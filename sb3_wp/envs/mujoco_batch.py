@@ -4,7 +4,8 @@ An env whose task (observation, reward, cost terms, success, episode end) is wri
 ``B`` sub-envs implements :class:`BatchTask`; its own ``step`` calls that code with ``B = 1``, and
 :class:`sb3_wp.envs.RolloutVecEnv` calls the same code with ``B = num_envs`` after advancing the physics of all
 sub-envs in one ``mujoco.rollout`` call. The physics stays in MuJoCo, the task in the env: there is no
-second copy of the task.
+second copy of the task. Registering the env with ``vector_entry_point=functools.partial(RolloutVectorEnv,
+env_id)`` makes ``gym.make_vec(env_id, num_envs)`` return the batch (see :mod:`sb3_wp.envs`).
 """
 
 from __future__ import annotations

@@ -121,7 +121,7 @@ class RolloutVecEnv(VecEnv):
         low = model.jnt_range[self._limited, 0] + model.jnt_margin[self._limited]
         high = model.jnt_range[self._limited, 1] - model.jnt_margin[self._limited]
         self._limit_center = (low + high) / 2
-        self._limit_half_width = (1 - _LIMIT_SLACK) * (high - low) / 2
+        self._limit_half_width = (high - low) / 2 - _LIMIT_SLACK * (high - low)
         self._start_near_limit = np.zeros(num_envs, dtype=bool)
         self._models = [model] * num_envs
         self._pool: mujoco.rollout.Rollout | None = None
