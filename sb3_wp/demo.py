@@ -82,7 +82,12 @@ def snr_summary(callback: SNRCallback) -> str:
 
 
 def train_demo(
-    out: Path, timesteps: int, seed: int = 0, measure_snr: bool = True, progress_bar: bool = True
+    out: Path,
+    timesteps: int,
+    seed: int = 0,
+    measure_snr: bool = True,
+    progress_bar: bool = True,
+    n_threads: int | None = None,
 ) -> tuple[SwingUpResult, SNRCallback | None]:
     """
     The demo's training run: WP on the swing-up with its learning-curve evaluations and, by default, the
@@ -93,6 +98,7 @@ def train_demo(
     :param seed: seed of the run
     :param measure_snr: train with :class:`~sb3_wp.callbacks.SNRCallback` (the demo does; off to time it)
     :param progress_bar: show SB3's progress bar
+    :param n_threads: C threads stepping the sub-envs (None: all cores)
     :return: the training result and the SNR callback (None without it)
     """
     snr_callback = SNRCallback() if measure_snr else None
@@ -100,6 +106,7 @@ def train_demo(
     result = train_swingup(
         seed=seed,
         timesteps=timesteps,
+        config={**SWINGUP_CONFIG, "n_threads": n_threads},
         callback=callbacks,
         tensorboard_log=str(out / "tb"),
         progress_bar=progress_bar,
@@ -110,11 +117,12 @@ def train_demo(
 
 def main(argv: list[str] | None = None) -> int:
     """
-    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v1`` from the zero policy, measuring
-    the SNR of its updates as it goes, then evaluate it, plot its learning curve and SNR and render a
-    GIF of one episode.
+    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v1`` from the zero policy (the 17
+    sub-envs stepped as one batch by ``mujoco.rollout`` on ``--n-threads`` C threads), measuring the SNR
+    of its updates as it goes, then evaluate it, plot its learning curve and SNR and render a GIF of one
+    episode.
 
-    :param argv: command-line arguments (``--out``, ``--timesteps``, ``--seed``)
+    :param argv: command-line arguments (``--out``, ``--timesteps``, ``--seed``, ``--n-threads``)
     :return: exit code
     """
     parser = argparse.ArgumentParser(prog="sb3-wp demo", description=main.__doc__)
@@ -123,11 +131,16 @@ def main(argv: list[str] | None = None) -> int:
         "--timesteps", type=int, default=SWINGUP_CONFIG["n_timesteps"], help="training budget in env steps"
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--n-threads", type=int, default=None, help="C threads stepping the sub-envs (default: all cores)"
+    )
     args = parser.parse_args(argv)
     if args.timesteps < 1:
         parser.error(f"--timesteps must be >= 1, got {args.timesteps}")
+    if args.n_threads is not None and args.n_threads < 0:
+        parser.error(f"--n-threads must be >= 0, got {args.n_threads}")
 
-    result, snr_callback = train_demo(args.out, args.timesteps, args.seed)
+    result, snr_callback = train_demo(args.out, args.timesteps, args.seed, n_threads=args.n_threads)
     model = result.model
     run_dir = Path(model.logger.dir)
     model.save(args.out / "model.zip")

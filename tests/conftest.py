@@ -111,3 +111,16 @@ def check_rgb_array(env_id: str, module: str, tmp_path) -> None:
     assert before.std() > 5.0, "blank frame"
     assert (before != after).any(axis=-1).sum() > 20, "the frame does not follow the state"
     np.testing.assert_array_equal(after, frames["reference"])
+
+
+def run_render_script(script: str) -> None:
+    """Run a rendering script, which prints "ok" at its end, in a fresh interpreter under a backend that renders."""
+    backend = rendering_backend()
+    result = subprocess.run(
+        [sys.executable, "-c", script],
+        env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert result.returncode == 0 and result.stdout.strip().endswith("ok"), result.stderr

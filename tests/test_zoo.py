@@ -295,3 +295,35 @@ def test_open_loop_episodes_reach_the_monitor_files_and_the_train_plot(tmp_path)
     np.testing.assert_array_equal(steps, episode_steps * np.arange(1, len(rows) + 1))
     np.testing.assert_allclose(returns, [float(row["r"]) for row in rows])
     assert plot(["--env", env_id, "-f", str(logs), "-y", "train", "-w", "1", "-o", str(tmp_path / "train.png")]) == 0
+
+
+def test_rollout_vec_env_from_the_config_trains_the_same_weights_as_dummy_vec_env(tmp_path):
+    weights = {}
+    for vec_env in ("rollout", "dummy"):
+        folder = tmp_path / vec_env
+        code = train(
+            ["--env", "sb3_wp/CartPoleSwingUp-v0", "-f", str(folder), "-n", "6800", "--seed", "1", "--eval-freq", "-1",
+             "--verbose", "0", "-params", f"vec_env:'{vec_env}'", "n_envs:17"]
+        )  # fmt: skip
+        assert code == 0
+        run = folder / "wp" / "sb3_wp-CartPoleSwingUp-v0_1"
+        model = WeightPerturbation.load(run / "sb3_wp-CartPoleSwingUp-v0.zip")
+        weights[vec_env] = model.policy.flat_parameters()
+        # Episode statistics reach the monitor file either way.
+        assert sum(1 for _ in run.glob("*monitor.csv")) >= 1
+    assert np.array_equal(weights["rollout"].numpy(), weights["dummy"].numpy())
+    assert np.abs(weights["rollout"].numpy()).max() > 0
+
+
+def test_packaged_swingup_entry_trains_on_the_rollout_vec_env(tmp_path):
+    from sb3_wp.envs import RolloutVecEnv
+
+    register()
+    env_id = "sb3_wp/CartPoleSwingUp-v0"
+    args = argparse.Namespace(algo="wp", env=env_id)
+    manager = ZooExperimentManager(
+        args, "wp", env_id, str(tmp_path / "logs"), eval_freq=-1, config=str(CONFIG_DIR / "wp.yml"), verbose=0
+    )
+    model, _ = manager.setup_experiment()
+    assert isinstance(model.get_env().unwrapped, RolloutVecEnv)
+    model.get_env().close()

@@ -8,6 +8,7 @@ import numpy as np
 from gymnasium import utils
 
 from sb3_wp.envs.cartpole_swingup_v0 import CartPoleSwingUpEnv
+from sb3_wp.envs.mujoco_batch import TaskStep
 
 #: Control steps of the registered episode (4 s at 50 Hz), which the charge for the time left assumes.
 EPISODE_STEPS = 200
@@ -89,23 +90,38 @@ class CartPoleSwingUpV1Env(CartPoleSwingUpEnv):
     def __init__(self, episode_steps: int = EPISODE_STEPS, **kwargs: Any) -> None:
         if isinstance(episode_steps, bool) or not isinstance(episode_steps, (int, np.integer)) or episode_steps < 1:
             raise ValueError(f"episode_steps must be an integer >= 1, got {episode_steps!r}")
+        self.episode_steps = int(episode_steps)
         super().__init__(**kwargs)
         # Pickling rebuilds the env from these: v1's signature, not the one v0 recorded.
         utils.EzPickle.__init__(self, episode_steps=episode_steps, **kwargs)
-        self.episode_steps = int(episode_steps)
-        self._elapsed_steps = 0
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        observation, reward, _, truncated, info = super().step(action)
-        self._elapsed_steps += 1
-        steps_left = max(self.episode_steps - self._elapsed_steps, 0)
-        terminated = info["touching_stop"]
-        info["cost_stop"] = float(stop_charge(terminated, steps_left, self.angle_cost_weight, self.dt))
-        return observation, reward - info["cost_stop"], terminated, truncated, info
+    # The task, for B sub-envs at once: v0's, plus the stops' termination and charge.
 
-    def reset_model(self) -> np.ndarray:
-        self._elapsed_steps = 0
-        return super().reset_model()
+    def initial_task_state(self) -> np.ndarray:
+        """:return: v0's state (control steps upright in a row) and the control steps taken, both 0"""
+        return np.zeros(2, dtype=np.int64)
+
+    def batch_task_step(
+        self,
+        qpos: np.ndarray,
+        qvel: np.ndarray,
+        controls: np.ndarray,
+        unstable: np.ndarray,
+        task_state: np.ndarray,
+        substep_qpos: np.ndarray,
+    ) -> TaskStep:
+        """v0's step, ended with the charge for the time left where the cart touched a stop."""
+        step = super().batch_task_step(qpos, qvel, controls, unstable, task_state[:, 0], substep_qpos)
+        elapsed = task_state[:, 1] + 1
+        touched = step.infos["touching_stop"]
+        charge = stop_charge(touched, np.maximum(self.episode_steps - elapsed, 0), self.angle_cost_weight, self.dt)
+        return TaskStep(
+            rewards=step.rewards - charge,
+            terminated=step.terminated | touched,
+            truncated=step.truncated,
+            infos={**step.infos, "cost_stop": charge},
+            task_state=np.stack([step.task_state, elapsed], axis=1),
+        )
 
 
 __all__ = ["EPISODE_STEPS", "CartPoleSwingUpV1Env", "stop_charge"]
