@@ -327,3 +327,20 @@ def test_packaged_swingup_entry_trains_on_the_rollout_vec_env(tmp_path):
     model, _ = manager.setup_experiment()
     assert isinstance(model.get_env().unwrapped, RolloutVecEnv)
     model.get_env().close()
+
+
+def test_a_short_zoo_run_logs_the_snr_online(tmp_path):
+    # The first-hour case: Pendulum, 30 000 steps (16 updates), the callback with its defaults.
+    entry = {"n_timesteps": 30_000, "policy": "LinearPolicy", "callback": "sb3_wp.callbacks.SNRCallback"}
+    config = write_config(tmp_path, {"Pendulum-v1": entry})
+    code = train(
+        ["--env", "Pendulum-v1", "-conf", str(config), "-f", str(tmp_path / "logs"), "-tb", str(tmp_path / "tb"),
+         "--seed", "0", "--eval-freq", "-1", "--verbose", "0"]
+    )  # fmt: skip
+    assert code == 0
+    accumulator = EventAccumulator(str(tmp_path / "tb" / "Pendulum-v1" / "WeightPerturbation_1"))
+    accumulator.Reload()
+    windows = [event.value for event in accumulator.Scalars("snr/window")]
+    # A value every 5 updates, and the last partial window when training ends.
+    assert windows[:3] == [5.0, 10.0, 15.0] and windows[-1] > 15.0
+    assert len(accumulator.Scalars("snr/measured")) == len(windows)
