@@ -16,7 +16,7 @@ from stable_baselines3.common.type_aliases import GymEnv, MaybeCallback, Schedul
 from stable_baselines3.common.utils import safe_mean
 
 from sb3_wp.distributions import PerturbationDistribution, check_positive, make_distribution
-from sb3_wp.evaluation import CandidateEvaluator, Evaluation, make_evaluator
+from sb3_wp.evaluation import CandidateEvaluator, Evaluation, check_evaluator_kwargs, make_evaluator, resolve_evaluator
 from sb3_wp.policies import BarycentricPolicy, LinearPolicy, MlpPolicy, PerturbablePolicy, SplinePolicy
 from sb3_wp.rng import TorchRNG
 
@@ -60,7 +60,13 @@ class WeightPerturbation(BaseAlgorithm):
     :param antithetic: evaluate each perturbation in both signs, ``w ± z`` (``2 n_perturbations``
         candidates); the baseline then cancels from the update exactly
     :param n_eval_episodes: episodes per candidate; a candidate's return is their mean
-    :param evaluator_class: back-end that runs the candidates (default: chosen for the env and policy)
+    :param evaluator: back-end that runs the candidates: ``"vec_env"`` (the training VecEnv, step by step),
+        ``"open_loop"`` (whole open-loop episodes in C threads), ``"ray"`` (Ray actors on every core or a
+        cluster, see :class:`~sb3_wp.evaluation.ray_workers.RayEvaluator`), a
+        :class:`~sb3_wp.evaluation.CandidateEvaluator` subclass, or None (chosen for the env and policy)
+    :param evaluator_kwargs: keyword arguments of the evaluator (for ``"ray"``: ``num_workers``,
+        ``envs_per_worker``, ``address``, ...)
+    :param evaluator_class: former name of ``evaluator``
     :param stats_window_size: window size for the rollout logging, number of episodes to average
     :param tensorboard_log: the log location for tensorboard (if None, no logging)
     :param policy_kwargs: additional arguments to be passed to the policy on creation
@@ -90,6 +96,8 @@ class WeightPerturbation(BaseAlgorithm):
         baseline_momentum: float = 0.9,
         antithetic: bool = False,
         n_eval_episodes: int = 1,
+        evaluator: str | type[CandidateEvaluator] | None = None,
+        evaluator_kwargs: dict[str, Any] | None = None,
         evaluator_class: type[CandidateEvaluator] | None = None,
         stats_window_size: int = 100,
         tensorboard_log: str | None = None,
@@ -113,6 +121,15 @@ class WeightPerturbation(BaseAlgorithm):
             raise ValueError(f"antithetic must be a bool, got {antithetic!r}")
         if noise_kwargs is not None and not isinstance(noise_kwargs, dict):
             raise ValueError(f"noise_kwargs must be a dict or None, got {noise_kwargs!r}")
+        if evaluator is not None and evaluator_class is not None:
+            raise ValueError("give evaluator or its former name evaluator_class, not both")
+        evaluator = evaluator_class if evaluator is None else evaluator
+        if evaluator_kwargs is not None and not isinstance(evaluator_kwargs, dict):
+            raise ValueError(f"evaluator_kwargs must be a dict or None, got {evaluator_kwargs!r}")
+        if evaluator_kwargs and evaluator is None:
+            raise ValueError(f"evaluator_kwargs {sorted(evaluator_kwargs)} need an evaluator, e.g. evaluator='ray'")
+        if evaluator is not None:
+            check_evaluator_kwargs(resolve_evaluator(evaluator), evaluator_kwargs or {})
 
         super().__init__(
             policy=policy,
@@ -134,7 +151,9 @@ class WeightPerturbation(BaseAlgorithm):
         self.baseline_momentum = float(baseline_momentum)
         self.antithetic = antithetic
         self.n_eval_episodes = n_eval_episodes
-        self.evaluator_class = evaluator_class
+        # The name is kept rather than the class, so that a model saved with evaluator="ray" loads without Ray.
+        self.evaluator_class = evaluator
+        self.evaluator_kwargs = {} if evaluator_kwargs is None else dict(evaluator_kwargs)
         self._moving_average_return: float | None = None
         if _init_setup_model:
             self._setup_model()
@@ -190,12 +209,7 @@ class WeightPerturbation(BaseAlgorithm):
         if self.evaluator is None:
             if self.env is None:
                 raise ValueError("this model has no env: pass one to WeightPerturbation.load or call set_env")
-            evaluator_class = self.evaluator_class
-            self.evaluator = (
-                make_evaluator(self.env, self.policy)
-                if evaluator_class is None
-                else evaluator_class(self.env, self.policy)
-            )
+            self.evaluator = make_evaluator(self.env, self.policy, self.evaluator_class, self.evaluator_kwargs)
 
         def on_step(n_env_steps: int, step_locals: dict[str, Any]) -> bool:
             self.num_timesteps += n_env_steps

@@ -8,7 +8,7 @@ it has an entry for the env (always for ``wp``), otherwise rl_zoo3's own file; `
 and for ``enjoy`` the log folder ``-f logs`` that ``train`` writes to.
 
 Zoo configs are evaluated as Python (rl_zoo3 evaluates ``policy_kwargs`` strings and ``-params`` values;
-here ``noise_kwargs`` strings too) and saved models are pickles: use only files you trust.
+here ``noise_kwargs`` and ``evaluator_kwargs`` strings too) and saved models are pickles: use only files you trust.
 """
 
 from __future__ import annotations
@@ -104,8 +104,8 @@ def sample_wp_params(
 
 class ZooExperimentManager(ExperimentManager):
     """
-    rl_zoo3's experiment manager, with three changes: ``noise_kwargs`` may be a Python string in
-    YAML, like ``policy_kwargs``; keys the algorithm does not take are rejected by name; and the
+    rl_zoo3's experiment manager, with three changes: ``noise_kwargs`` and ``evaluator_kwargs`` may be
+    Python strings in YAML, like ``policy_kwargs``; keys the algorithm does not take are rejected by name; and the
     evaluation env gets the config's ``env_kwargs`` unless ``--eval-env-kwargs`` says otherwise.
     Any error while reading the config and building the envs, callbacks and model is a :class:`ConfigError`.
     """
@@ -124,9 +124,10 @@ class ZooExperimentManager(ExperimentManager):
             # rl_zoo3 chose the evaluation env's kwargs before reading the config's env_kwargs; without
             # this, an env configured in YAML (e.g. the bowl's n_params) is evaluated with its defaults.
             self.eval_env_kwargs = self.env_kwargs
-        if isinstance(hyperparams.get("noise_kwargs"), str):
-            # Evaluated as rl_zoo3 evaluates policy_kwargs: with its module's names (np, th, nn) in scope.
-            hyperparams["noise_kwargs"] = eval(hyperparams["noise_kwargs"], dict(vars(rl_zoo3.exp_manager)))
+        for key in ("noise_kwargs", "evaluator_kwargs"):
+            if isinstance(hyperparams.get(key), str):
+                # Evaluated as rl_zoo3 evaluates policy_kwargs: with its module's names (np, th, nn) in scope.
+                hyperparams[key] = eval(hyperparams[key], dict(vars(rl_zoo3.exp_manager)))
         _check_keys(ALGOS[self.algo], hyperparams)
         return hyperparams, env_wrapper, callbacks, vec_env_wrapper
 

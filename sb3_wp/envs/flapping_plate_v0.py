@@ -3,6 +3,7 @@ r"""A heaving plate in water, free to spin: the system of the paper's Fig. 4, dr
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -330,7 +331,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
     # Open-loop simulation in C threads.
 
     def simulate_actions(
-        self, actions: np.ndarray, seed: int | None = None
+        self, actions: np.ndarray, seed: int | None = None, episode_seeds: Sequence[int] | None = None
     ) -> tuple[np.ndarray, np.ndarray, list[dict[str, Any]]]:
         """
         Simulate whole episodes under given action sequences with ``mujoco.rollout`` (C threads).
@@ -343,6 +344,8 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
 
         :param actions: shape ``(K, episode_steps, 1)`` (or ``(K, episode_steps)``), clipped to [-1, 1]
         :param seed: if given, reseed the generator first, as ``reset(seed=seed)`` does
+        :param episode_seeds: if given, one seed per sequence: episode ``i`` draws from a generator
+            reseeded with ``episode_seeds[i]``, as an episode started by ``reset(seed=episode_seeds[i])`` would
         :return: the returns ``(K,)``, the final observations ``(K, 3)`` and the final step's ``info`` per episode
         """
         actions = np.asarray(actions, dtype=np.float64)
@@ -353,6 +356,8 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         if seed is not None:
             self._np_random, self._np_random_seed = seeding.np_random(seed)
         n_episodes = len(actions)
+        if episode_seeds is not None and len(episode_seeds) != n_episodes:
+            raise ValueError(f"episode_seeds must have one seed per sequence ({n_episodes}), got {len(episode_seeds)}")
         state_spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         initial_state = np.empty((n_episodes, mujoco.mj_stateSize(self.model, state_spec)))
         controls = np.empty((n_episodes, self.episode_steps, self.model.nu))
@@ -361,6 +366,8 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         factors = np.empty(n_episodes)
         for episode in range(n_episodes):
             # The order of draws is that of reset() followed by episode_steps calls of step().
+            if episode_seeds is not None:
+                self._np_random, self._np_random_seed = seeding.np_random(int(episode_seeds[episode]))
             scratch.qvel[self._spin_rate] = self._initial_spin()
             mujoco.mj_getState(self.model, scratch, initial_state[episode], state_spec)
             factors[episode] = self._measurement_factor()

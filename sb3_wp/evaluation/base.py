@@ -20,7 +20,8 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_wp.policies.base import PerturbablePolicy
 
 #: Called after every vector step with the number of env steps it took and the step's
-#: ``dones``, ``infos``, ``rewards``, ``new_obs``; returning False stops the evaluation.
+#: ``dones``, ``infos``, ``rewards``, ``new_obs`` and ``jobs`` (the job each sub-env ran during the step,
+#: -1 for an idle one); returning False stops the evaluation.
 StepHook = Callable[[int, dict[str, Any]], bool]
 
 
@@ -68,3 +69,38 @@ class CandidateEvaluator(ABC):
             makes the evaluation a function of ``(candidates, seed)``
         :return: the evaluation, or None if ``on_step`` stopped it
         """
+
+
+def replay_episodes(
+    on_step: StepHook,
+    episode_returns: np.ndarray,
+    episode_lengths: np.ndarray,
+    infos: list[dict[str, Any]],
+    final_observations: np.ndarray,
+    extra_steps: int = 0,
+) -> bool:
+    """
+    Report episodes simulated as a batch to ``on_step``, once per episode in job order, as the step API
+    would report each at its last step: ``n_env_steps`` the episode's length, ``dones = [True]``,
+    ``rewards = [return]``, ``infos = [info]`` and ``new_obs`` the episode's final observation.
+
+    :param on_step: the hook
+    :param episode_returns: return of every job, shape ``(J,)``
+    :param episode_lengths: length of every job, shape ``(J,)``
+    :param infos: final ``info`` of every job (with a Monitor-style ``"episode"`` entry)
+    :param final_observations: final observation of every job, shape ``(J, *obs_shape)``
+    :param extra_steps: env steps outside the jobs (idle sub-envs), counted with the last episode
+    :return: False if ``on_step`` stopped at some episode, True otherwise
+    """
+    last = len(infos) - 1
+    for job, info in enumerate(infos):
+        step_locals = {
+            "dones": np.array([True]),
+            "infos": [info],
+            "rewards": np.array([episode_returns[job]]),
+            "new_obs": final_observations[job : job + 1],
+            "jobs": np.array([job]),
+        }
+        if not on_step(int(episode_lengths[job]) + (extra_steps if job == last else 0), step_locals):
+            return False
+    return True

@@ -8,7 +8,9 @@ offer two methods, which know nothing of weight perturbation:
   open-loop policy reads them (the clock exact, state entries arbitrary);
 - ``simulate_actions(actions (K, episode_steps, act_dim), seed) -> (returns (K,), final_obs, final_infos)``:
   the episodes' returns, scored exactly as ``step`` scores them (e.g.
-  :meth:`sb3_wp.envs.FlappingPlateEnv.simulate_actions`, which runs ``mujoco.rollout``).
+  :meth:`sb3_wp.envs.FlappingPlateEnv.simulate_actions`, which runs ``mujoco.rollout``); envs that also
+  take ``episode_seeds`` (one seed per episode, as ``reset(seed=...)`` would seed it) can run jobs seeded
+  one by one, as :class:`~sb3_wp.evaluation.RayEvaluator`'s workers do.
 
 :class:`OpenLoopEvaluator` builds all candidates' action sequences with one batched policy forward
 and hands them to the env in one call; there is no Python in the simulation loop.
@@ -22,7 +24,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook
+from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook, replay_episodes
 from sb3_wp.policies.base import PerturbablePolicy
 
 SIMULATE_METHOD = "simulate_actions"
@@ -57,9 +59,9 @@ class OpenLoopEvaluator(CandidateEvaluator):
     in all (no idle sub-envs). Once the batch has run, ``on_step`` is called once per episode, in job
     order, with ``n_env_steps`` = the episode's length, ``dones = [True]``, the episode's final
     observation and ``info`` (with a Monitor-style ``"episode"`` entry, so rollout statistics are
-    logged as with the step API) and ``rewards = [return]``. A callback returning False stops the
-    evaluation at that episode (the result is None), as it would stop the step API at that step.
-    The env's Monitor wrapper is bypassed, so these episodes do not appear in its files.
+    logged as with the step API) and ``rewards = [return]`` (:func:`~sb3_wp.evaluation.base.replay_episodes`).
+    A callback returning False stops the evaluation at that episode (the result is None), as it would
+    stop the step API at that step. The env's Monitor wrapper is bypassed, so these episodes do not appear in its files.
 
     :param env: a plain VecEnv whose envs offer ``simulate_actions`` and ``clock_observations``
     :param policy: an open-loop policy
@@ -91,25 +93,40 @@ class OpenLoopEvaluator(CandidateEvaluator):
         return actions.reshape(n_candidates, n_steps, *actions.shape[1:])
 
     def evaluate(
-        self, candidates: th.Tensor, n_episodes: int, on_step: StepHook, seed: int | None = None
+        self,
+        candidates: th.Tensor,
+        n_episodes: int,
+        on_step: StepHook,
+        seed: int | None = None,
+        job_seeds: np.ndarray | None = None,
     ) -> Evaluation | None:
+        """
+        :param candidates: parameter vectors, shape ``(K, n_params)``
+        :param n_episodes: episodes per candidate
+        :param on_step: hook called once per episode, after the batch has run
+        :param seed: if given, the env's generator is reseeded with it before the batch
+        :param job_seeds: if given, one seed per job: job ``j`` draws its randomness as an episode
+            started by ``reset(seed=job_seeds[j])`` would (passed on as ``simulate_actions(episode_seeds=...)``)
+        :return: the evaluation, or None if ``on_step`` stopped it
+        """
         start = time.time()
         n_candidates = len(candidates)
         sequences = self.action_sequences(candidates)
         episode_steps = sequences.shape[1]
         jobs = np.tile(sequences, (n_episodes,) + (1,) * (sequences.ndim - 1))
-        returns, final_observations, final_infos = self.env.env_method(SIMULATE_METHOD, jobs, seed=seed, indices=0)[0]
+        seeds = {} if job_seeds is None else {"episode_seeds": job_seeds}
+        returns, final_observations, final_infos = self.env.env_method(
+            SIMULATE_METHOD, jobs, seed=seed, indices=0, **seeds
+        )[0]
         elapsed = round(time.time() - start, 6)
-        for job, (episode_return, info) in enumerate(zip(returns, final_infos, strict=True)):
-            info = {**info, "episode": {"r": float(episode_return), "l": episode_steps, "t": elapsed}}
-            step_locals = {
-                "dones": np.array([True]),
-                "infos": [info],
-                "rewards": np.array([episode_return]),
-                "new_obs": final_observations[job : job + 1],
-            }
-            if not on_step(episode_steps, step_locals):
-                return None
-        episode_returns = np.asarray(returns, dtype=np.float64).reshape(n_episodes, n_candidates).T
-        episode_lengths = np.full((n_candidates, n_episodes), episode_steps, dtype=np.int64)
+        returns = np.asarray(returns, dtype=np.float64)
+        lengths = np.full(len(returns), episode_steps, dtype=np.int64)
+        infos = [
+            {**info, "episode": {"r": float(episode_return), "l": episode_steps, "t": elapsed}}
+            for episode_return, info in zip(returns, final_infos, strict=True)
+        ]
+        if not replay_episodes(on_step, returns, lengths, infos, final_observations):
+            return None
+        episode_returns = returns.reshape(n_episodes, n_candidates).T
+        episode_lengths = lengths.reshape(n_episodes, n_candidates).T
         return Evaluation(episode_returns, episode_lengths, n_candidates * n_episodes * episode_steps)

@@ -20,8 +20,23 @@ class VecEnvEvaluator(CandidateEvaluator):
     """
 
     def evaluate(
-        self, candidates: th.Tensor, n_episodes: int, on_step: StepHook, seed: int | None = None
+        self,
+        candidates: th.Tensor,
+        n_episodes: int,
+        on_step: StepHook,
+        seed: int | None = None,
+        job_seeds: np.ndarray | None = None,
     ) -> Evaluation | None:
+        """
+        :param candidates: parameter vectors, shape ``(K, n_params)``
+        :param n_episodes: episodes per candidate
+        :param on_step: hook called after every vector step (see :data:`~sb3_wp.evaluation.StepHook`)
+        :param seed: if given, the VecEnv is seeded with it before its first reset
+        :param job_seeds: if given, one seed per job: the sub-env that takes job ``j`` is reset with
+            ``seed=job_seeds[j]``, so that the episode does not depend on which sub-env runs it, nor after what
+            (for VecEnvs that do not transform observations: the reset's observation is the sub-env's own)
+        :return: the evaluation, or None if ``on_step`` stopped it
+        """
         n_candidates, n_envs = len(candidates), self.env.num_envs
         n_jobs = n_candidates * n_episodes
         episode_returns = np.zeros((n_candidates, n_episodes))
@@ -38,13 +53,17 @@ class VecEnvEvaluator(CandidateEvaluator):
         if seed is not None:
             self.env.seed(seed)
         obs = self.env.reset()
+        if job_seeds is not None:
+            for env_index in np.flatnonzero(job_of_env >= 0):
+                obs[env_index] = self._reset_seeded(env_index, job_seeds[job_of_env[env_index]])
         while n_done < n_jobs:
             actions = self.policy.batched_actions(obs, params)
             obs, rewards, dones, infos = self.env.step(actions)
             n_steps += n_envs
             running_return += rewards
             running_length += 1
-            if not on_step(n_envs, {"dones": dones, "infos": infos, "rewards": rewards, "new_obs": obs}):
+            jobs = job_of_env.copy()
+            if not on_step(n_envs, {"dones": dones, "infos": infos, "rewards": rewards, "new_obs": obs, "jobs": jobs}):
                 return None
             for env_index in np.flatnonzero(dones):
                 job = job_of_env[env_index]
@@ -56,7 +75,13 @@ class VecEnvEvaluator(CandidateEvaluator):
                 if next_job < n_jobs:
                     job_of_env[env_index] = next_job
                     params[env_index] = candidates[next_job % n_candidates]
+                    if job_seeds is not None:
+                        obs[env_index] = self._reset_seeded(env_index, job_seeds[next_job])
                     next_job += 1
                 else:
                     job_of_env[env_index] = -1
         return Evaluation(episode_returns, episode_lengths, n_steps)
+
+    def _reset_seeded(self, env_index: int, seed: int) -> np.ndarray:
+        """Reset one sub-env with a seed (the VecEnv's own automatic reset takes none): its first observation."""
+        return self.env.env_method("reset", seed=int(seed), indices=int(env_index))[0][0]

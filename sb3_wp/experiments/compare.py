@@ -30,9 +30,9 @@ from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
 
 from sb3_wp.distributions import NOISE_REGISTRY
 from sb3_wp.experiments.figures import _jsonable, close_figure, new_figure, run_tasks
-from sb3_wp.experiments.reproduce import _int_at_least, _Parser
+from sb3_wp.experiments.reproduce import _int_at_least, _Parser, add_evaluator_argument, check_evaluator_and_workers
 from sb3_wp.experiments.stats import mean_std
-from sb3_wp.zoo import ConfigError, ZooExperimentManager, config_entries, register, zoo_config
+from sb3_wp.zoo import ALGO, ConfigError, ZooExperimentManager, config_entries, register, zoo_config
 
 #: name -> (rl_zoo3 algorithm, hyperparameters replacing those of its zoo config)
 VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
@@ -157,6 +157,7 @@ def train_and_evaluate(
     eval_every: int,
     n_eval_episodes: int,
     log_folder: str,
+    evaluator: str | None = None,
 ) -> dict[str, Any]:
     """
     Train one variant for one seed from its zoo config, recording its learning curve.
@@ -168,10 +169,13 @@ def train_and_evaluate(
     :param eval_every: env steps between evaluations (besides those at the start and the end)
     :param n_eval_episodes: episodes per evaluation
     :param log_folder: where rl_zoo3 writes the run (model, config, monitor files, ``train.log``)
+    :param evaluator: candidate evaluator of a WP variant (None: the default)
     :return: the learning curve and its run's details
     """
     register()
     algo, overrides = VARIANTS[variant]
+    if algo == ALGO and evaluator is not None:
+        overrides = {**overrides, "evaluator": evaluator}
     metric = metric_for(env_id)
     folder = Path(log_folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -353,6 +357,7 @@ def compare(
     n_evals: int = 10,
     n_eval_episodes: int = 5,
     threshold: float | None = None,
+    evaluator: str | None = None,
 ) -> dict[str, Path]:
     """
     Train every variant for every seed, then write the curves (PNG), the table (markdown) and all numbers (JSON).
@@ -366,6 +371,7 @@ def compare(
     :param n_evals: evaluations per run (plus one at the start)
     :param n_eval_episodes: episodes per evaluation
     :param threshold: replaces the env's default threshold of its metric
+    :param evaluator: candidate evaluator of the WP variants (e.g. ``"ray"``; None: the default)
     :return: the files written, by kind
     """
     metric = metric_for(env_id, threshold)
@@ -380,6 +386,7 @@ def compare(
             eval_every=eval_every,
             n_eval_episodes=n_eval_episodes,
             log_folder=str(out / "runs" / variant / f"seed_{seed}"),
+            evaluator=evaluator,
         )
         for variant in variants
         for seed in range(seeds)
@@ -429,14 +436,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n-evals", type=_int_at_least(1), default=10, help="evaluations per run, besides the first")
     parser.add_argument("--eval-episodes", type=_int_at_least(1), default=5, help="episodes per evaluation")
     parser.add_argument("--threshold", type=float, default=None, help="metric threshold for 'env steps to threshold'")
+    add_evaluator_argument(parser)
     args = parser.parse_args(argv)
+    check_evaluator_and_workers(parser, args)
     try:
         budget = args.budget or default_budget(args.env)
         _check_runs(args.env, args.algos)
         start = time.perf_counter()
         paths = compare(
             args.env, args.algos, args.seeds, budget, args.out, args.workers, args.n_evals, args.eval_episodes,
-            args.threshold,
+            args.threshold, args.evaluator,
         )  # fmt: skip
     except ConfigError as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)

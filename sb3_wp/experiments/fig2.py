@@ -26,17 +26,19 @@ NOISES: dict[str, dict[str, Any]] = {
 }
 
 
-def fig2_run(seed: int, noise: str, n_updates: int) -> dict[str, Any]:
+def fig2_run(seed: int, noise: str, n_updates: int, evaluator: str | None = None) -> dict[str, Any]:
     """
     One WP run of the swing-up on the fine grid (:data:`~sb3_wp.experiments.swingup.FINE_GRID_CONFIG`).
 
     :param seed: seed of the run
     :param noise: ``"gaussian"`` or ``"reshaped"`` (same ``σ₀``, hence the same trace ``N σ₀²``)
     :param n_updates: WP updates
+    :param evaluator: candidate evaluator (None: the default)
     :return: the cost ``-R(w)`` before every update and after the last, and the final variances' trace
         relative to ``N σ₀²`` and their spread (max / min)
     """
-    model = make_model(seed, {**FINE_GRID_CONFIG, "noise": noise, "noise_kwargs": NOISES[noise]})
+    config = {**FINE_GRID_CONFIG, "noise": noise, "noise_kwargs": NOISES[noise], "evaluator": evaluator}
+    model = make_model(seed, config)
     steps_per_update = (model.n_candidates + 1) * model.n_eval_episodes * EPISODE_STEPS
     recorder = LearningCurveCallback(eval_freq=steps_per_update)
     model.learn(n_updates * steps_per_update, callback=recorder)
@@ -59,7 +61,11 @@ def fig2(options: RunOptions) -> FigureResult:
     """
     n_seeds = options.count(full=50, quick=2)
     n_updates = FIRST_RESHAPED_UPDATE if options.quick else N_UPDATES
-    tasks = [dict(seed=seed, noise=noise, n_updates=n_updates) for noise in NOISES for seed in range(n_seeds)]
+    tasks = [
+        dict(seed=seed, noise=noise, n_updates=n_updates, evaluator=options.evaluator)
+        for noise in NOISES
+        for seed in range(n_seeds)
+    ]
     outputs = run_tasks(fig2_run, tasks, options.workers, desc="fig2")
     runs = {
         noise: [out for task, out in zip(tasks, outputs, strict=True) if task["noise"] == noise] for noise in NOISES

@@ -12,14 +12,15 @@ from sb3_wp.experiments.stats import mean_difference_ci
 NOISES = ("gaussian", "shell")
 
 
-def fig4_run(seed: int, noise: str, n_updates: int) -> np.ndarray:
+def fig4_run(seed: int, noise: str, n_updates: int, evaluator: str | None = None) -> np.ndarray:
     """
     :param seed: seed of the run
     :param noise: ``"gaussian"`` or ``"shell"``
     :param n_updates: WP updates
+    :param evaluator: candidate evaluator (None: the default)
     :return: the return ``R(w_t)`` (efficiency, one noisy trial) before every update and after the last
     """
-    return learning_curve(seed, n_updates, noise=noise)
+    return learning_curve(seed, n_updates, noise=noise, evaluator=evaluator)
 
 
 def fig4(options: RunOptions) -> FigureResult:
@@ -31,7 +32,11 @@ def fig4(options: RunOptions) -> FigureResult:
     """
     n_seeds = options.count(full=20, quick=2)
     n_updates = 5 if options.quick else 20
-    tasks = [dict(seed=seed, noise=noise, n_updates=n_updates) for noise in NOISES for seed in range(n_seeds)]
+    tasks = [
+        dict(seed=seed, noise=noise, n_updates=n_updates, evaluator=options.evaluator)
+        for noise in NOISES
+        for seed in range(n_seeds)
+    ]
     outputs = run_tasks(fig4_run, tasks, options.workers, desc="fig4")
     returns = {
         noise: np.stack([out for task, out in zip(tasks, outputs, strict=True) if task["noise"] == noise])

@@ -28,11 +28,14 @@ class RunOptions:
     :param quick: the CI-sized run (≤ 2 minutes on a 2-core machine) instead of the full one
     :param seeds: independent runs (or Monte Carlo samples per point) overriding the figure's default
     :param workers: worker processes for the figure's tasks (1: run in this process)
+    :param evaluator: candidate evaluator of the figures that train ``WeightPerturbation`` on an env
+        (fig2, fig4), e.g. ``"ray"``; None: the default one
     """
 
     quick: bool = False
     seeds: int | None = None
     workers: int = 1
+    evaluator: str | None = None
 
     def count(self, full: int, quick: int) -> int:
         """

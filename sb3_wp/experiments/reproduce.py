@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from sb3_wp.evaluation import EVALUATORS
 from sb3_wp.experiments.figures import FigureResult, RunOptions, close_figure, write_result
 
 #: figure -> (module:function taking RunOptions, one-line description)
@@ -40,6 +41,23 @@ def _int_at_least(minimum: int) -> Callable[[str], int]:
         return value
 
     return parse
+
+
+def add_evaluator_argument(parser: argparse.ArgumentParser) -> None:
+    """:param parser: gets ``--evaluator``, to be checked with :func:`check_evaluator_and_workers`"""
+    parser.add_argument(
+        "--evaluator",
+        choices=sorted(EVALUATORS),
+        default=None,
+        help="candidate evaluator of the WP runs (default: chosen for the env and policy); "
+        "'ray' runs the candidates on Ray workers (pip install \"sb3_wp[ray]\"), with --workers 1",
+    )
+
+
+def check_evaluator_and_workers(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Ray workers and worker processes do not mix: each process would start a Ray of its own."""
+    if args.evaluator == "ray" and args.workers > 1:
+        parser.error("--evaluator ray runs each run's candidates in parallel: use it with --workers 1")
 
 
 def figure_function(name: str) -> Callable[[RunOptions], FigureResult]:
@@ -91,9 +109,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     parser.add_argument("--workers", type=_int_at_least(1), default=1, help="worker processes")
+    add_evaluator_argument(parser)
     args = parser.parse_args(argv)
+    check_evaluator_and_workers(parser, args)
 
-    options = RunOptions(quick=args.quick, seeds=args.seeds, workers=args.workers)
+    options = RunOptions(quick=args.quick, seeds=args.seeds, workers=args.workers, evaluator=args.evaluator)
     names = list(FIGURES) if args.figure == "all" else [args.figure]
     failed = [name for name in names if not reproduce(name, options, args.out).passed]
     if failed:

@@ -1,0 +1,367 @@
+"""Candidate evaluation on Ray actors: every core of one machine, or a whole cluster.
+
+Each worker is a Ray actor that owns its envs (built on the worker, with the wrappers ``make_vec_env``
+adds) and a copy of the policy (built from its class and constructor parameters). An update costs
+one round trip per worker: the worker gets its share of the jobs (candidate vectors and job seeds),
+runs them with the loop of :class:`~sb3_wp.evaluation.VecEnvEvaluator` (or the open-loop fast path
+where it applies) and sends back the episodes' returns, lengths, infos and its step count.
+
+Job ``j`` (episode ``j // K`` of candidate ``j % K``, the order of the other back-ends) starts from
+an env reset with the ``j``-th child seed of ``SeedSequence(seed)``, so results do not depend on how
+many workers ran the jobs, nor on how many envs each had.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import ray
+import torch as th
+from ray.exceptions import RayActorError, RayTaskError
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.monitor import Monitor
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+
+from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook, replay_episodes
+from sb3_wp.evaluation.open_loop import OpenLoopEvaluator, supports_open_loop
+from sb3_wp.evaluation.vec_env import VecEnvEvaluator
+from sb3_wp.policies.base import PerturbablePolicy
+
+EnvMaker = str | Callable[..., gym.Env]
+
+
+def job_seeds(seed: int | None, n_jobs: int) -> np.ndarray:
+    """
+    One seed per job: job ``j``'s is drawn from the ``j``-th child of ``SeedSequence(seed)``.
+
+    :param seed: the evaluation's seed (None: fresh entropy)
+    :param n_jobs: number of jobs
+    :return: 64-bit seeds, shape ``(n_jobs,)``
+    """
+    children = np.random.SeedSequence(seed).spawn(n_jobs)
+    return np.array([child.generate_state(1, np.uint64)[0] for child in children], dtype=np.uint64)
+
+
+class EvaluationError(RuntimeError):
+    """A worker failed while evaluating candidates; the update in flight was not applied."""
+
+
+class _EpisodeFailure(Exception):
+    """An env raised inside a worker; ``seed`` is that of the job's episode (None: no job's)."""
+
+    def __init__(self, seed: int | None, message: str) -> None:
+        super().__init__(seed, message)
+        self.seed = seed
+        self.message = message
+
+
+class _JobFailure(Exception):
+    """Sent from a worker to the driver: what failed, ``job`` the worker's own index of it (None: unknown)."""
+
+    def __init__(self, job: int | None, message: str) -> None:
+        super().__init__(job, message)
+        self.job = job
+        self.message = message
+
+
+class _EpisodeLabel(gym.Wrapper):
+    """Remembers the seed its episode was reset with, so that an error raised inside the env names its job."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.episode_seed: int | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
+        self.episode_seed = seed
+        try:
+            return self.env.reset(seed=seed, options=options)
+        except Exception as error:
+            raise _EpisodeFailure(seed, _describe(error)) from error
+
+    def step(self, action: Any) -> tuple[Any, float, bool, bool, dict[str, Any]]:
+        try:
+            return self.env.step(action)
+        except Exception as error:
+            raise _EpisodeFailure(self.episode_seed, _describe(error)) from error
+
+
+@dataclass(frozen=True)
+class WorkerResult:
+    """
+    What a worker sends back for its jobs, in the order it got them.
+
+    :param episode_returns: shape ``(J,)``
+    :param episode_lengths: shape ``(J,)``
+    :param infos: every job's final ``info``, with Monitor's ``"episode"`` entry
+    :param final_observations: shape ``(J, *obs_shape)``
+    :param n_steps: env steps taken, idle sub-envs' included
+    :param seconds: time spent evaluating, on the worker
+    """
+
+    episode_returns: np.ndarray
+    episode_lengths: np.ndarray
+    infos: list[dict[str, Any]]
+    final_observations: np.ndarray
+    n_steps: int
+    seconds: float
+
+
+class EvaluationWorker:
+    """
+    Evaluates jobs in envs of its own; :class:`RayEvaluator` runs it as a Ray actor.
+
+    :param env_id: an env id or a picklable factory, as for ``make_vec_env``
+    :param env_kwargs: keyword arguments of the env (or of the factory)
+    :param n_envs: sub-envs stepped side by side
+    :param policy_class: the policy's class
+    :param policy_parameters: its constructor parameters (``_get_constructor_parameters()``)
+    """
+
+    def __init__(
+        self,
+        env_id: EnvMaker,
+        env_kwargs: dict[str, Any] | None,
+        n_envs: int,
+        policy_class: type[PerturbablePolicy],
+        policy_parameters: dict[str, Any],
+    ) -> None:
+        self.env = make_vec_env(env_id, n_envs=n_envs, env_kwargs=env_kwargs, wrapper_class=_EpisodeLabel)
+        self.policy = policy_class(**policy_parameters)
+        if supports_open_loop(self.env, self.policy):
+            self.evaluator: VecEnvEvaluator | OpenLoopEvaluator = OpenLoopEvaluator(self.env, self.policy)
+        else:
+            self.evaluator = VecEnvEvaluator(self.env, self.policy)
+
+    def pid(self) -> int:
+        """:return: the process id of this worker"""
+        return os.getpid()
+
+    def run(self, candidates: np.ndarray, seeds: np.ndarray, seed: int) -> WorkerResult:
+        """
+        Run one episode per row of ``candidates``.
+
+        :param candidates: the jobs' parameter vectors, shape ``(J, n_params)``
+        :param seeds: the jobs' seeds, shape ``(J,)``
+        :param seed: seed of the VecEnv, for the episodes of sub-envs left idle
+        :return: the jobs' episodes
+        """
+        start = time.perf_counter()
+        n_jobs = len(candidates)
+        infos: list[dict[str, Any]] = [{} for _ in range(n_jobs)]
+        final_observations = np.zeros((n_jobs, *self.env.observation_space.shape))
+
+        def record(n_env_steps: int, step_locals: dict[str, Any]) -> bool:
+            for env_index in np.flatnonzero(step_locals["dones"]):
+                job = step_locals["jobs"][env_index]
+                if job >= 0:
+                    info = step_locals["infos"][env_index]
+                    infos[job] = info
+                    final_observations[job] = info.get("terminal_observation", step_locals["new_obs"][env_index])
+            return True
+
+        params = th.tensor(candidates, dtype=self.policy.dtype, device=self.policy.device)
+        try:
+            evaluation = self.evaluator.evaluate(params, 1, record, seed=seed, job_seeds=seeds)
+        except _EpisodeFailure as failure:
+            jobs = {int(job_seed): job for job, job_seed in enumerate(seeds)}
+            raise _JobFailure(jobs.get(failure.seed), failure.message) from None
+        except Exception as error:
+            raise _JobFailure(None, _describe(error)) from None
+        assert evaluation is not None
+        return WorkerResult(
+            evaluation.episode_returns[:, 0],
+            evaluation.episode_lengths[:, 0],
+            infos,
+            final_observations,
+            evaluation.n_steps,
+            time.perf_counter() - start,
+        )
+
+
+class RayEvaluator(CandidateEvaluator):
+    """
+    Evaluates candidates on Ray actors, each with ``envs_per_worker`` envs and a copy of the policy.
+
+    The K candidates × ``n_episodes`` jobs are split into contiguous blocks, one per worker; each
+    worker runs its block with the batched loop of :class:`~sb3_wp.evaluation.VecEnvEvaluator` (or
+    :class:`~sb3_wp.evaluation.OpenLoopEvaluator`'s fast path) in one remote call. Every job's episode
+    starts from a reset seeded by :func:`job_seeds` from ``(seed, job index)``: the results are the
+    same bit for bit on any number of workers and envs per worker, and on a deterministic env they
+    are those of :class:`~sb3_wp.evaluation.VecEnvEvaluator`.
+
+    Callbacks: once all workers have answered, ``on_step`` is called once per episode in job order,
+    as :class:`~sb3_wp.evaluation.OpenLoopEvaluator` calls it (``n_env_steps`` the episode's length,
+    ``dones = [True]``, the episode's final ``info`` with Monitor's ``"episode"`` entry); the steps of
+    sub-envs left idle at the end are counted with the last episode, so ``num_timesteps`` is the exact
+    number of env steps taken on all workers. Unlike the step-by-step local path, a callback cannot
+    stop an update half-way through its episodes (it can still reject the update, which is then not
+    applied), the episodes of idle sub-envs are not reported, and the workers' Monitors write no files.
+
+    Faults: a worker whose process dies is restarted by Ray (``max_restarts``) and its call retried;
+    the job seeds make the retried jobs give the results the lost ones would have. An env raising on
+    a worker surfaces as an :class:`EvaluationError` naming the worker and the candidate.
+
+    :param env: the training environment (a plain VecEnv: its wrappers are not rebuilt on the workers)
+    :param policy: the policy
+    :param num_workers: Ray actors to start, one CPU each (default: one per CPU of the cluster)
+    :param envs_per_worker: sub-envs each worker steps side by side (default: the training env's
+        ``n_envs`` shared out among the workers, so that the batches of the policy forward stay as large)
+    :param address: Ray cluster to join if Ray is not initialised in this process yet: None (Ray's
+        default: a cluster started on this machine with ``ray start``, else a new local one), ``"auto"``,
+        or an address such as ``"10.0.0.1:6379"``
+    :param env_id: env id or picklable factory the workers build their envs from, as for ``make_vec_env``
+        (default: the training env's gymnasium spec, wrappers recorded in it included)
+    :param env_kwargs: keyword arguments of ``env_id``
+    :param max_restarts: how often Ray may restart a dead worker (and retry its call)
+    """
+
+    def __init__(
+        self,
+        env: VecEnv,
+        policy: PerturbablePolicy,
+        num_workers: int | None = None,
+        envs_per_worker: int | None = None,
+        address: str | None = None,
+        env_id: EnvMaker | None = None,
+        env_kwargs: dict[str, Any] | None = None,
+        max_restarts: int = 3,
+    ) -> None:
+        _check_int("max_restarts", max_restarts, 0)
+        for name, value in (("num_workers", num_workers), ("envs_per_worker", envs_per_worker)):
+            if value is not None:
+                _check_int(name, value, 1)
+        if address is not None and not isinstance(address, str):
+            raise ValueError(f"address must be None, 'auto' or a Ray cluster address string, got {address!r}")
+        if isinstance(env, VecEnvWrapper):
+            raise ValueError(
+                f"RayEvaluator rebuilds the envs on its workers and cannot rebuild the VecEnv wrapper "
+                f"{type(env).__name__}: train on a plain VecEnv (e.g. without VecNormalize)"
+            )
+        if env_id is None:
+            if env_kwargs is not None:
+                raise ValueError("env_kwargs needs env_id: without it the workers rebuild the env from its spec")
+            env_id = _factory_from_spec(env)
+        super().__init__(env, policy)
+        if not ray.is_initialized():
+            ray.init(address=address)
+        # Workers beyond the cluster's CPUs would wait for one for ever; those beyond its free CPUs only
+        # until other evaluators' workers stop.
+        cluster_cpus = int(ray.cluster_resources().get("CPU", 0))
+        num_workers = num_workers or max(1, cluster_cpus)
+        if num_workers > cluster_cpus:
+            raise ValueError(
+                f"num_workers={num_workers} needs {num_workers} CPUs, the Ray cluster has {cluster_cpus}: "
+                "lower num_workers or add nodes with `ray start --address ...`"
+            )
+        envs_per_worker = envs_per_worker or math.ceil(env.num_envs / num_workers)
+        actor = ray.remote(EvaluationWorker).options(
+            num_cpus=1, max_restarts=max_restarts, max_task_retries=max_restarts
+        )
+        policy_parameters = policy._get_constructor_parameters()
+        self.workers = [
+            actor.remote(env_id, env_kwargs, envs_per_worker, type(policy), policy_parameters)
+            for _ in range(num_workers)
+        ]
+        #: Driver-side times of the last evaluation (seconds): ``submit`` (serialising and sending the
+        #: calls), ``wait`` (until every result is back, deserialised), ``workers`` (each worker's own time).
+        self.last_timings: dict[str, Any] = {}
+
+    @property
+    def num_workers(self) -> int:
+        return len(self.workers)
+
+    def close(self) -> None:
+        """Stop the workers, freeing their CPUs (they also stop once this evaluator is garbage-collected)."""
+        for worker in self.workers:
+            ray.kill(worker)
+        self.workers = []
+
+    def worker_pids(self) -> list[int]:
+        """:return: the process id of every worker (one round trip each)"""
+        return ray.get([worker.pid.remote() for worker in self.workers])
+
+    def evaluate(
+        self, candidates: th.Tensor, n_episodes: int, on_step: StepHook, seed: int | None = None
+    ) -> Evaluation | None:
+        start = time.perf_counter()
+        n_candidates = len(candidates)
+        n_jobs = n_candidates * n_episodes
+        rows = candidates.detach().cpu().numpy()
+        seeds = job_seeds(seed, n_jobs)
+        blocks = [block for block in np.array_split(np.arange(n_jobs), self.num_workers) if len(block)]
+        calls = [
+            worker.run.remote(rows[block % n_candidates], seeds[block], int(seeds[block[0]]))
+            for worker, block in zip(self.workers, blocks)
+        ]
+        submitted = time.perf_counter()
+        results = [self._result(index, *pair, n_candidates) for index, pair in enumerate(zip(calls, blocks))]
+        self.last_timings = {
+            "submit": submitted - start,
+            "wait": time.perf_counter() - submitted,
+            "workers": [result.seconds for result in results],
+        }
+        returns = np.concatenate([result.episode_returns for result in results])
+        lengths = np.concatenate([result.episode_lengths for result in results])
+        infos = [info for result in results for info in result.infos]
+        final_observations = np.concatenate([result.final_observations for result in results])
+        n_steps = sum(result.n_steps for result in results)
+        if not replay_episodes(on_step, returns, lengths, infos, final_observations, n_steps - int(lengths.sum())):
+            return None
+        return Evaluation(
+            returns.reshape(n_episodes, n_candidates).T, lengths.reshape(n_episodes, n_candidates).T, n_steps
+        )
+
+    def _result(self, index: int, call: ray.ObjectRef, block: np.ndarray, n_candidates: int) -> WorkerResult:
+        where = f"Ray worker {index} of {self.num_workers}"
+        try:
+            return ray.get(call)
+        except RayTaskError as error:
+            failure = error.cause
+            if not isinstance(failure, _JobFailure):
+                raise EvaluationError(f"{where}: {_describe(failure)}") from error
+            if failure.job is None:
+                what = f"its jobs {block[0]}..{block[-1]} (candidates {sorted(set((block % n_candidates).tolist()))})"
+            else:
+                job = int(block[failure.job])
+                what = f"candidate {job % n_candidates} (episode {job // n_candidates})"
+            raise EvaluationError(f"{where} failed on {what}: {failure.message}") from None
+        except RayActorError as error:
+            raise EvaluationError(f"{where} died and could not be restarted: {_describe(error)}") from error
+
+
+def _factory_from_spec(env: VecEnv) -> Callable[[], gym.Env]:
+    """``gym.make`` of the first sub-env's spec without the Monitor that ``make_vec_env`` adds itself."""
+    spec = env.get_attr("spec", indices=0)[0]
+    if spec is None:
+        raise ValueError(
+            "RayEvaluator rebuilds the envs on its workers from their gymnasium spec, and this env has none: "
+            "pass evaluator_kwargs=dict(env_id=<a picklable factory>)"
+        )
+    monitor = f"{Monitor.__module__}:{Monitor.__name__}"
+    wrappers = tuple(wrapper for wrapper in spec.additional_wrappers if wrapper.entry_point != monitor)
+    unknown = [wrapper.name for wrapper in wrappers if wrapper.kwargs is None]
+    if unknown:
+        raise ValueError(
+            f"RayEvaluator cannot rebuild the env's wrappers {unknown} from its spec: "
+            "pass evaluator_kwargs=dict(env_id=<a picklable factory>)"
+        )
+    return functools.partial(gym.make, dataclasses.replace(spec, additional_wrappers=wrappers))
+
+
+def _check_int(name: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def _describe(error: BaseException) -> str:
+    message = " ".join(str(error).split())
+    return f"{type(error).__name__}: {message}" if message else type(error).__name__

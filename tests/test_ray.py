@@ -1,0 +1,283 @@
+"""The Ray back-end: same weights as the local loop and on any worker layout, faults, save/load, zoo, no Ray."""
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from functools import cache
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import ray
+import torch as th
+import yaml
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import VecNormalize
+
+from sb3_wp import WeightPerturbation
+from sb3_wp.evaluation import VecEnvEvaluator
+from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator
+from sb3_wp.experiments.plate import PLATE_CONFIG
+from sb3_wp.experiments.swingup import SWINGUP_CONFIG
+from sb3_wp.zoo import train
+
+# The workers unpickle this module's env factories; they cannot import it by name.
+ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+
+CARTPOLE = "sb3_wp/CartPoleSwingUp-v0"
+EPISODE_STEPS = 200  # the cart-pole's TimeLimit; it has no termination
+N_PERTURBATIONS = 4  # 5 candidates with the value baseline
+STEPS_PER_UPDATE = (N_PERTURBATIONS + 1) * EPISODE_STEPS
+#: Random initial states: the episodes then depend on their seeds.
+STOCHASTIC = {"reset_noise_scale": 0.1}
+
+
+@pytest.fixture(scope="module", autouse=True)
+def local_ray():
+    # Logical CPUs: the tests' single-CPU workers fit on this 2-core machine.
+    ray.init(num_cpus=8, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def cartpole_model(evaluator=None, env_kwargs=None, n_envs=5, seed=0, **evaluator_kwargs) -> WeightPerturbation:
+    config = {key: value for key, value in SWINGUP_CONFIG.items() if key not in ("n_envs", "n_timesteps")}
+    env = make_vec_env(CARTPOLE, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
+    return WeightPerturbation(
+        env=env,
+        seed=seed,
+        evaluator=evaluator,
+        evaluator_kwargs=evaluator_kwargs or None,
+        **{**config, "n_perturbations": N_PERTURBATIONS},
+    )
+
+
+def trained(model: WeightPerturbation, n_updates: int = 2, **learn_kwargs) -> th.Tensor:
+    model.learn(n_updates * STEPS_PER_UPDATE, **learn_kwargs)
+    assert model._n_updates == n_updates
+    return model.policy.flat_parameters()
+
+
+@cache
+def stochastic_reference(n_updates: int = 2) -> th.Tensor:
+    """Weights after ``n_updates`` on the stochastic cart-pole, one Ray worker with one env."""
+    return trained(cartpole_model("ray", STOCHASTIC, num_workers=1, envs_per_worker=1), n_updates)
+
+
+def test_ray_equals_the_local_loop_on_a_deterministic_env():
+    local = cartpole_model()
+    ray_model = cartpole_model("ray", num_workers=2, envs_per_worker=2)
+    assert th.equal(trained(ray_model), trained(local))
+    assert isinstance(local.evaluator, VecEnvEvaluator) and isinstance(ray_model.evaluator, RayEvaluator)
+
+
+@pytest.mark.parametrize("num_workers, envs_per_worker", [(2, 3), (4, 1)])
+def test_worker_layouts_give_the_same_weights_on_the_stochastic_cartpole(num_workers, envs_per_worker):
+    model = cartpole_model("ray", STOCHASTIC, num_workers=num_workers, envs_per_worker=envs_per_worker)
+    weights = trained(model)
+    assert th.equal(weights, stochastic_reference())
+    # Not a property of the policy alone: the random starts matter, so the seeds are really used.
+    assert not th.equal(weights, trained(cartpole_model(env_kwargs=STOCHASTIC)))
+
+
+def test_worker_layouts_give_the_same_weights_on_the_noisy_plate():
+    """The open-loop fast path on the workers, with the plate's measurement noise and random initial spins."""
+    config = {key: value for key, value in PLATE_CONFIG.items() if key not in ("n_envs", "n_timesteps")}
+
+    def weights(evaluator=None, **evaluator_kwargs) -> th.Tensor:
+        env = make_vec_env("sb3_wp/FlappingPlate-v0", n_envs=1, seed=0)
+        model = WeightPerturbation(
+            env=env, seed=0, evaluator=evaluator, evaluator_kwargs=evaluator_kwargs or None, **config
+        )
+        model.learn(3 * 5 * 600)
+        return model.policy.flat_parameters()
+
+    one = weights("ray", num_workers=1)
+    assert th.equal(weights("ray", num_workers=2), one)
+    assert not th.equal(weights(), one)
+
+
+class SlowSteps(gym.Wrapper):
+    """Sleeps at every step, so that an update lasts long enough to kill a worker in the middle of it."""
+
+    def step(self, action):
+        time.sleep(0.001)
+        return super().step(action)
+
+
+class NonFiniteActionError(gym.Wrapper):
+    def step(self, action):
+        if not np.all(np.isfinite(action)):
+            raise ValueError(f"non-finite action {action}")
+        return super().step(action)
+
+
+def checked_slow_cartpole() -> gym.Env:
+    return NonFiniteActionError(SlowSteps(gym.make(CARTPOLE, **STOCHASTIC)))
+
+
+@pytest.fixture(scope="module")
+def two_workers():
+    """2 workers with 2 envs each, shared by the tests below (starting workers takes seconds)."""
+    model = cartpole_model()
+    evaluator = RayEvaluator(model.env, model.policy, num_workers=2, envs_per_worker=2, env_id=checked_slow_cartpole)
+    yield evaluator
+    evaluator.close()
+
+
+def shared_model(evaluator: RayEvaluator) -> WeightPerturbation:
+    model = cartpole_model("ray", STOCHASTIC)
+    model.evaluator = evaluator
+    return model
+
+
+class KillWorkerDuringUpdate(BaseCallback):
+    """At the start of update ``update``, kills worker 0's process while its jobs are running."""
+
+    def __init__(self, update: int, delay: float) -> None:
+        super().__init__()
+        self.update, self.delay = update, delay
+        self.killed_pid: int | None = None
+
+    def _on_rollout_start(self) -> None:
+        if self.model._n_updates + 1 == self.update:
+            self.killed_pid = self.model.evaluator.worker_pids()[0]
+            threading.Timer(self.delay, os.kill, (self.killed_pid, signal.SIGKILL)).start()
+
+    def _on_step(self) -> bool:
+        return True
+
+
+def test_a_worker_killed_mid_update_is_replaced_and_the_update_is_the_fault_free_one(two_workers):
+    model = shared_model(two_workers)
+    killer = KillWorkerDuringUpdate(update=2, delay=0.2)
+    model.learn(2 * STEPS_PER_UPDATE, callback=killer)
+    assert killer.killed_pid is not None and two_workers.worker_pids()[0] != killer.killed_pid
+    assert th.equal(model.policy.flat_parameters(), stochastic_reference())
+
+
+def test_an_env_error_names_worker_and_candidate_and_the_model_stays_consistent(two_workers, tmp_path):
+    model = shared_model(two_workers)
+    weights = trained(model, n_updates=1)
+    steps = model.num_timesteps
+    candidates = weights.repeat(5, 1)
+    candidates[3] = float("nan")  # jobs 0-2 run on worker 0, jobs 3-4 on worker 1
+    with pytest.raises(EvaluationError, match=r"^Ray worker 1 of 2 failed on candidate 3 \(episode 0\): ValueError"):
+        model.evaluate_candidates(candidates)
+    assert th.equal(model.policy.flat_parameters(), weights) and model.num_timesteps == steps
+    model.save(tmp_path / "model")
+    assert th.equal(WeightPerturbation.load(tmp_path / "model").policy.flat_parameters(), weights)
+    model.learn(STEPS_PER_UPDATE, reset_num_timesteps=False)  # the workers go on serving
+    assert model._n_updates == 2 and th.equal(model.policy.flat_parameters(), stochastic_reference())
+
+
+class Recorder(BaseCallback):
+    """Every ``on_step`` call's ``infos`` and every update's evaluation; returns False at call ``stop_at`` if given."""
+
+    def __init__(self, stop_at: int | None = None) -> None:
+        super().__init__()
+        self.stop_at = stop_at
+        self.infos: list[dict] = []
+        self.evaluations: list = []
+
+    def _on_step(self) -> bool:
+        self.infos.extend(self.locals["infos"])
+        return self.n_calls != self.stop_at
+
+    def _on_rollout_end(self) -> None:
+        self.evaluations.append(self.locals["evaluation"])
+
+
+def test_callbacks_see_one_monitor_episode_per_job_and_num_timesteps_counts_idle_steps(two_workers):
+    # Worker 0 runs jobs 0-2 on 2 envs (one idles for an episode), worker 1 jobs 3-4: 6 episodes' steps.
+    model = shared_model(two_workers)
+    recorder = Recorder()
+    model.learn(1, callback=recorder)
+    assert model.num_timesteps == recorder.evaluations[0].n_steps == 6 * EPISODE_STEPS
+    assert recorder.n_calls == 5
+    assert [info["episode"]["l"] for info in recorder.infos] == [EPISODE_STEPS] * 5
+    # Monitor rounds its returns to 6 decimals.
+    returns = recorder.evaluations[0].episode_returns[:, 0]
+    assert [info["episode"]["r"] for info in recorder.infos] == [round(float(r), 6) for r in returns]
+    assert [info["r"] for info in model.ep_info_buffer] == [info["episode"]["r"] for info in recorder.infos]
+
+
+def test_a_callback_returning_false_stops_without_applying_the_update(two_workers):
+    model = shared_model(two_workers)
+    after_one = trained(model, n_updates=1)
+    steps = model.num_timesteps
+    model.learn(10 * STEPS_PER_UPDATE, callback=Recorder(stop_at=3), reset_num_timesteps=False)
+    assert model._n_updates == 1 and th.equal(model.policy.flat_parameters(), after_one)
+    assert model.num_timesteps == steps + 3 * EPISODE_STEPS
+
+
+def test_save_load_and_exact_resume(tmp_path):
+    model = cartpole_model("ray", STOCHASTIC, num_workers=1)
+    trained(model, n_updates=1)
+    model.save(tmp_path / "model")
+    loaded = WeightPerturbation.load(tmp_path / "model", env=make_vec_env(CARTPOLE, n_envs=5, env_kwargs=STOCHASTIC))
+    assert loaded.evaluator is None and (loaded.evaluator_class, loaded.evaluator_kwargs) == ("ray", {"num_workers": 1})
+    loaded.learn(STEPS_PER_UPDATE, reset_num_timesteps=False)
+    assert isinstance(loaded.evaluator, RayEvaluator)
+    assert th.equal(loaded.policy.flat_parameters(), stochastic_reference())
+    # All 5 envs on the one worker by default: no idle steps.
+    assert loaded.num_timesteps == 2 * STEPS_PER_UPDATE
+
+
+def test_zoo_yaml_with_evaluator_ray(tmp_path):
+    entry = {
+        "n_envs": 5,  # the update seeds depend on n_envs
+        "n_timesteps": STEPS_PER_UPDATE,
+        **{key: value for key, value in SWINGUP_CONFIG.items() if key not in ("n_envs", "n_timesteps")},
+        "n_perturbations": N_PERTURBATIONS,
+        "env_kwargs": STOCHASTIC,
+        "evaluator": "ray",
+        "evaluator_kwargs": "dict(num_workers=2)",
+    }
+    config = tmp_path / "wp.yml"
+    config.write_text(yaml.safe_dump({CARTPOLE: entry}))
+    code = train(
+        ["--env", CARTPOLE, "-conf", str(config), "-f", str(tmp_path / "logs"), "--seed", "0", "--verbose", "0"]
+    )
+    assert code == 0
+    model = WeightPerturbation.load(
+        tmp_path / "logs" / "wp" / "sb3_wp-CartPoleSwingUp-v0_1" / "sb3_wp-CartPoleSwingUp-v0.zip"
+    )
+    assert (model.evaluator_class, model.evaluator_kwargs) == ("ray", {"num_workers": 2})
+    # Ray's weights, which differ from the local loop's on this env (test_worker_layouts_...).
+    assert th.equal(model.policy.flat_parameters(), stochastic_reference(1))
+
+
+def test_bad_ray_arguments_fail_before_any_work():
+    env = make_vec_env(CARTPOLE, n_envs=2)
+    model = cartpole_model()
+    with pytest.raises(ValueError, match="num_workers must be an integer >= 1, got 0"):
+        RayEvaluator(env, model.policy, num_workers=0)
+    with pytest.raises(ValueError, match="num_workers=64 needs 64 CPUs, the Ray cluster has 8"):
+        RayEvaluator(env, model.policy, num_workers=64)
+    with pytest.raises(ValueError, match="cannot rebuild the VecEnv wrapper VecNormalize"):
+        RayEvaluator(VecNormalize(env), model.policy)
+    with pytest.raises(ValueError, match=r"evaluator_kwargs \['n_workers'\] not accepted by RayEvaluator"):
+        cartpole_model("ray", n_workers=2)
+    with pytest.raises(ValueError, match="evaluator must be one of"):
+        cartpole_model("ry")
+
+
+def test_without_ray_asking_for_it_fails_at_construction_with_one_line():
+    code = (
+        "import sys; sys.modules['ray'] = None\n"
+        "from sb3_wp import WeightPerturbation\n"
+        "WeightPerturbation('LinearPolicy', 'sb3_wp/QuadraticBowl-v0', evaluator='vec_env')\n"
+        "try:\n"
+        "    WeightPerturbation('LinearPolicy', 'sb3_wp/QuadraticBowl-v0', evaluator='ray')\n"
+        "except ImportError as error:\n"
+        "    print(error)\n"
+    )
+    environment = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environment, check=True)
+    assert result.stdout == 'evaluator="ray" needs Ray, which is not installed: pip install "sb3_wp[ray]"\n'
