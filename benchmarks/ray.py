@@ -111,6 +111,8 @@ def driver_seconds(model: WeightPerturbation, n_candidates: int) -> dict[str, fl
     The driver's own work for one update of ``n_candidates`` candidates, without evaluating any:
     sampling, job seeds, the weight update, the episodes' replay to the callbacks, serialisation.
     """
+    if model.ep_info_buffer is None:
+        model.learn(0)  # sets up the episode buffers the replay fills, without any update
     weights = model.policy.flat_parameters().to(th.float64)
     start = time.perf_counter()
     perturbations = model.distribution.sample(n_candidates, model.rng.generator)

@@ -22,7 +22,9 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_wp import WeightPerturbation
 from sb3_wp.evaluation import VecEnvEvaluator
 from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator
+from sb3_wp.experiments.compare import main as compare_main
 from sb3_wp.experiments.plate import PLATE_CONFIG
+from sb3_wp.experiments.reproduce import main as reproduce_main
 from sb3_wp.experiments.swingup import SWINGUP_CONFIG
 from sb3_wp.zoo import train
 
@@ -281,3 +283,14 @@ def test_without_ray_asking_for_it_fails_at_construction_with_one_line():
     environment = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environment, check=True)
     assert result.stdout == 'evaluator="ray" needs Ray, which is not installed: pip install "sb3_wp[ray]"\n'
+
+
+@pytest.mark.parametrize("main", [compare_main, reproduce_main])
+def test_evaluator_ray_with_worker_processes_is_refused_in_one_line(main, capsys):
+    arguments = ["--env", CARTPOLE] if main is compare_main else ["fig4", "--quick"]
+    with pytest.raises(SystemExit) as exit_info:
+        main([*arguments, "--evaluator", "ray", "--workers", "2"])
+    assert exit_info.value.code == 2
+    assert capsys.readouterr().err.endswith(
+        "error: --evaluator ray runs each run's candidates in parallel: use it with --workers 1\n"
+    )

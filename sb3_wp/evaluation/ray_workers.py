@@ -7,7 +7,7 @@ runs them with the loop of :class:`~sb3_wp.evaluation.VecEnvEvaluator` (or the o
 where it applies) and sends back the episodes' returns, lengths, infos and its step count.
 
 Job ``j`` (episode ``j // K`` of candidate ``j % K``, the order of the other back-ends) starts from
-an env reset with the ``j``-th child seed of ``SeedSequence(seed)``, so results do not depend on how
+an env reset with the ``j``-th word of ``SeedSequence(seed)``'s state (:func:`job_seeds`), so results do not depend on how
 many workers ran the jobs, nor on how many envs each had.
 """
 
@@ -41,14 +41,14 @@ EnvMaker = str | Callable[..., gym.Env]
 
 def job_seeds(seed: int | None, n_jobs: int) -> np.ndarray:
     """
-    One seed per job: job ``j``'s is drawn from the ``j``-th child of ``SeedSequence(seed)``.
+    One seed per job: job ``j``'s is word ``j`` of ``SeedSequence(seed)``'s state, which depends on the
+    seed and ``j`` alone (the words are generated one after another, whatever their number).
 
     :param seed: the evaluation's seed (None: fresh entropy)
     :param n_jobs: number of jobs
     :return: 64-bit seeds, shape ``(n_jobs,)``
     """
-    children = np.random.SeedSequence(seed).spawn(n_jobs)
-    return np.array([child.generate_state(1, np.uint64)[0] for child in children], dtype=np.uint64)
+    return np.random.SeedSequence(seed).generate_state(n_jobs, np.uint64)
 
 
 class EvaluationError(RuntimeError):
