@@ -15,16 +15,19 @@ from sb3_wp.experiments.stats import mean_difference_ci
 NOISES = ("gaussian", "shell")
 
 
-def fig4_run(seed: int, noise: str, n_updates: int, noise_std: float | None = None) -> np.ndarray:
+def fig4_run(
+    seed: int, noise: str, n_updates: int, noise_std: float | None = None, evaluator: str | None = None
+) -> np.ndarray:
     """
     :param seed: seed of the run
     :param noise: ``"gaussian"`` or ``"shell"``
     :param n_updates: WP updates
     :param noise_std: the plate's evaluation noise; None for the env's default
+    :param evaluator: candidate evaluator (None: the default)
     :return: the return ``R(w_t)`` (efficiency, one noisy trial) before every update and after the last
     """
     env_kwargs = None if noise_std is None else dict(noise_std=noise_std)
-    return learning_curve(seed, n_updates, env_kwargs=env_kwargs, noise=noise)
+    return learning_curve(seed, n_updates, env_kwargs=env_kwargs, noise=noise, evaluator=evaluator)
 
 
 def fig4(options: RunOptions) -> FigureResult:
@@ -38,7 +41,7 @@ def fig4(options: RunOptions) -> FigureResult:
     n_seeds = options.count(full=20, quick=2)
     n_updates = 5 if options.quick else 20
     tasks = [
-        dict(seed=seed, noise=noise, n_updates=n_updates, noise_std=options.noise_std)
+        dict(seed=seed, noise=noise, n_updates=n_updates, noise_std=options.noise_std, evaluator=options.evaluator)
         for noise in NOISES
         for seed in range(n_seeds)
     ]

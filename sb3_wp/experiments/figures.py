@@ -31,12 +31,15 @@ class RunOptions:
     :param workers: worker processes for the figure's tasks (1: run in this process)
     :param noise_std: the env's evaluation noise, for the figures that have one (fig4); None for the
         figure's default
+    :param evaluator: candidate evaluator of the figures that train ``WeightPerturbation`` on an env
+        (fig2, fig4), e.g. ``"ray"``; None: the default one
     """
 
     quick: bool = False
     seeds: int | None = None
     workers: int = 1
     noise_std: float | None = None
+    evaluator: str | None = None
 
     def count(self, full: int, quick: int) -> int:
         """

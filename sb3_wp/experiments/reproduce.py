@@ -10,6 +10,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from sb3_wp.evaluation import EVALUATORS
 from sb3_wp.experiments.figures import FigureResult, RunOptions, close_figure, write_result
 
 #: figure -> (module:function taking RunOptions, one-line description)
@@ -63,6 +64,23 @@ def _nonnegative_float(text: str) -> float:
     if not (math.isfinite(value) and value >= 0):
         raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {value}")
     return value
+
+
+def add_evaluator_argument(parser: argparse.ArgumentParser) -> None:
+    """:param parser: gets ``--evaluator``, to be checked with :func:`check_evaluator_and_workers`"""
+    parser.add_argument(
+        "--evaluator",
+        choices=sorted(EVALUATORS),
+        default=None,
+        help="candidate evaluator of the WP runs (default: chosen for the env and policy); "
+        "'ray' runs the candidates on Ray workers (pip install \"sb3_wp[ray]\"), with --workers 1",
+    )
+
+
+def check_evaluator_and_workers(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Ray workers and worker processes do not mix: each process would start a Ray of its own."""
+    if args.evaluator == "ray" and args.workers > 1:
+        parser.error("--evaluator ray runs each run's candidates in parallel: use it with --workers 1")
 
 
 def figure_function(name: str) -> Callable[[RunOptions], FigureResult]:
@@ -129,11 +147,15 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help=f"evaluation noise of the env (figures {', '.join(NOISE_STD_FIGURES)}; default: the figure's)",
     )
+    add_evaluator_argument(parser)
     args = parser.parse_args(argv)
+    check_evaluator_and_workers(parser, args)
     if args.noise_std is not None and args.figure not in NOISE_STD_FIGURES:
         parser.error(f"--noise-std applies to {', '.join(NOISE_STD_FIGURES)} only, not {args.figure!r}")
 
-    options = RunOptions(quick=args.quick, seeds=args.seeds, workers=args.workers, noise_std=args.noise_std)
+    options = RunOptions(
+        quick=args.quick, seeds=args.seeds, workers=args.workers, noise_std=args.noise_std, evaluator=args.evaluator
+    )
     names = list(FIGURES) if args.figure == "all" else [args.figure]
     not_holding = [name for name in names if not reproduce(name, options, args.out).passed]
     if not not_holding:

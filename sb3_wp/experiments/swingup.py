@@ -84,7 +84,8 @@ PPO_SWINGUP_CONFIG: dict[str, Any] = {
     "sde_sample_freq": 4,
 }
 
-_ENV_KEYS = ("n_envs", "n_timesteps", "vec_env", "n_threads")
+#: The keys of a config that make its env, not its model.
+ENV_KEYS = ("n_envs", "n_timesteps", "vec_env", "n_threads")
 
 #: The values of a config's ``vec_env`` key.
 VEC_ENVS = ("rollout", "dummy")
@@ -151,7 +152,7 @@ def make_model(
     env = make_swingup_vec_env(
         config["n_envs"], seed, config.get("vec_env", "rollout"), config.get("n_threads"), env_id=env_id
     )
-    hyperparameters = {key: value for key, value in config.items() if key not in _ENV_KEYS}
+    hyperparameters = {key: value for key, value in config.items() if key not in ENV_KEYS}
     return WeightPerturbation(env=env, seed=seed, tensorboard_log=tensorboard_log, verbose=verbose, **hyperparameters)
 
 
@@ -317,7 +318,7 @@ def train_ppo_swingup(
     config = dict(PPO_SWINGUP_CONFIG if config is None else config)
     budget = config["n_timesteps"] if timesteps is None else timesteps
     env = make_vec_env(ENV_ID, n_envs=config["n_envs"], seed=seed, wrapper_class=angle_as_cos_sin)
-    hyperparameters = {key: value for key, value in config.items() if key not in _ENV_KEYS}
+    hyperparameters = {key: value for key, value in config.items() if key not in ENV_KEYS}
     model = PPO(env=env, seed=seed, tensorboard_log=tensorboard_log, **hyperparameters)
     model.learn(budget, callback=callback)
     mean_return, success_rate, _ = evaluate_swingup(
