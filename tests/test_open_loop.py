@@ -73,12 +73,12 @@ def test_on_step_is_called_once_per_episode_with_its_steps():
     evaluation = OpenLoopEvaluator(env, policy).evaluate(candidates(2), 3, recorder, seed=0)
     assert [n for n, _ in recorder.calls] == [600] * 6
     episode_returns = [step_locals["infos"][0]["episode"]["r"] for _, step_locals in recorder.calls]
-    # Job order is episode-major, as in VecEnvEvaluator.
-    np.testing.assert_array_equal(np.reshape(episode_returns, (3, 2)).T, evaluation.episode_returns)
+    # Job order is episode-major, as in VecEnvEvaluator; the entries are the Monitor's, rounded as it rounds them.
+    np.testing.assert_array_equal(np.reshape(episode_returns, (3, 2)).T, np.round(evaluation.episode_returns, 6))
     for _, step_locals in recorder.calls:
         assert step_locals["dones"].tolist() == [True]
         assert step_locals["new_obs"].shape == (1, 3)
-        assert step_locals["rewards"][0] == step_locals["infos"][0]["episode"]["r"]
+        assert round(step_locals["rewards"][0], 6) == step_locals["infos"][0]["episode"]["r"]
 
 
 def test_a_callback_returning_false_stops_the_evaluation():

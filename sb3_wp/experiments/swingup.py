@@ -88,7 +88,7 @@ def angle_as_cos_sin(env: gym.Env) -> gym.Env:
 
     A network policy then sees no jump where the angle wraps; the barycentric policy wraps the angle itself.
 
-    :param env: a ``sb3_wp/CartPoleSwingUp-v0`` env
+    :param env: a swing-up env (``sb3_wp/CartPoleSwingUp-v0`` or ``-v1``)
     :return: the wrapped env
     """
     space = gym.spaces.Box(

@@ -35,6 +35,8 @@ sb3_wp/CartPoleSwingUp-v0: &cartpole_swingup
   n_perturbations: 16
   baseline: value
 
+# The same task with the end stops ending the episode: v0's entry (docs/RESULTS.md, "Cart-pole swing-up
+# without the end stops (v1)"), the configuration `make demo` trains on v1.
 sb3_wp/CartPoleSwingUp-v1: *cartpole_swingup
 
 # PLATE_CONFIG of sb3_wp/experiments/plate.py (docs/RESULTS.md, "Flapping plate"): the paper's 5-parameter
