@@ -48,7 +48,9 @@ def test_v0_steps_as_before_and_reports_every_physics_step_against_the_stop():
     np.testing.assert_array_equal(np.array([step[0] for step in steps]), expected_obs)
     touched = np.array([step[4]["touching_stop"] for step in steps])
     np.testing.assert_array_equal(touched, (np.abs(positions) >= STOP).any(axis=1))
-    assert touched[:50].sum() < touched.sum() and touched[60:140].any()  # both stops were hit
+    assert (positions >= STOP).any() and (positions <= -STOP).any()  # both stops were hit
+    # A touch between two control steps counts, though the observation after it is back off the stop.
+    assert (touched & (np.abs(expected_obs[:, 0]) < STOP)).any()
     assert not any(step[2] for step in steps)  # v0 does not end there
 
 

@@ -260,8 +260,10 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         mujoco.mj_step(self.model, self.data, nstep=n_frames)
 
     def _advance(self, control: float) -> np.ndarray:
-        """One control step, a physics step at a time (as ``mj_step(nstep=frame_skip)`` does, bitwise).
+        """
+        One control step, a physics step at a time (as ``mj_step(nstep=frame_skip)`` does, bitwise).
 
+        :param control: the action, clipped to [-1, 1]
         :return: the cart position after each physics step, so that a stop touched between two control
             steps is seen
         """
