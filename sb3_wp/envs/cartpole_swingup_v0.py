@@ -258,8 +258,10 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         mujoco.mj_step(self.model, self.data, nstep=n_frames)
 
     def _advance(self, controls: np.ndarray) -> np.ndarray:
-        """One control step, a physics step at a time (as ``mj_step(nstep=frame_skip)`` does, bitwise).
+        """
+        One control step, a physics step at a time (as ``mj_step(nstep=frame_skip)`` does, bitwise).
 
+        :param controls: the controls, from :meth:`batch_controls`
         :return: ``qpos`` after each physics step, shape ``(frame_skip, nq)``, so that a stop touched between
             two control steps is seen
         """
