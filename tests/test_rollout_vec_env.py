@@ -320,3 +320,21 @@ print("ok")
 
 def test_rendering_shows_the_batch_state():
     run_render_script(RENDER_SCRIPT)
+
+
+def test_a_seeded_reset_through_env_method_restarts_that_sub_env_as_the_single_env():
+    venv = RolloutVecEnv(ENV_ID, 3, n_threads=2, env_kwargs=dict(reset_noise_scale=0.2))
+    venv.seed(0)
+    venv.reset()
+    actions = bang_bang_actions(30, 3, seed=2)
+    for action in actions[:10]:
+        venv.step_arrays(action)
+    ((obs, _),) = venv.env_method("reset", seed=42, indices=1)
+    single = gym.make(ENV_ID, reset_noise_scale=0.2)
+    expected, _ = single.reset(seed=42)
+    np.testing.assert_array_equal(obs, expected)
+    for action in actions[10:]:
+        observations, rewards, *_ = venv.step_arrays(action)
+        expected, reward, *_ = single.step(action[1])
+        np.testing.assert_array_equal(observations[1], expected)
+        assert rewards[1] == reward

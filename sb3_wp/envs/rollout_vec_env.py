@@ -314,6 +314,9 @@ class RolloutVecEnv(VecEnv):
             setattr(self.envs[index].unwrapped, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs) -> list[Any]:
+        if method_name == "reset":
+            # The batch holds each sub-env's state: a reset (e.g. a seeded one per job) must go through it.
+            return [self._reset_sub_env(index, *method_args, **method_kwargs) for index in self._get_indices(indices)]
         return [
             self.envs[index].get_wrapper_attr(method_name)(*method_args, **method_kwargs)
             for index in self._get_indices(indices)
