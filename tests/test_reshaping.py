@@ -184,3 +184,44 @@ def test_reshaped_model_resumes_bitwise_after_save_and_load(tmp_path):
         assert th.equal(th.as_tensor(resumed.distribution.state_dict()[key]), th.as_tensor(value))
     variances = straight.distribution.variances().numpy()
     assert variances.max() > 2 * variances.min()
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: optimal_variances(np.ones(3), 3.0, 0.1, solver="newton"), "solver must be one of"),
+        (lambda: optimal_variances(np.ones((2, 2)), 3.0, 0.1), r"grad_estimate must be a finite vector"),
+        (lambda: optimal_variances(np.ones(0), 3.0, 0.1), r"grad_estimate must be a finite vector"),
+        (lambda: optimal_variances(np.array([1.0, np.nan]), 3.0, 0.1), r"grad_estimate must be a finite vector"),
+        (lambda: optimal_variances(np.ones(3), -1.0, 0.1), "trace must be a positive finite number"),
+        (lambda: optimal_variances(np.ones(3), np.inf, 0.1), "trace must be a positive finite number"),
+        (lambda: optimal_variances(np.ones(3), 3.0, 0.0), r"min_variance must be > 0 and at most trace / N = 1,"),
+        (lambda: optimal_variances(np.ones(3), 3.0, 1.5), r"min_variance must be > 0 and at most trace / N = 1,"),
+        (lambda: solve_slsqp(np.ones(3), 3.0, 1.5), r"min_variance must be > 0"),
+        (lambda: ReshapedGaussianPerturbation(momentum=1.0), r"momentum must be a number in \[0, 1\)"),
+        (lambda: ReshapedGaussianPerturbation(momentum=True), r"momentum must be a number in \[0, 1\)"),
+        (lambda: ReshapedGaussianPerturbation(start_after=-1), "start_after must be an integer >= 0"),
+        (lambda: ReshapedGaussianPerturbation(start_after=True), "start_after must be an integer >= 0"),
+        (
+            lambda: ReshapedGaussianPerturbation(min_variance_ratio=0.0),
+            r"min_variance_ratio must be a number in \(0, 1\]",
+        ),
+        (lambda: ReshapedGaussianPerturbation(min_variance_ratio=True), r"min_variance_ratio must be a number in"),
+        (lambda: ReshapedGaussianPerturbation(solver="sqp"), "solver must be one of"),
+    ],
+)
+def test_bad_input_names_the_parameter_first(call, message):
+    with pytest.raises(ValueError, match=f"^{message}"):
+        call()
+
+
+def test_boundary_values_are_accepted():
+    # The floor may take the whole budget (every variance at the floor), and one parameter is a problem too.
+    np.testing.assert_allclose(optimal_variances(np.array([1.0, 2.0]), 2.0, 1.0), [1.0, 1.0])
+    np.testing.assert_allclose(optimal_variances(np.array([3.0]), 2.0, 0.5), [2.0])
+    for solver in SOLVERS:
+        np.testing.assert_allclose(optimal_variances(np.array([1.0, 2.0]), 2.0, 1.0, solver=solver), [1.0, 1.0])
+    distribution = ReshapedGaussianPerturbation(momentum=0.0, start_after=0, min_variance_ratio=1.0)
+    distribution.setup(3)
+    fake_update(distribution, np.array([1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(distribution.variances().numpy(), np.full(3, 0.01))
