@@ -42,7 +42,8 @@ def bowl():
     ],
 )
 def test_bad_constructor_arguments(kwargs, match):
-    with pytest.raises(ValueError, match=match):
+    # Anchored: the message starts with the parameter's name.
+    with pytest.raises(ValueError, match=f"^{match}"):
         WeightPerturbation("LinearPolicy", bowl(), **kwargs)
 
 
@@ -79,10 +80,10 @@ def test_unsupported_observation_space():
     [
         (dict(n_params=0), "n_params must be an integer >= 1"),
         (dict(n_params=2.0), "n_params must be an integer >= 1"),
-        (dict(matrix=np.ones((2, 3))), "must be square"),
-        (dict(matrix=np.array([[1.0, 2.0], [0.0, 1.0]])), "must be symmetric"),
-        (dict(matrix=np.array([[1.0, 0.0], [0.0, -1.0]])), "positive semi-definite"),
-        (dict(matrix=np.array([[1.0, np.nan], [np.nan, 1.0]])), "must be finite"),
+        (dict(matrix=np.ones((2, 3))), "matrix must be square"),
+        (dict(matrix=np.array([[1.0, 2.0], [0.0, 1.0]])), "matrix must be symmetric"),
+        (dict(matrix=np.array([[1.0, 0.0], [0.0, -1.0]])), "matrix must be positive semi-definite"),
+        (dict(matrix=np.array([[1.0, np.nan], [np.nan, 1.0]])), "matrix must be finite"),
         (dict(matrix="diagonal"), "matrix must be"),
         (dict(noise_std=-1.0), "noise_std must be"),
         (dict(action_bound=0.0), "action_bound must be"),
@@ -91,7 +92,7 @@ def test_unsupported_observation_space():
 )
 def test_bad_bowl_arguments(kwargs, match):
     kwargs = dict(n_params=2) | kwargs
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(ValueError, match=f"^{match}"):
         QuadraticBowlEnv(**kwargs)
 
 

@@ -92,3 +92,63 @@ def test_make_distribution_passes_instances_through():
     with pytest.raises(ValueError, match="noise_kwargs must be empty"):
         make_distribution(instance, dict(sigma=0.1))
     assert all(issubclass(cls, PerturbationDistribution) for cls in NOISE_REGISTRY.values())
+
+
+def _scheduled_sigma_at_zero():
+    distribution = GaussianPerturbation(sigma=lambda progress: progress)
+    distribution.setup(2)
+    distribution.set_progress_remaining(0.0)
+    return distribution.sigma
+
+
+@pytest.mark.parametrize(
+    ("call", "error", "message"),
+    [
+        (lambda: GaussianPerturbation(0.0), ValueError, "sigma must be a positive finite number, got 0.0"),
+        (lambda: GaussianPerturbation(True), ValueError, "sigma must be a positive finite number, got True"),
+        (lambda: GaussianPerturbation("0.1"), ValueError, "sigma must be a positive finite number"),
+        (lambda: GaussianPerturbation(math.inf), ValueError, "sigma must be a positive finite number"),
+        (lambda: ShellPerturbation(radius=-1.0), ValueError, "radius must be a positive finite number"),
+        (lambda: ShellPerturbation(sigma=0.0), ValueError, "sigma must be a positive finite number"),
+        (lambda: GaussianPerturbation(lambda p: -1.0), ValueError, r"sigma\(1.000\) must be a positive finite number"),
+        (_scheduled_sigma_at_zero, ValueError, r"sigma\(0.000\) must be a positive finite number, got 0.0"),
+        (lambda: GaussianPerturbation().setup(0), ValueError, "n_params must be a positive integer, got 0"),
+        (lambda: GaussianPerturbation().setup(True), ValueError, "n_params must be a positive integer"),
+        (lambda: GaussianPerturbation().setup(2.0), ValueError, "n_params must be a positive integer"),
+        (lambda: GaussianPerturbation().variances(), RuntimeError, r"GaussianPerturbation.setup\(n_params\) must be"),
+        (lambda: make_distribution("uniform"), ValueError, r"noise must be one of \['gaussian', 'reshaped', 'shell'\]"),
+        (lambda: make_distribution(3), ValueError, "noise must be one of"),
+        (
+            lambda: make_distribution("gaussian", dict(radius=1.0)),
+            ValueError,
+            r"noise_kwargs \['radius'\] not accepted by noise='gaussian'; accepted: \['sigma'\]",
+        ),
+        (
+            lambda: make_distribution(GaussianPerturbation(), dict(sigma=1.0)),
+            ValueError,
+            "noise_kwargs must be empty when noise is a PerturbationDistribution instance",
+        ),
+        (
+            lambda: GaussianPerturbation().load_state_dict({"unexpected": 1}),
+            ValueError,
+            r"GaussianPerturbation state keys \['unexpected'\] != expected \['progress_remaining'\]",
+        ),
+    ],
+)
+def test_bad_input_names_the_parameter_first(call, error, message):
+    with pytest.raises(error, match=f"^{message}"):
+        call()
+
+
+def test_loading_a_state_non_strictly_ignores_nothing_it_knows():
+    source = GaussianPerturbation(sigma=lambda p: p)
+    source.setup(2)
+    source.set_progress_remaining(0.3)
+    target = GaussianPerturbation(sigma=lambda p: p)
+    target.setup(2)
+    target.load_state_dict({**source.state_dict(), "extra": 1}, strict=False)
+    assert target.progress_remaining == 0.3 and target.sigma == pytest.approx(0.3)
+    assert repr(target) == "GaussianPerturbation(noise_scale=0.3, n_params=2)"
+    # The covariance is diagonal with the variances on it, every entry off the diagonal exactly zero.
+    covariance = target.covariance().numpy()
+    np.testing.assert_array_equal(covariance, np.diag(np.full(2, 0.09)))
