@@ -3,11 +3,12 @@
 Each module is mutated on its own, in a scratch copy of the checkout (``runs/mutation/NAME``), and every
 mutant is run against only the tests that exercise that module, so that a run fits in the background on
 two cores. mutmut 3 records which of those tests reach each mutated function and runs just those. The
-score is killed / (killed + survived + no tests + timeout-free others): a mutant that times out counts as
-killed, as in mutmut's own badge. Writes ``benchmarks/results/mutation.json`` and the table of the
+score is killed / (mutants - skipped), a mutant that times out counting as killed (as in mutmut's own
+badge). ``--recheck`` retests the survivors of the last run against the current tests (mutmut collects
+the coverage of the new tests first). Writes ``benchmarks/results/mutation.json`` and the table of the
 "Mutation score" section of docs/BENCHMARKS.md; ``--list-survivors`` prints the diff of every survivor.
 
-    python -m benchmarks.mutation [NAME ...] [--max-children 2]      (or: make mutation)
+    python -m benchmarks.mutation [NAME ...] [--max-children 2] [--recheck]      (or: make mutation)
 """
 
 from __future__ import annotations
@@ -100,10 +101,22 @@ def survivors(work: Path) -> list[str]:
     return [line.split(":")[0].strip() for line in listed if line.strip().endswith(": survived")]
 
 
-def measure(name: str, max_children: int) -> dict:
-    work = prepare(name)
+def measure(name: str, max_children: int, recheck: bool = False) -> dict:
+    """
+    Run mutmut on one module (``recheck``: only its survivors of the last run, against the current tests).
+
+    :return: mutmut's counts, the score, the survivors and the run time
+    """
+    if recheck:
+        # mutmut finds the new tests, collects their coverage, and retests the mutants named.
+        work = ROOT / "runs" / "mutation" / name
+        shutil.rmtree(work / "tests")
+        shutil.copytree(ROOT / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        names = survivors(work)
+    else:
+        work, names = prepare(name), []
     start = time.perf_counter()
-    run = mutmut(work, "run", "--max-children", str(max_children))
+    run = mutmut(work, "run", "--max-children", str(max_children), *names)
     elapsed = time.perf_counter() - start
     if run.returncode != 0:
         raise RuntimeError(f"mutmut run failed for {name}:\n{run.stdout[-3000:]}\n{run.stderr[-3000:]}")
@@ -139,6 +152,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("names", nargs="*", help=f"modules (default: all of {', '.join(MODULES)})")
     parser.add_argument("--max-children", type=int, default=2, help="mutants run in parallel")
     parser.add_argument("--list-survivors", action="store_true", help="print the diff of every surviving mutant")
+    parser.add_argument(
+        "--recheck", action="store_true", help="retest the survivors of the last run against the current tests"
+    )
     args = parser.parse_args(argv)
     unknown = sorted(set(args.names) - set(MODULES))
     if unknown:
@@ -153,7 +169,9 @@ def main(argv: list[str] | None = None) -> None:
     results = json.loads(RESULT.read_text())["modules"] if RESULT.exists() else {}
     for name in names:
         print(f"== mutation: {name}", flush=True)
-        results[name] = measure(name, args.max_children)
+        previous = results.get(name, {}).get("seconds", 0.0) if args.recheck else 0.0
+        results[name] = measure(name, args.max_children, args.recheck)
+        results[name]["seconds"] += previous
         print(f"   {100 * results[name]['score']:.1f} % killed of {results[name]['total']}", flush=True)
         write_json("mutation", {"machine": machine(), "modules": results})
     ordered = {name: results[name] for name in MODULES if name in results}

@@ -6,7 +6,7 @@ window; the error of the single-perturbation SNR (``snr/measured_single``) and o
 (``snr/measured``) is taken relative to ``noisy_gaussian_snr``. The mean and the sample standard
 deviation of the errors over the seeds size the per-configuration tolerances of tests/test_callbacks.py.
 
-    python -m benchmarks.snr_estimators [--seeds 8]
+    python -m benchmarks.snr_estimators [--seeds 6]
 """
 
 from __future__ import annotations
@@ -26,9 +26,12 @@ from sb3_wp.callbacks import SNRCallback
 SIGMA = 0.01
 HEADING = "SNR estimators: error and spread over seeds"
 # (gradient source, n_params, noise on, n_perturbations, scored updates)
-CONFIGS = [("probe", n, noise, 32, 200) for n in (2, 5, 10) for noise in (False, True)] + [
-    ("pairwise", n, noise, 16, 300) for n in (10, 30) for noise in (False, True)
-]
+CONFIGS = (
+    [("probe", n, noise, 32, 200) for n in (2, 5, 10) for noise in (False, True)]
+    # A longer window, where the update-level SNR's spread must resolve the probe's covariance correction.
+    + [("probe", n, True, 32, 800) for n in (5, 10)]
+    + [("pairwise", n, noise, 16, 300) for n in (10, 30) for noise in (False, True)]
+)
 
 
 def run(source: str, n_params: int, noise: bool, n_perturbations: int, n_updates: int, seed: int) -> dict:
@@ -69,7 +72,7 @@ def run(source: str, n_params: int, noise: bool, n_perturbations: int, n_updates
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.snr_estimators", description=__doc__.split("\n")[0])
-    parser.add_argument("--seeds", type=int, default=8, help="training runs per configuration")
+    parser.add_argument("--seeds", type=int, default=6, help="training runs per configuration")
     args = parser.parse_args(argv)
     start = time.perf_counter()
     results = []

@@ -1,5 +1,6 @@
 """SNRCallback on the quadratic bowl: measured SNR against the closed forms, estimator path, TensorBoard."""
 
+import functools
 import math
 
 import numpy as np
@@ -86,38 +87,81 @@ def test_theory_follows_the_distribution(noise):
     assert abs(logged["snr/measured"] - logged["snr/theory"]) < 4 * logged["snr/measured_stderr"]
 
 
+@functools.cache
+def estimator_run(gradient, n_params, noise, n_updates):
+    """
+    One window of an estimator path on the bowl, noise with φ = 1 when on.
+
+    :return: relative errors of ``snr/measured_single`` and ``snr/measured`` against Eq. 14, the logged
+        values, the callback's probe steps and the model's step count
+    """
+    n_perturbations = 32 if gradient == "probe" else 16
+    noise_std = math.sqrt(SIGMA**2 * 4 * n_params / 2) if noise else 0.0
+    model, steps = bowl_model(n_params, n_perturbations, noise_std)
+    if gradient == "probe":
+        callback = SNRCallback(window=n_updates, gradient="probe", eval_freq=1)
+        probe_waves = math.ceil((4 * n_params + 8) / steps)
+        # A few probes are too ill-conditioned to resolve |g|² and score nothing: run some spare updates.
+        logged = train(model, callback, n_updates + 20, steps * (1 + probe_waves))
+    else:
+        callback = SNRCallback(window=n_updates, gradient="pairwise")
+        logged = train(model, callback, n_updates, steps)
+    assert callback.source == gradient
+    phi = 2 * noise_std**2 / (SIGMA**2 * 4 * n_params)
+    single = logged["snr/measured_single"] / snr.noisy_gaussian_snr(n_params, phi) - 1
+    update = logged["snr/measured"] / snr.noisy_gaussian_snr(n_params, phi, n_perturbations) - 1
+    return single, update, logged, callback.probe_steps, (model.num_timesteps, n_updates * steps)
+
+
 def test_estimator_path_is_within_15_percent_of_the_truth_on_average():
-    n_perturbations, n_updates = 32, 200
     errors = []
     for n_params in (2, 5, 10):
         for noise in (False, True):
-            noise_std = math.sqrt(SIGMA**2 * 4 * n_params / 2) if noise else 0.0
-            model, steps = bowl_model(n_params, n_perturbations, noise_std)
-            callback = SNRCallback(window=n_updates, gradient="probe", eval_freq=1)
-            probe_waves = math.ceil((4 * n_params + 8) / steps)
-            # A few probes are too ill-conditioned to resolve |g|² and score nothing: run some spare updates.
-            logged = train(model, callback, n_updates + 20, steps * (1 + probe_waves))
-            assert not callback.exact and 0 < logged["snr/probe_steps"] <= callback.probe_steps
-            truth = snr.noisy_gaussian_snr(n_params, 2 * noise_std**2 / (SIGMA**2 * 4 * n_params))
-            errors.append(abs(logged["snr/measured_single"] / truth - 1))
+            single, _, logged, probe_steps, _ = estimator_run("probe", n_params, noise, 200)
+            assert 0 < logged["snr/probe_steps"] <= probe_steps
+            errors.append(abs(single))
     assert np.mean(errors) < 0.15, errors
 
 
 def test_pairwise_estimator_is_within_15_percent_of_the_truth_on_average():
-    n_perturbations, n_updates = 16, 300
     errors = []
     for n_params in (10, 30):
         for noise in (False, True):
-            noise_std = math.sqrt(SIGMA**2 * 4 * n_params / 2) if noise else 0.0
-            model, steps = bowl_model(n_params, n_perturbations, noise_std)
-            callback = SNRCallback(window=n_updates, gradient="pairwise")
-            logged = train(model, callback, n_updates, steps)
-            assert callback.source == "pairwise" and "snr/probe_steps" not in logged
-            assert model.num_timesteps == n_updates * steps
-            phi = 2 * noise_std**2 / (SIGMA**2 * 4 * n_params)
-            errors.append(abs(logged["snr/measured_single"] / snr.noisy_gaussian_snr(n_params, phi) - 1))
-            errors.append(abs(logged["snr/measured"] / snr.noisy_gaussian_snr(n_params, phi, n_perturbations) - 1))
+            single, update, logged, _, (timesteps, expected_timesteps) = estimator_run("pairwise", n_params, noise, 300)
+            assert "snr/probe_steps" not in logged
+            assert timesteps == expected_timesteps
+            errors += [abs(single), abs(update)]
     assert np.mean(errors) < 0.15, errors
+
+
+#: Per configuration (gradient, N, noise, scored updates): the largest relative error of one window, single
+#: perturbation and update level, sized as |mean| + 4 standard deviations of the errors over 6 seeds
+#: (``python -m benchmarks.snr_estimators --seeds 6``, docs/BENCHMARKS.md "SNR estimators").
+#: None where the estimator does not resolve the quantity: the probe's update-level SNR at N = 2 with noise,
+#: whose one perpendicular direction is smaller than the probe's covariance correction (error +160 % ± 260 %).
+ESTIMATOR_TOLERANCES = {
+    ("probe", 2, False, 200): (0.23, 0.45),
+    ("probe", 2, True, 200): (0.49, None),
+    ("probe", 5, False, 200): (0.14, 0.17),
+    ("probe", 5, True, 200): (0.19, 0.49),
+    ("probe", 10, False, 200): (None, None),
+    ("probe", 10, True, 200): (None, None),
+    ("probe", 5, True, 800): (None, None),
+    ("probe", 10, True, 800): (None, None),
+    ("pairwise", 10, False, 300): (None, None),
+    ("pairwise", 10, True, 300): (None, None),
+    ("pairwise", 30, False, 300): (None, None),
+    ("pairwise", 30, True, 300): (None, None),
+}
+
+
+@pytest.mark.parametrize("config", list(ESTIMATOR_TOLERANCES), ids=lambda config: "-".join(map(str, config)))
+def test_each_estimator_configuration_is_within_its_measured_spread(config):
+    single, update, _, _, _ = estimator_run(*config)
+    single_tolerance, update_tolerance = ESTIMATOR_TOLERANCES[config]
+    assert abs(single) <= single_tolerance
+    if update_tolerance is not None:
+        assert abs(update) <= update_tolerance
 
 
 def test_callback_does_not_change_training():

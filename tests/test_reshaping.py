@@ -59,6 +59,9 @@ def test_axis_aligned_gradient_puts_the_budget_on_that_axis(solver):
 
 def test_zero_gradient_and_solver_choice():
     np.testing.assert_allclose(optimal_variances(np.zeros(4), 4.0, 0.1), np.ones(4))
+    for solver in SOLVERS.values():
+        # No information: the isotropic split of the trace, whatever the floor.
+        np.testing.assert_array_equal(solver(np.zeros(4), 6.0, 0.1), np.full(4, 1.5))
     grad = np.random.default_rng(0).normal(size=40)
     np.testing.assert_allclose(
         optimal_variances(grad, 40.0, 0.05), optimal_variances(grad, 40.0, 0.05, solver="slsqp"), rtol=1e-5, atol=1e-7
