@@ -6,7 +6,7 @@ TORCH ?= torch==2.13.0
 BIN := $(VENV)/bin
 DEMO_DIR ?= runs/demo
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench mutation clean
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -35,6 +35,14 @@ lint: $(VENV)/.installed-dev
 
 bench: $(VENV)/.installed
 	$(BIN)/sb3-wp bench
+
+$(VENV)/.installed-mutation: $(VENV)/.installed-dev
+	$(BIN)/python -m pip install --quiet -e ".[dev,mutation]"
+	touch $@
+
+# Mutation score of the core with mutmut: a benchmark of the tests (hours on 2 cores), not part of `make test`.
+mutation: $(VENV)/.installed-mutation
+	nice -n 10 $(BIN)/python -m benchmarks.mutation
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

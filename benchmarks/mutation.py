@@ -166,16 +166,22 @@ def main(argv: list[str] | None = None) -> None:
             for mutant in survivors(work):
                 print(mutmut(work, "show", mutant).stdout)
         return
-    results = json.loads(RESULT.read_text())["modules"] if RESULT.exists() else {}
     for name in names:
         print(f"== mutation: {name}", flush=True)
-        previous = results.get(name, {}).get("seconds", 0.0) if args.recheck else 0.0
-        results[name] = measure(name, args.max_children, args.recheck)
-        results[name]["seconds"] += previous
-        print(f"   {100 * results[name]['score']:.1f} % killed of {results[name]['total']}", flush=True)
+        previous = stored().get(name, {}).get("seconds", 0.0) if args.recheck else 0.0
+        result = measure(name, args.max_children, args.recheck)
+        result["seconds"] += previous
+        print(f"   {100 * result['score']:.1f} % killed of {result['total']}", flush=True)
+        # Read again before writing: runs of other modules may have finished meanwhile.
+        results = {**stored(), name: result}
         write_json("mutation", {"machine": machine(), "modules": results})
-    ordered = {name: results[name] for name in MODULES if name in results}
-    update_doc_section(HEADING, table(ordered))
+    results = stored()
+    update_doc_section(HEADING, table({name: results[name] for name in MODULES if name in results}))
+
+
+def stored() -> dict[str, dict]:
+    """:return: the modules measured so far, from ``benchmarks/results/mutation.json``"""
+    return json.loads(RESULT.read_text())["modules"] if RESULT.exists() else {}
 
 
 if __name__ == "__main__":

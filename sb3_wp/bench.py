@@ -8,6 +8,10 @@ import sys
 from pathlib import Path
 
 
+#: benchmarks that run for hours, only when named (``sb3-wp bench mutation``)
+ON_REQUEST = ("mutation",)
+
+
 def available(root: Path) -> list[str]:
     """:return: the benchmark names found under ``root/benchmarks``"""
     return sorted(path.stem for path in (root / "benchmarks").glob("*.py") if path.stem not in ("__init__", "common"))
@@ -15,8 +19,8 @@ def available(root: Path) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     """
-    Run benchmarks by name (all of them by default); each writes ``benchmarks/results/NAME.json`` and its
-    table in ``docs/BENCHMARKS.md``.
+    Run benchmarks by name (by default all but those in :data:`ON_REQUEST`); each writes
+    ``benchmarks/results/NAME.json`` and its table in ``docs/BENCHMARKS.md``.
 
     :param argv: benchmark names, then ``--`` and arguments passed to each benchmark's ``main``
     :return: exit code
@@ -36,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"sb3-wp bench: unknown benchmark(s) {unknown}; available: {found}", file=sys.stderr)
         return 2
     sys.path.insert(0, str(args.root))
-    for name in args.names or found:
+    for name in args.names or [name for name in found if name not in ON_REQUEST]:
         print(f"== benchmarks/{name}.py")
         importlib.import_module(f"benchmarks.{name}").main(extra)
     return 0

@@ -56,7 +56,7 @@ def test_bench_runs_the_named_benchmarks_with_their_arguments(tmp_path, capsys, 
     folder = tmp_path / "benchmarks"
     folder.mkdir()
     (folder / "__init__.py").write_text("")
-    for name in ("first", "second"):
+    for name in ("first", "second", "mutation"):
         out = str(tmp_path / name)
         (folder / f"{name}.py").write_text(
             f"import json, pathlib\ndef main(argv):\n    pathlib.Path({out!r}).write_text(json.dumps(argv))\n"
@@ -73,3 +73,4 @@ def test_bench_runs_the_named_benchmarks_with_their_arguments(tmp_path, capsys, 
         monkeypatch.delitem(sys.modules, module)
     assert main(["bench", "--root", str(tmp_path)]) == 0
     assert json.loads((tmp_path / "first").read_text()) == []
+    assert not (tmp_path / "mutation").exists(), "the hours-long mutation benchmark runs only when named"
