@@ -7,7 +7,6 @@ import importlib
 import sys
 from pathlib import Path
 
-
 #: benchmarks that run for hours, only when named (``sb3-wp bench mutation``)
 ON_REQUEST = ("mutation",)
 
