@@ -138,14 +138,14 @@ def test_pairwise_estimator_is_within_15_percent_of_the_truth_on_average():
 #: perturbation and update level, sized as |mean| + 4 standard deviations of the errors over 6 seeds
 #: (``python -m benchmarks.snr_estimators --seeds 6``, docs/BENCHMARKS.md "SNR estimators").
 #: None where the estimator does not resolve the quantity: the probe's update-level SNR at N = 2 with noise,
-#: whose one perpendicular direction is smaller than the probe's covariance correction (error +160 % ± 260 %).
+#: whose one perpendicular direction is smaller than the probe's covariance correction (error +130 % ± 290 %).
 ESTIMATOR_TOLERANCES = {
-    ("probe", 2, False, 200): (0.23, 0.45),
-    ("probe", 2, True, 200): (0.49, None),
-    ("probe", 5, False, 200): (0.14, 0.17),
-    ("probe", 5, True, 200): (0.19, 0.49),
-    ("probe", 10, False, 200): (None, None),
-    ("probe", 10, True, 200): (None, None),
+    ("probe", 2, False, 200): (0.25, 0.40),
+    ("probe", 2, True, 200): (0.57, None),
+    ("probe", 5, False, 200): (0.13, 0.17),
+    ("probe", 5, True, 200): (0.21, 0.56),
+    ("probe", 10, False, 200): (0.09, 0.15),
+    ("probe", 10, True, 200): (0.15, 0.43),
     ("probe", 5, True, 800): (None, None),
     ("probe", 10, True, 800): (None, None),
     ("pairwise", 10, False, 300): (None, None),

@@ -66,6 +66,10 @@ def test_zero_gradient_and_solver_choice():
     np.testing.assert_allclose(
         optimal_variances(grad, 40.0, 0.05), optimal_variances(grad, 40.0, 0.05, solver="slsqp"), rtol=1e-5, atol=1e-7
     )
+    for name, solver in SOLVERS.items():
+        # Dispatch to the solver named (the two agree to 1e-5, not bitwise).
+        np.testing.assert_array_equal(optimal_variances(grad, 40.0, 0.05, solver=name), solver(grad, 40.0, 0.05))
+    assert not np.array_equal(solve_slsqp(grad, 40.0, 0.05), solve_structured(grad, 40.0, 0.05))
     with pytest.raises(ValueError, match="solver"):
         optimal_variances(grad, 40.0, 0.05, solver="newton")
     with pytest.raises(ValueError, match="min_variance"):
