@@ -136,13 +136,20 @@ def measure(name: str, max_children: int, recheck: bool = False) -> dict:
 
 def table(results: dict[str, dict]) -> str:
     lines = [
-        "| module | mutants | killed (incl. timeout) | survived | no tests | score | run time |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "mutmut 3 over each module with the tests that exercise it (`make mutation`, i.e. "
+        "`nice -n 10 python -m benchmarks.mutation [NAME ...]`; `--recheck` retests the survivors against "
+        "the current tests). Score = killed / (mutants - skipped), timeouts counted as killed. The run times "
+        "are wall-clock on the shared 2-core machine, niced under a load of about 20; "
+        "`python -m benchmarks.mutation --list-survivors` prints every survivor's diff.",
+        "",
+        "| module | mutants | killed | timeout | survived | no tests | score | timeouts as survivors | run time |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in results.values():
         lines.append(
-            f"| `{', '.join(r['paths'])}` | {r['total']} | {r['killed'] + r['timeout']} | {r['survived']} "
-            f"| {r['no_tests']} | {100 * r['score']:.1f} % | {r['seconds'] / 60:.0f} min |"
+            f"| `{', '.join(r['paths'])}` | {r['total']} | {r['killed']} | {r['timeout']} | {r['survived']} "
+            f"| {r['no_tests']} | {100 * r['score']:.1f} % | {100 * r['killed'] / (r['total'] - r['skipped']):.1f} % "
+            f"| {r['seconds'] / 60:.0f} min |"
         )
     return "\n".join(lines)
 
