@@ -90,6 +90,9 @@ def prepare(name: str) -> Path:
             f"only_mutate = {json.dumps(paths)}",
             f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
             'pytest_add_cli_args = ["-p", "no:cacheprovider"]',
+            # mutmut's wall-clock limit is 15x the tests' measured time by default: on a loaded shared
+            # machine that times out mutants that merely ran slowly.
+            "timeout_multiplier = 60.0",
         ]
     )
     (work / "pyproject.toml").write_text(project + "\n" + table + "\n")
