@@ -3,11 +3,12 @@
 Each module is mutated on its own, in a scratch copy of the checkout (``runs/mutation/NAME``), and every
 mutant is run against only the tests that exercise that module, so that a run fits in the background on
 two cores. mutmut 3 records which of those tests reach each mutated function and runs just those. The
-score is killed / (killed + survived + no tests + timeout-free others): a mutant that times out counts as
-killed, as in mutmut's own badge. Writes ``benchmarks/results/mutation.json`` and the table of the
+score is killed / (mutants - skipped), a mutant that times out counting as killed (as in mutmut's own
+badge). ``--recheck`` retests the survivors of the last run against the current tests (mutmut collects
+the coverage of the new tests first). Writes ``benchmarks/results/mutation.json`` and the table of the
 "Mutation score" section of docs/BENCHMARKS.md; ``--list-survivors`` prints the diff of every survivor.
 
-    python -m benchmarks.mutation [NAME ...] [--max-children 2]      (or: make mutation)
+    python -m benchmarks.mutation [NAME ...] [--max-children 2] [--recheck]      (or: make mutation)
 """
 
 from __future__ import annotations
@@ -89,6 +90,9 @@ def prepare(name: str) -> Path:
             f"only_mutate = {json.dumps(paths)}",
             f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
             'pytest_add_cli_args = ["-p", "no:cacheprovider"]',
+            # mutmut's wall-clock limit is 15x the tests' measured time by default: on a loaded shared
+            # machine that times out mutants that merely ran slowly.
+            "timeout_multiplier = 60.0",
         ]
     )
     (work / "pyproject.toml").write_text(project + "\n" + table + "\n")
@@ -100,10 +104,22 @@ def survivors(work: Path) -> list[str]:
     return [line.split(":")[0].strip() for line in listed if line.strip().endswith(": survived")]
 
 
-def measure(name: str, max_children: int) -> dict:
-    work = prepare(name)
+def measure(name: str, max_children: int, recheck: bool = False) -> dict:
+    """
+    Run mutmut on one module (``recheck``: only its survivors of the last run, against the current tests).
+
+    :return: mutmut's counts, the score, the survivors and the run time
+    """
+    if recheck:
+        # mutmut finds the new tests, collects their coverage, and retests the mutants named.
+        work = ROOT / "runs" / "mutation" / name
+        shutil.rmtree(work / "tests")
+        shutil.copytree(ROOT / "tests", work / "tests", ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+        names = survivors(work)
+    else:
+        work, names = prepare(name), []
     start = time.perf_counter()
-    run = mutmut(work, "run", "--max-children", str(max_children))
+    run = mutmut(work, "run", "--max-children", str(max_children), *names)
     elapsed = time.perf_counter() - start
     if run.returncode != 0:
         raise RuntimeError(f"mutmut run failed for {name}:\n{run.stdout[-3000:]}\n{run.stderr[-3000:]}")
@@ -123,13 +139,20 @@ def measure(name: str, max_children: int) -> dict:
 
 def table(results: dict[str, dict]) -> str:
     lines = [
-        "| module | mutants | killed (incl. timeout) | survived | no tests | score | run time |",
-        "|---|---:|---:|---:|---:|---:|---:|",
+        "mutmut 3 over each module with the tests that exercise it (`make mutation`, i.e. "
+        "`nice -n 10 python -m benchmarks.mutation [NAME ...]`; `--recheck` retests the survivors against "
+        "the current tests). Score = killed / (mutants - skipped), timeouts counted as killed. The run times "
+        "are wall-clock on the shared 2-core machine, niced under a load of about 20; "
+        "`python -m benchmarks.mutation --list-survivors` prints every survivor's diff.",
+        "",
+        "| module | mutants | killed | timeout | survived | no tests | score | timeouts as survivors | run time |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in results.values():
         lines.append(
-            f"| `{', '.join(r['paths'])}` | {r['total']} | {r['killed'] + r['timeout']} | {r['survived']} "
-            f"| {r['no_tests']} | {100 * r['score']:.1f} % | {r['seconds'] / 60:.0f} min |"
+            f"| `{', '.join(r['paths'])}` | {r['total']} | {r['killed']} | {r['timeout']} | {r['survived']} "
+            f"| {r['no_tests']} | {100 * r['score']:.1f} % | {100 * r['killed'] / (r['total'] - r['skipped']):.1f} % "
+            f"| {r['seconds'] / 60:.0f} min |"
         )
     return "\n".join(lines)
 
@@ -139,6 +162,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("names", nargs="*", help=f"modules (default: all of {', '.join(MODULES)})")
     parser.add_argument("--max-children", type=int, default=2, help="mutants run in parallel")
     parser.add_argument("--list-survivors", action="store_true", help="print the diff of every surviving mutant")
+    parser.add_argument(
+        "--recheck", action="store_true", help="retest the survivors of the last run against the current tests"
+    )
     args = parser.parse_args(argv)
     unknown = sorted(set(args.names) - set(MODULES))
     if unknown:
@@ -150,14 +176,22 @@ def main(argv: list[str] | None = None) -> None:
             for mutant in survivors(work):
                 print(mutmut(work, "show", mutant).stdout)
         return
-    results = json.loads(RESULT.read_text())["modules"] if RESULT.exists() else {}
     for name in names:
         print(f"== mutation: {name}", flush=True)
-        results[name] = measure(name, args.max_children)
-        print(f"   {100 * results[name]['score']:.1f} % killed of {results[name]['total']}", flush=True)
+        previous = stored().get(name, {}).get("seconds", 0.0) if args.recheck else 0.0
+        result = measure(name, args.max_children, args.recheck)
+        result["seconds"] += previous
+        print(f"   {100 * result['score']:.1f} % killed of {result['total']}", flush=True)
+        # Read again before writing: runs of other modules may have finished meanwhile.
+        results = {**stored(), name: result}
         write_json("mutation", {"machine": machine(), "modules": results})
-    ordered = {name: results[name] for name in MODULES if name in results}
-    update_doc_section(HEADING, table(ordered))
+    results = stored()
+    update_doc_section(HEADING, table({name: results[name] for name in MODULES if name in results}))
+
+
+def stored() -> dict[str, dict]:
+    """:return: the modules measured so far, from ``benchmarks/results/mutation.json``"""
+    return json.loads(RESULT.read_text())["modules"] if RESULT.exists() else {}
 
 
 if __name__ == "__main__":

@@ -59,10 +59,17 @@ def test_axis_aligned_gradient_puts_the_budget_on_that_axis(solver):
 
 def test_zero_gradient_and_solver_choice():
     np.testing.assert_allclose(optimal_variances(np.zeros(4), 4.0, 0.1), np.ones(4))
+    for solver in SOLVERS.values():
+        # No information: the isotropic split of the trace, whatever the floor.
+        np.testing.assert_array_equal(solver(np.zeros(4), 6.0, 0.1), np.full(4, 1.5))
     grad = np.random.default_rng(0).normal(size=40)
     np.testing.assert_allclose(
         optimal_variances(grad, 40.0, 0.05), optimal_variances(grad, 40.0, 0.05, solver="slsqp"), rtol=1e-5, atol=1e-7
     )
+    for name, solver in SOLVERS.items():
+        # Dispatch to the solver named (the two agree to 1e-5, not bitwise).
+        np.testing.assert_array_equal(optimal_variances(grad, 40.0, 0.05, solver=name), solver(grad, 40.0, 0.05))
+    assert not np.array_equal(solve_slsqp(grad, 40.0, 0.05), solve_structured(grad, 40.0, 0.05))
     with pytest.raises(ValueError, match="solver"):
         optimal_variances(grad, 40.0, 0.05, solver="newton")
     with pytest.raises(ValueError, match="min_variance"):
@@ -204,7 +211,8 @@ def test_reshaped_model_resumes_bitwise_after_save_and_load(tmp_path, knobs):
     np.testing.assert_array_equal(resumed.policy.parameters_to_vector(), straight.policy.parameters_to_vector())
     assert_same_state(straight.distribution.state_dict(), resumed.distribution.state_dict())
     variances = straight.distribution.variances().numpy()
-    assert variances.max() > 1.2 * variances.min()
+    # Reshaping took place: the paper's setting spreads the variances at least 2:1; tempering spreads them less.
+    assert variances.max() > (2.0 if not knobs else 1.2) * variances.min()
 
 
 def test_state_dict_carries_the_settings():
@@ -263,3 +271,44 @@ def test_whitened_estimator_averages_the_updates_divided_by_their_variances():
     np.testing.assert_allclose(
         distribution.variances().numpy(), optimal_variances(expected, 4 * sigma**2, 0.05 * sigma**2), rtol=1e-10
     )
+
+
+@pytest.mark.parametrize(
+    ("call", "message"),
+    [
+        (lambda: optimal_variances(np.ones(3), 3.0, 0.1, solver="newton"), "solver must be one of"),
+        (lambda: optimal_variances(np.ones((2, 2)), 3.0, 0.1), r"grad_estimate must be a finite vector"),
+        (lambda: optimal_variances(np.ones(0), 3.0, 0.1), r"grad_estimate must be a finite vector"),
+        (lambda: optimal_variances(np.array([1.0, np.nan]), 3.0, 0.1), r"grad_estimate must be a finite vector"),
+        (lambda: optimal_variances(np.ones(3), -1.0, 0.1), "trace must be a positive finite number"),
+        (lambda: optimal_variances(np.ones(3), np.inf, 0.1), "trace must be a positive finite number"),
+        (lambda: optimal_variances(np.ones(3), 3.0, 0.0), r"min_variance must be > 0 and at most trace / N = 1,"),
+        (lambda: optimal_variances(np.ones(3), 3.0, 1.5), r"min_variance must be > 0 and at most trace / N = 1,"),
+        (lambda: solve_slsqp(np.ones(3), 3.0, 1.5), r"min_variance must be > 0"),
+        (lambda: ReshapedGaussianPerturbation(momentum=1.0), r"momentum must be a number in \[0, 1\)"),
+        (lambda: ReshapedGaussianPerturbation(momentum=True), r"momentum must be a number in \[0, 1\)"),
+        (lambda: ReshapedGaussianPerturbation(start_after=-1), "start_after must be an integer >= 0"),
+        (lambda: ReshapedGaussianPerturbation(start_after=True), "start_after must be an integer >= 0"),
+        (
+            lambda: ReshapedGaussianPerturbation(min_variance_ratio=0.0),
+            r"min_variance_ratio must be a number in \(0, 1\]",
+        ),
+        (lambda: ReshapedGaussianPerturbation(min_variance_ratio=True), r"min_variance_ratio must be a number in"),
+        (lambda: ReshapedGaussianPerturbation(solver="sqp"), "solver must be one of"),
+    ],
+)
+def test_bad_input_names_the_parameter_first(call, message):
+    with pytest.raises(ValueError, match=f"^{message}"):
+        call()
+
+
+def test_boundary_values_are_accepted():
+    # The floor may take the whole budget (every variance at the floor), and one parameter is a problem too.
+    np.testing.assert_allclose(optimal_variances(np.array([1.0, 2.0]), 2.0, 1.0), [1.0, 1.0])
+    np.testing.assert_allclose(optimal_variances(np.array([3.0]), 2.0, 0.5), [2.0])
+    for solver in SOLVERS:
+        np.testing.assert_allclose(optimal_variances(np.array([1.0, 2.0]), 2.0, 1.0, solver=solver), [1.0, 1.0])
+    distribution = ReshapedGaussianPerturbation(momentum=0.0, start_after=0, min_variance_ratio=1.0)
+    distribution.setup(3)
+    fake_update(distribution, np.array([1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(distribution.variances().numpy(), np.full(3, 0.01))
