@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from sb3_wp import snr
+from sb3_wp.experiments.reshape_cartpole import noise_corrected_cosines
 from sb3_wp.experiments.reshape_map import (
     ESTIMATORS,
     break_even,
@@ -111,3 +112,21 @@ def test_estimator_runs_are_reproducible(estimator):
     for key in ("cosine", "snr_gain"):
         np.testing.assert_array_equal(first[key], second[key])
     assert np.all(np.isfinite(first["snr_gain"])) and np.all(np.abs(first["cosine"]) <= 1 + 1e-12)
+
+
+@pytest.mark.parametrize("error_ratio", [0.1, 0.4, 1.5])
+def test_noise_corrected_cosines_recover_the_cosines_to_the_truth(error_ratio):
+    # Two noisy copies of a gradient and their mean: the agreement predicts both cosines to the truth.
+    rng = np.random.default_rng(7)
+    n_params = 2000
+    grad = rng.standard_normal(n_params)
+    errors = rng.standard_normal((2, n_params)) * math.sqrt(error_ratio) * np.linalg.norm(grad) / math.sqrt(n_params)
+    first, second = grad + errors
+
+    def cosine(a, b):
+        return a @ b / (np.linalg.norm(a) * np.linalg.norm(b))
+
+    probe, reference = noise_corrected_cosines(cosine(first, second))
+    assert probe == pytest.approx(cosine(first, grad), abs=0.02)
+    assert reference == pytest.approx(cosine((first + second) / 2, grad), abs=0.02)
+    assert all(math.isnan(value) for value in noise_corrected_cosines(-0.1))

@@ -42,6 +42,23 @@ def _cosine(first: np.ndarray, second: np.ndarray) -> float:
     return float(first @ second / (np.linalg.norm(first) * np.linalg.norm(second)))
 
 
+def noise_corrected_cosines(agreement: float) -> tuple[float, float]:
+    """
+    Cosines to the true gradient of one probe and of the joint fit of two, from the probes' agreement.
+
+    With ``A = g + e_A`` and ``B = g + e_B``, independent errors of equal expected size ``|e|² = r |g|²``
+    and nearly orthogonal to ``g`` and to each other (large ``N``): ``cos(A, B) ≈ 1 / (1 + r) = cos(A, g)²``,
+    and the joint fit, with half the error variance, has ``cos(ref, g)² ≈ 1 / (1 + r/2)``.
+
+    :param agreement: ``cos(A, B)``
+    :return: ``(cos(A, g), cos(ref, g))``; nan for ``agreement <= 0``
+    """
+    if not agreement > 0:
+        return math.nan, math.nan
+    ratio = 1 / agreement - 1
+    return math.sqrt(agreement), 1 / math.sqrt(1 + ratio / 2)
+
+
 def estimator_cosines(config: dict[str, Any], n_updates: int, seed: int = 0) -> dict[str, Any]:
     """
     :param config: the cart-pole configuration (:data:`~sb3_wp.experiments.swingup.SWINGUP_CONFIG` format)
@@ -80,8 +97,7 @@ def estimator_cosines(config: dict[str, Any], n_updates: int, seed: int = 0) -> 
         averaged_cosines.append(_cosine(average, reference))
 
     agreement = _cosine(first, second)
-    probe_cosine = math.sqrt(agreement) if agreement > 0 else math.nan
-    reference_cosine = 1 / math.sqrt(1 + (1 / probe_cosine**2 - 1) / 2) if agreement > 0 else math.nan
+    probe_cosine, reference_cosine = noise_corrected_cosines(agreement)
     single = [_cosine(update, reference) for update in whitened_updates]
     return dict(
         n_params=n_params,
