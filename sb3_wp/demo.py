@@ -24,6 +24,9 @@ if TYPE_CHECKING:
 
 HANGING_RETURN = -39.48
 
+#: The version whose end stops end the episode: the learned swing-up must stay on the track by itself.
+ENV_ID = "sb3_wp/CartPoleSwingUp-v1"
+
 
 def learning_curve_figure(run_dir: str | Path, path: str | Path) -> Figure:
     """
@@ -79,7 +82,12 @@ def snr_summary(callback: SNRCallback) -> str:
 
 
 def train_demo(
-    out: Path, timesteps: int, seed: int = 0, measure_snr: bool = True, progress_bar: bool = True
+    out: Path,
+    timesteps: int,
+    seed: int = 0,
+    measure_snr: bool = True,
+    progress_bar: bool = True,
+    n_threads: int | None = None,
 ) -> tuple[SwingUpResult, SNRCallback | None]:
     """
     The demo's training run: WP on the swing-up with its learning-curve evaluations and, by default, the
@@ -90,23 +98,31 @@ def train_demo(
     :param seed: seed of the run
     :param measure_snr: train with :class:`~sb3_wp.callbacks.SNRCallback` (the demo does; off to time it)
     :param progress_bar: show SB3's progress bar
+    :param n_threads: C threads stepping the sub-envs (None: all cores)
     :return: the training result and the SNR callback (None without it)
     """
     snr_callback = SNRCallback() if measure_snr else None
-    callbacks = [LearningCurveCallback(eval_freq=50_000)] + ([snr_callback] if snr_callback else [])
+    callbacks = [LearningCurveCallback(eval_freq=50_000, env_id=ENV_ID)] + ([snr_callback] if snr_callback else [])
     result = train_swingup(
-        seed=seed, timesteps=timesteps, callback=callbacks, tensorboard_log=str(out / "tb"), progress_bar=progress_bar
+        seed=seed,
+        timesteps=timesteps,
+        config={**SWINGUP_CONFIG, "n_threads": n_threads},
+        callback=callbacks,
+        tensorboard_log=str(out / "tb"),
+        progress_bar=progress_bar,
+        env_id=ENV_ID,
     )
     return result, snr_callback
 
 
 def main(argv: list[str] | None = None) -> int:
     """
-    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v0`` from the zero policy, measuring
-    the SNR of its updates as it goes, then evaluate it, plot its learning curve and SNR and render a
-    GIF of one episode.
+    Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v1`` from the zero policy (the 17
+    sub-envs stepped as one batch by ``mujoco.rollout`` on ``--n-threads`` C threads), measuring the SNR
+    of its updates as it goes, then evaluate it, plot its learning curve and SNR and render a GIF of one
+    episode.
 
-    :param argv: command-line arguments (``--out``, ``--timesteps``, ``--seed``)
+    :param argv: command-line arguments (``--out``, ``--timesteps``, ``--seed``, ``--n-threads``)
     :return: exit code
     """
     parser = argparse.ArgumentParser(prog="sb3-wp demo", description=main.__doc__)
@@ -115,11 +131,16 @@ def main(argv: list[str] | None = None) -> int:
         "--timesteps", type=int, default=SWINGUP_CONFIG["n_timesteps"], help="training budget in env steps"
     )
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument(
+        "--n-threads", type=int, default=None, help="C threads stepping the sub-envs (default: all cores)"
+    )
     args = parser.parse_args(argv)
     if args.timesteps < 1:
         parser.error(f"--timesteps must be >= 1, got {args.timesteps}")
+    if args.n_threads is not None and args.n_threads < 0:
+        parser.error(f"--n-threads must be >= 0, got {args.n_threads}")
 
-    result, snr_callback = train_demo(args.out, args.timesteps, args.seed)
+    result, snr_callback = train_demo(args.out, args.timesteps, args.seed, n_threads=args.n_threads)
     model = result.model
     run_dir = Path(model.logger.dir)
     model.save(args.out / "model.zip")
@@ -127,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
     learning_curve_figure(run_dir, figure_path)
     print(
         f"final policy: return {result.mean_return:.2f} (hanging still: {HANGING_RETURN}), "
-        f"swung up and balanced: {'yes' if result.success_rate > 0 else 'no'}, after {result.timesteps} env steps"
+        f"swung up and balanced: {'yes' if result.success_rate > 0 else 'no'}, "
+        f"touched an end stop: {'yes' if result.stop_rate > 0 else 'no'}, after {result.timesteps} env steps"
     )
     assert snr_callback is not None
     print(snr_summary(snr_callback))
@@ -135,7 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"learning curve:  {figure_path}")
     print(f"model:           {args.out / 'model.zip'}")
     try:
-        print(f"animation:       {record_gif(model, args.out / 'swingup.gif')}")
+        print(f"animation:       {record_gif(model, args.out / 'swingup.gif', env_id=ENV_ID)}")
     except RuntimeError as error:
         print(f"animation:       skipped, {error}")
     return 0

@@ -1,13 +1,17 @@
 """The console script: help, dispatch, bad subcommands, and the demo pipeline on a tiny budget."""
 
+import json
 import subprocess
 import sys
+from importlib.metadata import entry_points
+from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 from matplotlib.image import imread
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from sb3_wp import WeightPerturbation
+from sb3_wp import WeightPerturbation, demo
 from sb3_wp.cli import SUBCOMMANDS, main
 from sb3_wp.demo import learning_curve_figure
 
@@ -25,18 +29,26 @@ def test_unknown_subcommand_is_a_one_line_error(capsys):
 
 
 def test_console_script_is_installed():
-    result = subprocess.run(
-        [sys.executable, "-c", "from sb3_wp.cli import main; raise SystemExit(main(['--help']))"],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
+    # The executable pip generated from [project.scripts], next to this interpreter, run as a user would.
+    script = Path(sys.executable).with_name("sb3-wp")
+    assert script.is_file(), f"no sb3-wp next to {sys.executable}: the package is not installed"
+    (entry_point,) = entry_points(group="console_scripts", name="sb3-wp")
+    assert entry_point.value == "sb3_wp.cli:main"
+    result = subprocess.run([str(script), "--help"], capture_output=True, text=True, check=False)
     assert result.returncode == 0 and "usage: sb3-wp" in result.stdout
+    assert all(name in result.stdout for name in SUBCOMMANDS)
+    result = subprocess.run([str(script), "fly"], capture_output=True, text=True, check=False)
+    assert result.returncode == 2 and "unknown subcommand 'fly'" in result.stderr
 
 
-def test_demo_writes_tensorboard_run_plot_and_model(tmp_path, capsys):
-    # Six updates of 17 episodes of 200 steps: enough for the SNR callback's first values.
+def test_demo_writes_tensorboard_run_plot_and_model(tmp_path, capsys, monkeypatch):
+    trained_on, train_swingup = [], demo.train_swingup
+    monkeypatch.setattr(
+        demo, "train_swingup", lambda **kwargs: trained_on.append(kwargs["env_id"]) or train_swingup(**kwargs)
+    )
+    # Several updates of 17 episodes of up to 200 steps: enough for the SNR callback's first values.
     assert main(["demo", "--out", str(tmp_path), "--timesteps", "20000"]) == 0
+    assert trained_on == ["sb3_wp/CartPoleSwingUp-v1"]
     run_dir = tmp_path / "tb" / "WeightPerturbation_1"
     assert list(run_dir.glob("events.out.tfevents.*"))
     accumulator = EventAccumulator(str(run_dir))
@@ -47,23 +59,30 @@ def test_demo_writes_tensorboard_run_plot_and_model(tmp_path, capsys):
     assert model.num_timesteps >= 20000
     out = capsys.readouterr().out
     assert "final policy: return" in out
-    theory = accumulator.Scalars("snr/theory")[-1].value
-    assert f"theory {theory:.4f}" in out and "SNR of the updates (last 6 updates" in out
+    theory, window = (accumulator.Scalars(tag)[-1].value for tag in ("snr/theory", "snr/window"))
+    assert f"theory {theory:.4f}" in out and f"SNR of the updates (last {int(window)} updates" in out
 
     # The picture the demo wrote: two panels, the return above the SNR, drawn from the event file.
     figure = learning_curve_figure(run_dir, tmp_path / "again.png")
     returns_axes, snr_axes = figure.axes
     (return_line, _) = returns_axes.get_lines()
-    np.testing.assert_allclose(
-        return_line.get_ydata(), [event.value for event in accumulator.Scalars("train/baseline")]
-    )
+    logged = {tag: [event.value for event in accumulator.Scalars(tag)] for tag in ("train/baseline", "snr/measured")}
+    np.testing.assert_allclose(return_line.get_ydata(), logged["train/baseline"])
     labels = [line.get_label() for line in snr_axes.get_lines()]
     assert labels[0].startswith("measured") and labels[1].startswith("theory")
-    np.testing.assert_allclose(
-        snr_axes.get_lines()[0].get_ydata(), [e.value for e in accumulator.Scalars("snr/measured")]
-    )
+    np.testing.assert_allclose(snr_axes.get_lines()[0].get_ydata(), logged["snr/measured"])
     height, width = imread(tmp_path / "learning_curve.png").shape[:2]
     assert (width, height) == tuple(round(size * 120) for size in figure.get_size_inches())
+
+    # The demo trains on v1, where a stop ends the episode; its report agrees with a replay of the saved model.
+    env = gym.make("sb3_wp/CartPoleSwingUp-v1")
+    obs, _ = env.reset(seed=0)
+    positions, terminated = [], False
+    while not terminated and len(positions) < env.spec.max_episode_steps:
+        obs, _, terminated, _, _ = env.step(model.predict(obs, deterministic=True)[0])
+        positions.append(obs[0])
+    touched = max(np.abs(positions)) >= 2.0
+    assert f"touched an end stop: {'yes' if touched else 'no'}" in out
 
 
 def test_bench_rejects_unknown_names(tmp_path, capsys):
@@ -72,3 +91,26 @@ def test_bench_rejects_unknown_names(tmp_path, capsys):
     assert main(["bench", "nope", "--root", str(tmp_path)]) == 2
     assert "unknown benchmark(s) ['nope']; available: ['speed']" in capsys.readouterr().err
     assert main(["bench", "--root", str(tmp_path / "missing")]) == 2
+
+
+def test_bench_runs_the_named_benchmarks_with_their_arguments(tmp_path, capsys, monkeypatch):
+    folder = tmp_path / "benchmarks"
+    folder.mkdir()
+    (folder / "__init__.py").write_text("")
+    for name in ("first", "second"):
+        out = str(tmp_path / name)
+        (folder / f"{name}.py").write_text(
+            f"import json, pathlib\ndef main(argv):\n    pathlib.Path({out!r}).write_text(json.dumps(argv))\n"
+        )
+    # bench imports the checkout's benchmarks package: keep this one from leaking into other tests.
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    for module in [name for name in sys.modules if name == "benchmarks" or name.startswith("benchmarks.")]:
+        monkeypatch.delitem(sys.modules, module)
+    assert main(["bench", "second", "--root", str(tmp_path), "--", "--repeats", "1"]) == 0
+    assert json.loads((tmp_path / "second").read_text()) == ["--repeats", "1"]
+    assert not (tmp_path / "first").exists()
+    assert "== benchmarks/second.py" in capsys.readouterr().out
+    for module in [name for name in sys.modules if name == "benchmarks" or name.startswith("benchmarks.")]:
+        monkeypatch.delitem(sys.modules, module)
+    assert main(["bench", "--root", str(tmp_path)]) == 0
+    assert json.loads((tmp_path / "first").read_text()) == []

@@ -88,6 +88,24 @@ def test_batched_actions_equal_predict_per_candidate(policy_class, squash_output
     assert np.all(batched >= BOX.low - 1e-6) and np.all(batched <= BOX.high + 1e-6)
 
 
+@pytest.mark.parametrize("policy_class", [LinearPolicy, MlpPolicy])
+def test_squashed_actions_are_tanh_rescaled_to_the_bounds(policy_class):
+    policy = policy_class(OBS, BOX, squash_output=True)
+    params = 0.7 * th.randn(6, policy.n_params, generator=th.Generator().manual_seed(2), dtype=th.float64)
+    obs = np.random.default_rng(2).uniform(-2, 2, size=(6, 3))
+    if policy_class is LinearPolicy:
+        outputs = naive_linear(obs, params.numpy(), 2, bias=False)
+    else:
+        outputs = naive_mlp(obs, params.numpy(), [3, 64, 64, 2])
+    # Outputs inside (-1, 1) and beyond it, where tanh and a clip into the bounds disagree.
+    assert np.any(np.abs(outputs) < 0.9) and np.any(np.abs(outputs) > 1.1)
+    expected = BOX.low + (np.tanh(outputs) + 1.0) / 2.0 * (BOX.high - BOX.low)
+    batched = policy.batched_actions(obs.astype(np.float32), params.float())
+    np.testing.assert_allclose(batched, expected, rtol=1e-5, atol=1e-5)
+    policy.set_flat_parameters(params[0])
+    np.testing.assert_allclose(policy.predict(obs[0].astype(np.float32))[0], expected[0], rtol=1e-5, atol=1e-5)
+
+
 def test_box_actions_are_clipped_to_bounds():
     policy = LinearPolicy(OBS, BOX)
     policy.set_flat_parameters(th.full((policy.n_params,), 100.0))
@@ -130,3 +148,29 @@ def test_linear_initial_weight_sets_every_weight_and_round_trips(tmp_path):
     assert LinearPolicy.load(tmp_path / "policy.pth").initial_weight == 1.5
     with pytest.raises(ValueError, match="initial_weight must be a finite number"):
         LinearPolicy(OBS, BOX, initial_weight=float("nan"))
+
+
+def torch_actions(policy, obs, params):
+    """The torch path of ``batched_actions``: ``forward_batch``, then what ``predict`` does to the outputs."""
+    with th.inference_mode():
+        obs_tensor = th.from_numpy(np.asarray(obs, dtype=np.float32)).to(params.dtype).reshape(len(obs), -1)
+        actions = policy.outputs_to_actions(policy.forward_batch(obs_tensor, params)).numpy()
+    if isinstance(policy.action_space, spaces.Discrete):
+        return actions
+    return np.clip(actions, policy.action_space.low, policy.action_space.high)
+
+
+@pytest.mark.parametrize("dtype", [th.float32, th.float64])
+@pytest.mark.parametrize(
+    ("obs_dim", "action_space", "bias"), [(3, BOX, False), (3, BOX, True), (17, BOX, True), (40, DISCRETE, True)]
+)
+def test_linear_numpy_forward_equals_torch_bit_for_bit(obs_dim, action_space, bias, dtype):
+    observation_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float32)
+    policy = LinearPolicy(observation_space, action_space, bias=bias).to(dtype)
+    generator = th.Generator().manual_seed(obs_dim)
+    params = 3 * th.randn(500, policy.n_params, generator=generator, dtype=dtype)
+    obs = np.random.default_rng(0).normal(scale=4.0, size=(500, obs_dim))
+    with th.inference_mode():
+        expected = policy.forward_batch(th.from_numpy(obs.astype(np.float32)).to(dtype), params).numpy()
+    np.testing.assert_array_equal(policy.forward_batch_numpy(obs.astype(np.float32), params.numpy()), expected)
+    np.testing.assert_array_equal(policy.batched_actions(obs, params), torch_actions(policy, obs, params))

@@ -1,4 +1,6 @@
 import json
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -8,6 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_wp import WeightPerturbation
 from sb3_wp.cli import main as cli_main
 from sb3_wp.distributions import make_distribution
+from sb3_wp.experiments import reproduce as reproduce_module
 from sb3_wp.experiments.bowl import BowlBatch, run_wp
 from sb3_wp.experiments.fig1 import FIG1A
 from sb3_wp.experiments.fig4 import fig4_run
@@ -55,9 +58,37 @@ def test_batched_bowl_runs_follow_the_algorithm(seed, noise, n_perturbations):
     assert not np.allclose(batched_weights, 1.0)
 
 
+def _shell_beats_gaussian_under_noise(summary):
+    # Fig. 3's point: with measurement noise the best shell radius reaches a higher SNR than the best Gaussian.
+    noisy = {v: best for v, best in summary["best_snr"].items() if float(v) > 0}
+    assert noisy and all(best["shell"] > 1.05 * best["gaussian"] for best in noisy.values()), noisy
+    # ... and the Monte Carlo peak sits where the exact shell formula puts it.
+    assert all(best["shell_radius"] == best["exact_shell_radius"] for best in summary["best_snr"].values())
+
+
+def _shell_map_has_a_winning_region(summary):
+    assert all(best["max_ratio"] > 1.05 and best["fraction_above_1"] > 0.5 for best in summary["best"].values())
+
+
+#: The headline comparison of each figure that a quick run resolves, checked on its JSON summary.
+HEADLINES = {
+    "fig1b": lambda summary: summary["spearman_rho"] > 0.9,
+    "fig3": _shell_beats_gaussian_under_noise,
+    "shell-map": _shell_map_has_a_winning_region,
+}
+
+
 @pytest.mark.parametrize("name", sorted(FIGURES))
-def test_quick_figure_writes_outputs_and_passes_its_checks(name, tmp_path):
-    result = reproduce(name, RunOptions(quick=True), tmp_path)
+def test_quick_figure_writes_outputs_and_passes_its_checks(name, tmp_path, monkeypatch):
+    results = []
+
+    def recorded(*args):
+        results.append(reproduce(*args))
+        return results[-1]
+
+    monkeypatch.setattr(reproduce_module, "reproduce", recorded)
+    code = main([name, "--quick", "--out", str(tmp_path)])
+    (result,) = results
     for suffix in ("png", "csv", "json"):
         assert (tmp_path / f"{name}.{suffix}").stat().st_size > 0
     report = json.loads((tmp_path / f"{name}.json").read_text())
@@ -68,6 +99,11 @@ def test_quick_figure_writes_outputs_and_passes_its_checks(name, tmp_path):
     failing = [str(c) for c in result.checks if c.required and not c.passed and c.claim not in KNOWN_FAILING]
     assert not failing
     assert result.passed == all(c.passed for c in result.checks if c.required)
+    assert [check["passed"] for check in report["checks"]] == [check.passed for check in result.checks]
+    if result.passed:
+        assert code == 0
+    if name in HEADLINES:
+        assert HEADLINES[name](report["summary"]) is not False
 
 
 def test_same_seed_same_numbers_whatever_the_workers(tmp_path):
@@ -103,6 +139,36 @@ def test_chunks_cover_the_range():
     assert RunOptions(seeds=5).count(full=10, quick=2) == 5
 
 
+def run_cli(*argv: str) -> subprocess.CompletedProcess:
+    script = "import sys; from sb3_wp.cli import main; raise SystemExit(main(sys.argv[1:]))"
+    return subprocess.run([sys.executable, "-c", script, *argv], capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.slow
+def test_a_produced_figure_exits_zero_and_reports_claims_that_do_not_hold_and_strict_exits_one(tmp_path):
+    # fig1a's quick run has a paper claim that does not hold on random matrices (KNOWN_FAILING).
+    produced = run_cli("reproduce", "fig1a", "--quick", "--out", str(tmp_path / "plain"))
+    assert produced.returncode == 0, produced.stderr
+    lines = produced.stdout.splitlines()
+    assert any(line.strip().startswith("[holds]") for line in lines)
+    (claim,) = KNOWN_FAILING
+    assert any(line.strip().startswith(f"[does not hold] {claim}:") for line in lines)
+    assert (tmp_path / "plain" / "fig1a.png").stat().st_size > 0
+    strict = run_cli("reproduce", "fig1a", "--quick", "--strict", "--out", str(tmp_path / "strict"))
+    assert strict.returncode == 1
+    assert "--strict: checks do not hold for: fig1a" in strict.stderr
+    # The figure is still written under --strict: only the exit code differs.
+    assert (tmp_path / "strict" / "fig1a.csv").read_text() == (tmp_path / "plain" / "fig1a.csv").read_text()
+
+
+def test_an_error_while_making_a_figure_exits_non_zero(tmp_path):
+    not_a_folder = tmp_path / "file"
+    not_a_folder.write_text("")
+    failed = run_cli("reproduce", "fig1b", "--quick", "--seeds", "2", "--out", str(not_a_folder))
+    assert failed.returncode != 0
+    assert "Error" in failed.stderr
+
+
 def test_fig4_noise_std_reaches_the_plate(monkeypatch, tmp_path):
     # The noise level is the env's: equal at equal noise, different at another, and the run records it.
     same = [fig4_run(0, "gaussian", 1, noise_std=0.0) for _ in range(2)]
@@ -112,6 +178,6 @@ def test_fig4_noise_std_reaches_the_plate(monkeypatch, tmp_path):
     monkeypatch.setattr(
         "sb3_wp.experiments.fig4.learning_curve", lambda *args, **kwargs: calls.append(kwargs) or np.ones(6)
     )
-    assert main(["fig4", "--quick", "--noise-std", "0.2", "--out", str(tmp_path)]) in (0, 1)
+    assert main(["fig4", "--quick", "--noise-std", "0.2", "--out", str(tmp_path)]) == 0
     assert calls and all(call["env_kwargs"] == {"noise_std": 0.2} for call in calls)
     assert json.loads((tmp_path / "fig4.json").read_text())["summary"]["protocol"]["noise_std"] == 0.2

@@ -11,11 +11,23 @@ import numpy as np
 import pytest
 import rl_zoo3
 import yaml
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.evaluation import evaluate_policy
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from sb3_wp import WeightPerturbation
 from sb3_wp.distributions import ShellPerturbation
-from sb3_wp.zoo import CONFIG_DIR, ZooExperimentManager, enjoy, plot, register, train, zoo_config
+from sb3_wp.zoo import (
+    CONFIG_DIR,
+    ZooExperimentManager,
+    config_entries,
+    enjoy,
+    learning_curves,
+    plot,
+    register,
+    train,
+    zoo_config,
+)
 
 PENDULUM_STEPS = 200  # Pendulum-v1's episode length, fixed by its TimeLimit
 PENDULUM_CONFIG = {
@@ -86,6 +98,31 @@ def test_plot_writes_learning_curves(pendulum_run):
         code = plot(["--env", "Pendulum-v1", "-f", str(folder / "logs"), "-y", y_axis, "-w", "2", "-o", str(out)])
         assert code == 0
         assert out.stat().st_size > 0
+
+
+def test_learning_curves_are_the_rolling_mean_of_the_monitor_file(pendulum_run):
+    folder, _ = pendulum_run
+    run = folder / "logs" / "wp" / "Pendulum-v1_1"
+    (monitor,) = run.glob("*.monitor.csv")
+    with monitor.open() as file:
+        next(file)  # the JSON header line
+        episodes = list(csv.DictReader(file))
+    lengths = np.array([int(row["l"]) for row in episodes])
+    rewards = np.array([float(row["r"]) for row in episodes])
+    window = 3  # odd, so that a rolling median would differ from the mean
+    assert len(episodes) > window
+    # By hand: x is the env steps at each episode's end, y the mean of the last `window` episode returns.
+    expected_x = np.cumsum(lengths)[window - 1 :]
+    expected_y = np.array([rewards[end - window + 1 : end + 1].mean() for end in range(window - 1, len(rewards))])
+    curves = learning_curves(folder / "logs", "Pendulum-v1", None, "train", "steps", window)
+    assert set(curves) == {"wp/Pendulum-v1_1"}
+    x, y = curves["wp/Pendulum-v1_1"]
+    np.testing.assert_array_equal(x, expected_x)
+    np.testing.assert_allclose(y, expected_y, rtol=1e-12)
+    evaluations = np.load(run / "evaluations.npz")
+    x, y = learning_curves(folder / "logs", "Pendulum-v1", ["wp"], "eval", "steps", window)["wp/Pendulum-v1_1"]
+    np.testing.assert_array_equal(x, evaluations["timesteps"])
+    np.testing.assert_allclose(y, [np.mean(results) for results in evaluations["results"]], rtol=1e-12)
 
 
 def test_snr_callback_logs_snr_scalars(tmp_path):
@@ -226,3 +263,84 @@ def test_default_config_is_ours_where_we_have_an_entry_else_rl_zoo3s():
     assert zoo_config("ppo", "sb3_wp/CartPoleSwingUp-v0") == CONFIG_DIR / "ppo.yml"
     assert zoo_config("ppo", "CartPole-v1") == rl_zoo3_dir / "ppo.yml"
     assert zoo_config("sac", "sb3_wp/CartPoleSwingUp-v0") == rl_zoo3_dir / "sac.yml"
+
+
+def test_open_loop_episodes_reach_the_monitor_files_and_the_train_plot(tmp_path):
+    # The plate's spline policy is open-loop: its candidates run through mujoco.rollout, past the Monitor.
+    env_id, episode_steps, n_updates = "sb3_wp/FlappingPlate-v0", 600, 2
+    entry = config_entries(zoo_config("wp", env_id))[env_id]
+    logs = tmp_path / "logs"
+    budget = n_updates * (entry["n_perturbations"] + 1) * episode_steps
+    code = train(
+        ["--env", env_id, "-f", str(logs), "-n", str(budget), "--seed", "0", "--verbose", "0",
+         "--env-kwargs", "noise_std:0.0"]
+    )  # fmt: skip
+    assert code == 0
+    run = logs / "wp" / "sb3_wp-FlappingPlate-v0_1"
+    with open(run / "0.monitor.csv") as file:
+        header, rows = file.readline(), list(csv.DictReader(file))
+    assert header.startswith("#") and '"env_id": "sb3_wp/FlappingPlate-v0"' in header
+    # Every episode of every update: the value rollout and the candidates, each the full 600 steps.
+    assert len(rows) == n_updates * (entry["n_perturbations"] + 1)
+    assert all(int(row["l"]) == episode_steps for row in rows)
+    times = [float(row["t"]) for row in rows]
+    assert times == sorted(times)
+    # The first episode is the value rollout of the starting weights: the step API scores it the same.
+    start = WeightPerturbation("SplinePolicy", env_id, policy_kwargs=eval(entry["policy_kwargs"]))
+    eval_env = make_vec_env(env_id, n_envs=1, env_kwargs={"noise_std": 0.0})
+    (stepped_return,), _ = evaluate_policy(start, eval_env, n_eval_episodes=1, return_episode_rewards=True)
+    assert float(rows[0]["r"]) == pytest.approx(stepped_return, rel=1e-6)
+    curves = learning_curves(logs, env_id, ["wp"], "train", "steps", window=1)
+    steps, returns = curves["wp/sb3_wp-FlappingPlate-v0_1"]
+    np.testing.assert_array_equal(steps, episode_steps * np.arange(1, len(rows) + 1))
+    np.testing.assert_allclose(returns, [float(row["r"]) for row in rows])
+    assert plot(["--env", env_id, "-f", str(logs), "-y", "train", "-w", "1", "-o", str(tmp_path / "train.png")]) == 0
+
+
+def test_rollout_vec_env_from_the_config_trains_the_same_weights_as_dummy_vec_env(tmp_path):
+    weights = {}
+    for vec_env in ("rollout", "dummy"):
+        folder = tmp_path / vec_env
+        code = train(
+            ["--env", "sb3_wp/CartPoleSwingUp-v0", "-f", str(folder), "-n", "6800", "--seed", "1", "--eval-freq", "-1",
+             "--verbose", "0", "-params", f"vec_env:'{vec_env}'", "n_envs:17"]
+        )  # fmt: skip
+        assert code == 0
+        run = folder / "wp" / "sb3_wp-CartPoleSwingUp-v0_1"
+        model = WeightPerturbation.load(run / "sb3_wp-CartPoleSwingUp-v0.zip")
+        weights[vec_env] = model.policy.flat_parameters()
+        # Episode statistics reach the monitor file either way.
+        assert sum(1 for _ in run.glob("*monitor.csv")) >= 1
+    assert np.array_equal(weights["rollout"].numpy(), weights["dummy"].numpy())
+    assert np.abs(weights["rollout"].numpy()).max() > 0
+
+
+def test_packaged_swingup_entry_trains_on_the_rollout_vec_env(tmp_path):
+    from sb3_wp.envs import RolloutVecEnv
+
+    register()
+    env_id = "sb3_wp/CartPoleSwingUp-v0"
+    args = argparse.Namespace(algo="wp", env=env_id)
+    manager = ZooExperimentManager(
+        args, "wp", env_id, str(tmp_path / "logs"), eval_freq=-1, config=str(CONFIG_DIR / "wp.yml"), verbose=0
+    )
+    model, _ = manager.setup_experiment()
+    assert isinstance(model.get_env().unwrapped, RolloutVecEnv)
+    model.get_env().close()
+
+
+def test_a_short_zoo_run_logs_the_snr_online(tmp_path):
+    # The first-hour case: Pendulum, 30 000 steps (16 updates), the callback with its defaults.
+    entry = {"n_timesteps": 30_000, "policy": "LinearPolicy", "callback": "sb3_wp.callbacks.SNRCallback"}
+    config = write_config(tmp_path, {"Pendulum-v1": entry})
+    code = train(
+        ["--env", "Pendulum-v1", "-conf", str(config), "-f", str(tmp_path / "logs"), "-tb", str(tmp_path / "tb"),
+         "--seed", "0", "--eval-freq", "-1", "--verbose", "0"]
+    )  # fmt: skip
+    assert code == 0
+    accumulator = EventAccumulator(str(tmp_path / "tb" / "Pendulum-v1" / "WeightPerturbation_1"))
+    accumulator.Reload()
+    windows = [event.value for event in accumulator.Scalars("snr/window")]
+    # A value every 5 updates, and the last partial window when training ends.
+    assert windows[:3] == [5.0, 10.0, 15.0] and windows[-1] > 15.0
+    assert len(accumulator.Scalars("snr/measured")) == len(windows)

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 import torch as th
 from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_wrapper
 
 from sb3_wp.policies.base import PerturbablePolicy
 
@@ -45,11 +46,13 @@ class BarycentricPolicy(PerturbablePolicy):
 
     :param observation_space: observation space (``Box``), flattened to ``d`` dimensions
     :param action_space: action space (``Box`` or ``Discrete``)
-    :param low: lower grid bound per dimension (default: the observation space's, which must be finite)
-    :param high: upper grid bound per dimension (default: the observation space's, which must be finite)
+    :param low: lower grid bound per dimension (default: the observation space's, which must be finite;
+        ``WeightPerturbation`` passes the env's ``observation_grid`` where it declares one, see
+        :meth:`kwargs_from_env`)
+    :param high: upper grid bound per dimension (default: as for ``low``)
     :param n_points: vertices per dimension, one number for all or one per dimension; at least 2
         for a bounded dimension, at least 3 for a periodic one
-    :param periodic: which dimensions wrap around (default: none)
+    :param periodic: which dimensions wrap around (default: none, or the env's ``observation_grid``)
     :param squash_output: squash ``Box`` actions with tanh and rescale them to the bounds
     """
 
@@ -93,6 +96,39 @@ class BarycentricPolicy(PerturbablePolicy):
         strides = np.cumprod([1, *self.n_points[:0:-1]])[::-1].copy()
         self.register_buffer("_strides", th.as_tensor(strides, dtype=th.int64), persistent=False)
         self.vertex_values = th.nn.Parameter(th.zeros(self.n_vertices, self.output_dim))
+        # The same grid as numpy arrays, for forward_batch_numpy.
+        self._numpy_grid = {
+            "low": low_array,
+            "cells_per_unit": cells / (high_array - low_array),
+            "n_cells": cells.astype(np.float64),
+            "n_points": points.astype(np.int64),
+            "periodic": periodic_array,
+            "strides": strides.astype(np.int64),
+            "steps": np.concatenate([np.zeros((1, dims), np.int64), np.tril(np.ones((dims, dims), np.int64))]),
+        }
+
+    @classmethod
+    def kwargs_from_env(cls, env: VecEnv) -> dict[str, Any]:
+        """
+        The grid the env declares in its ``observation_grid`` attribute (``low``, ``high``, ``periodic``).
+
+        An observation space is unbounded where the physics does not bound it (velocities), yet a grid
+        must stop somewhere; an env that knows the region its task visits declares it there. The
+        declaration describes the env's own observations, so it is not used when a wrapper changed their
+        shape or a ``VecNormalize`` rescales them: then ``low`` and ``high`` must be given.
+
+        :param env: the training env
+        :return: ``low``, ``high`` and ``periodic`` as declared, or nothing
+        """
+        if not env.has_attr("observation_grid"):
+            return {}
+        normalize = unwrap_vec_wrapper(env, VecNormalize)
+        if normalize is not None and normalize.norm_obs:
+            return {}
+        grid = env.get_attr("observation_grid", indices=[0])[0]
+        if any(len(grid[key]) != int(np.prod(env.observation_space.shape)) for key in ("low", "high", "periodic")):
+            return {}
+        return {key: list(grid[key]) for key in ("low", "high", "periodic")}
 
     @staticmethod
     def _bound(value: list[float] | None, space_bound: np.ndarray, name: str, dims: int) -> np.ndarray:
@@ -100,7 +136,11 @@ class BarycentricPolicy(PerturbablePolicy):
         if array.shape != (dims,):
             raise ValueError(f"{name} must be a list of {dims} numbers, got {value!r}")
         if not np.all(np.isfinite(array)):
-            source = "the observation space's bounds are not" if value is None else "it is not"
+            source = (
+                "the observation space's bounds are not, and the env declares no observation_grid"
+                if value is None
+                else "it is not"
+            )
             raise ValueError(f"{name} must be finite ({source}): pass {dims} finite numbers, got {array.tolist()}")
         return array
 
@@ -130,6 +170,35 @@ class BarycentricPolicy(PerturbablePolicy):
         (values,) = self.unflatten(params)
         touched = th.gather(values, 1, vertices.unsqueeze(2).expand(-1, -1, self.output_dim))
         return th.einsum("kv,kvo->ko", weights.to(values.dtype), touched)
+
+    def forward_batch_numpy(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
+        # vertices_and_weights and forward_batch step by step, in numpy (the same operations, so the same bits).
+        grid_arrays = self._numpy_grid
+        n_cells = grid_arrays["n_cells"]
+        grid = (obs.astype(np.float64) - grid_arrays["low"]) * grid_arrays["cells_per_unit"]
+        grid = np.where(
+            grid_arrays["periodic"], np.remainder(grid, n_cells), np.minimum(np.maximum(grid, 0.0), n_cells)
+        )
+        base = np.minimum(np.floor(grid), n_cells - 1)
+        fraction = grid - base
+        order = np.argsort(-fraction, axis=1, kind="stable")
+        rows = np.arange(len(obs))[:, None]
+        sorted_fraction = fraction[rows, order]
+        dims = obs.shape[1]
+        weights = np.empty((len(obs), dims + 1))
+        weights[:, 0] = 1.0 - sorted_fraction[:, 0]
+        weights[:, 1:dims] = sorted_fraction[:, :-1] - sorted_fraction[:, 1:]
+        weights[:, dims] = sorted_fraction[:, -1]
+        # Vertex k adds one grid step along each of the k largest fractional coordinates: row k of the
+        # lower-triangular `steps`, permuted by the order.
+        steps = np.zeros((len(obs), dims + 1, dims), dtype=np.int64)
+        steps[rows[:, :, None], np.arange(dims + 1)[None, :, None], order[:, None, :]] = grid_arrays["steps"]
+        coordinates = base.astype(np.int64)[:, None, :] + steps
+        vertices = np.remainder(coordinates, grid_arrays["n_points"]) @ grid_arrays["strides"]
+        values = params.reshape(len(params), self.n_vertices, self.output_dim)
+        touched = values[rows, vertices]
+        # Accumulated in vertex order, as torch's einsum adds the products on CPU.
+        return np.add.accumulate(weights.astype(values.dtype)[:, :, None] * touched, axis=1)[:, -1]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 from abc import abstractmethod
+from functools import cached_property
 from typing import Any, ClassVar
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.running_mean_std import RunningMeanStd
+from stable_baselines3.common.vec_env import VecEnv
 
 
 class PerturbablePolicy(BasePolicy):
@@ -24,13 +27,20 @@ class PerturbablePolicy(BasePolicy):
     :param action_space: action space of the environment
     :param squash_output: for ``Box`` actions, squash the output with tanh and rescale it to the bounds
         instead of clipping it
+    :param normalize_observations: act on ``(o - μ) / sqrt(v + 1e-8)`` with per-coordinate statistics
+        ``μ, v`` held as buffers (saved with the policy, not perturbed; the identity until
+        :meth:`set_observation_statistics` sets them), as random search's V2 does
     """
 
     #: True when the action depends on time only, not on the state (enables open-loop fast paths).
     open_loop: ClassVar[bool] = False
 
     def __init__(
-        self, observation_space: spaces.Space, action_space: spaces.Space, squash_output: bool = False
+        self,
+        observation_space: spaces.Space,
+        action_space: spaces.Space,
+        squash_output: bool = False,
+        normalize_observations: bool = False,
     ) -> None:
         if not isinstance(observation_space, spaces.Box):
             raise ValueError(
@@ -44,13 +54,69 @@ class PerturbablePolicy(BasePolicy):
             raise ValueError("squash_output=True needs a Box action_space")
         if squash_output and not np.all(np.isfinite(action_space.low) & np.isfinite(action_space.high)):
             raise ValueError("squash_output=True needs finite action bounds")
+        if not isinstance(normalize_observations, bool):
+            raise ValueError(f"normalize_observations must be a bool, got {normalize_observations!r}")
         super().__init__(observation_space, action_space, squash_output=squash_output)
+        self.normalize_observations = normalize_observations
+        if normalize_observations:
+            # float64, and never cast with the parameters: the statistics accumulate over a whole run.
+            # The count starts where SB3's RunningMeanStd starts, at a tiny weight on the identity.
+            self.register_buffer("observation_mean", th.zeros(self.obs_dim, dtype=th.float64))
+            self.register_buffer("observation_var", th.ones(self.obs_dim, dtype=th.float64))
+            self.register_buffer("observation_count", th.tensor(1e-4, dtype=th.float64))
 
-    @property
+    def observation_statistics(self) -> RunningMeanStd:
+        """:return: a copy of the normalisation statistics (mean, variance and the count behind them)"""
+        if not self.normalize_observations:
+            raise ValueError(f"this {type(self).__name__} was built with normalize_observations=False")
+        statistics = RunningMeanStd(shape=(self.obs_dim,))
+        statistics.mean = self.observation_mean.cpu().numpy().copy()
+        statistics.var = self.observation_var.cpu().numpy().copy()
+        statistics.count = float(self.observation_count)
+        return statistics
+
+    def set_observation_statistics(self, statistics: RunningMeanStd) -> None:
+        """:param statistics: per-coordinate mean, variance and count of the observations to normalise by"""
+        if not self.normalize_observations:
+            raise ValueError(f"this {type(self).__name__} was built with normalize_observations=False")
+        with th.no_grad():
+            self.observation_mean.copy_(th.as_tensor(np.reshape(statistics.mean, -1)))
+            self.observation_var.copy_(th.as_tensor(np.reshape(statistics.var, -1)))
+            self.observation_count.fill_(float(statistics.count))
+
+    def _normalize(self, obs: th.Tensor) -> th.Tensor:
+        if not self.normalize_observations:
+            return obs
+        return (obs - self.observation_mean.to(obs.dtype)) / th.sqrt(self.observation_var.to(obs.dtype) + 1e-8)
+
+    def _normalize_array(self, obs: np.ndarray) -> np.ndarray:
+        """:meth:`_normalize` in numpy, with the same float32 operations in the same order (the same bits)."""
+        if not self.normalize_observations:
+            return obs
+        mean = self.observation_mean.cpu().numpy().astype(obs.dtype)
+        var = self.observation_var.cpu().numpy().astype(obs.dtype)
+        return (obs - mean) / np.sqrt(var + obs.dtype.type(1e-8))
+
+    @classmethod
+    def kwargs_from_env(cls, env: VecEnv) -> dict[str, Any]:
+        """
+        Defaults for this policy's arguments that the environment declares, beyond its spaces.
+
+        The policy is built from the spaces alone (SB3's ``policy_class(observation_space, action_space,
+        **policy_kwargs)``), so it can be loaded without an env; the algorithm calls this once, before
+        building it, and the user's ``policy_kwargs`` take precedence.
+
+        :param env: the training env
+        :return: keyword arguments (none by default)
+        """
+        return {}
+
+    # Cached: the spaces never change, and the forward passes read these at every call.
+    @cached_property
     def obs_dim(self) -> int:
         return int(np.prod(self.observation_space.shape))
 
-    @property
+    @cached_property
     def output_dim(self) -> int:
         """One output per action dimension (Box) or per action (Discrete)."""
         if isinstance(self.action_space, spaces.Discrete):
@@ -104,7 +170,7 @@ class PerturbablePolicy(BasePolicy):
 
     def forward(self, obs: th.Tensor, deterministic: bool = True) -> th.Tensor:
         """:return: raw outputs of the policy with its own weights, shape ``(batch, output_dim)``"""
-        obs = obs.reshape(obs.shape[0], -1).to(self.dtype)
+        obs = self._normalize(obs.reshape(obs.shape[0], -1).to(self.dtype))
         params = th.nn.utils.parameters_to_vector(self.parameters())
         return self.forward_batch(obs, params.expand(obs.shape[0], -1))
 
@@ -123,6 +189,18 @@ class PerturbablePolicy(BasePolicy):
     def _predict(self, observation: th.Tensor, deterministic: bool = True) -> th.Tensor:
         return self.outputs_to_actions(self.forward(observation))
 
+    def forward_batch_numpy(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray | None:
+        """
+        :meth:`forward_batch` in numpy, bit for bit, for policies so small that torch's per-call overhead
+        would cost more than the arithmetic (benchmarks/barycentric.py measures both). Products are summed in
+        index order, as torch's CPU kernels sum them, so that both paths agree exactly (tests check it).
+
+        :param obs: float32 observations, shape ``(K, obs_dim)``
+        :param params: parameter vectors, shape ``(K, n_params)``
+        :return: outputs, shape ``(K, output_dim)``, or None where the policy has no numpy forward (the default)
+        """
+        return None
+
     def batched_actions(self, obs: np.ndarray, params: th.Tensor) -> np.ndarray:
         """
         Environment actions of K policies at once: one call per vector-env step.
@@ -131,15 +209,25 @@ class PerturbablePolicy(BasePolicy):
         :param params: parameter vectors, shape ``(K, n_params)``, on the policy's device
         :return: actions ready for ``VecEnv.step``, exactly what :meth:`predict` would return per policy
         """
-        with th.inference_mode():
-            obs_tensor = th.from_numpy(np.asarray(obs, dtype=np.float32)).to(params.device, params.dtype)
-            obs_tensor = obs_tensor.reshape(len(obs), -1)
-            actions = self.outputs_to_actions(self.forward_batch(obs_tensor, params)).cpu().numpy()
+        obs_array = self._normalize_array(np.asarray(obs, dtype=np.float32).reshape(len(obs), -1))
+        outputs = None
+        # tanh differs between numpy and torch in the last bit: squashed actions take the torch path.
+        if params.device.type == "cpu" and not self.squash_output:
+            outputs = self.forward_batch_numpy(obs_array, params.detach().numpy())
+        if outputs is None:
+            with th.inference_mode():
+                obs_tensor = th.from_numpy(obs_array).to(params.device, params.dtype)
+                actions = self.outputs_to_actions(self.forward_batch(obs_tensor, params)).cpu().numpy()
+        elif isinstance(self.action_space, spaces.Discrete):
+            actions = outputs.argmax(axis=1)
+        else:
+            actions = outputs.reshape(-1, *self.action_space.shape)
         if isinstance(self.action_space, spaces.Discrete):
             return actions
         if self.squash_output:
             return self.unscale_action(actions)
-        return np.clip(actions, self.action_space.low, self.action_space.high)
+        # np.clip's own definition, without its Python wrapper's cost.
+        return np.minimum(np.maximum(actions, self.action_space.low), self.action_space.high)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

@@ -25,6 +25,7 @@ class LinearPolicy(PerturbablePolicy):
     :param bias: add a bias ``b`` (after ``W`` in the parameter vector)
     :param squash_output: squash ``Box`` actions with tanh and rescale them to the bounds
     :param initial_weight: initial value of every entry of ``W`` (on the bowl, ``1.0`` is the paper's ``w₀ = 1``)
+    :param normalize_observations: act on normalised observations (see :class:`PerturbablePolicy`)
     """
 
     def __init__(
@@ -34,8 +35,11 @@ class LinearPolicy(PerturbablePolicy):
         bias: bool = False,
         squash_output: bool = False,
         initial_weight: float = 0.0,
+        normalize_observations: bool = False,
     ) -> None:
-        super().__init__(observation_space, action_space, squash_output=squash_output)
+        super().__init__(
+            observation_space, action_space, squash_output=squash_output, normalize_observations=normalize_observations
+        )
         if (
             isinstance(initial_weight, bool)
             or not isinstance(initial_weight, (int, float))
@@ -55,7 +59,15 @@ class LinearPolicy(PerturbablePolicy):
         outputs = th.bmm(weight, obs.unsqueeze(-1)).squeeze(-1)
         return outputs + bias[0] if bias else outputs
 
+    def forward_batch_numpy(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
+        weight = params[:, : self.output_dim * self.obs_dim].reshape(len(params), self.output_dim, self.obs_dim)
+        # Accumulated in index order, as torch's bmm adds the products on CPU.
+        outputs = np.add.accumulate(weight * obs[:, None, :], axis=2)[:, :, -1]
+        return outputs + params[:, self.output_dim * self.obs_dim :] if self.bias else outputs
+
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
-        data.update(bias=self.bias, initial_weight=self.initial_weight)
+        data.update(
+            bias=self.bias, initial_weight=self.initial_weight, normalize_observations=self.normalize_observations
+        )
         return data
