@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from sb3_wp import snr
-from sb3_wp.experiments.reshape_cartpole import noise_corrected_cosines
+from sb3_wp.experiments.reshape_cartpole import noise_corrected_cosines, participation_ratio
 from sb3_wp.experiments.reshape_map import (
     ESTIMATORS,
     break_even,
@@ -130,3 +130,13 @@ def test_noise_corrected_cosines_recover_the_cosines_to_the_truth(error_ratio):
     assert probe == pytest.approx(cosine(first, grad), abs=0.02)
     assert reference == pytest.approx(cosine((first + second) / 2, grad), abs=0.02)
     assert all(math.isnan(value) for value in noise_corrected_cosines(-0.1))
+
+
+def test_participation_ratio_of_the_gradient_families():
+    rng = np.random.default_rng(2)
+    assert participation_ratio(np.ones(50)) == pytest.approx(1.0)
+    assert participation_ratio(np.eye(50)[3]) == pytest.approx(1 / 50)
+    gaussian = np.mean([participation_ratio(draw_gradient("gaussian", 2000, rng)) for _ in range(20)])
+    cauchy = np.mean([participation_ratio(draw_gradient("cauchy", 2000, rng)) for _ in range(20)])
+    assert gaussian == pytest.approx(1 / 3, rel=0.05)
+    assert cauchy < 0.01

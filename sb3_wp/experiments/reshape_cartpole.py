@@ -14,7 +14,9 @@ estimate), the exponential average with ``β = 0.9`` after ``t`` updates (the di
 momentum), and probe ``A``. The reference is itself noisy; if the probe errors are independent and of equal
 size, ``cos(A, B) ≈ cos(A, g)²``, and the reference (twice the data) has
 ``cos(ref, g)² ≈ 1 / (1 + (1/cos(A, g)² − 1) / 2)``. The estimated cosine to the smoothed gradient ``g``
-of an estimator independent of the reference is then ``cos(est, ref) / cos(ref, g)``.
+of an estimator independent of the reference is then ``cos(est, ref) / cos(ref, g)``. The reference's
+:func:`participation_ratio` places the task's gradient between the study's two gradient families (its
+noise spreads it, so the true gradient is at least as concentrated).
 """
 
 from __future__ import annotations
@@ -40,6 +42,20 @@ QUICK_CONFIG: dict[str, Any] = {
 
 def _cosine(first: np.ndarray, second: np.ndarray) -> float:
     return float(first @ second / (np.linalg.norm(first) * np.linalg.norm(second)))
+
+
+def participation_ratio(grad: np.ndarray) -> float:
+    """
+    How evenly a gradient spreads over its coordinates: ``(Σ g_i²)² / (N Σ g_i⁴)``.
+
+    1 for equal magnitudes, ``1/N`` for a single coordinate, about 1/3 for i.i.d. Gaussian entries
+    (the reshaping study's ``"gaussian"`` family) and near ``1/N`` for its heavy-tailed ``"cauchy"`` one.
+
+    :param grad: the gradient, shape ``(N,)``
+    :return: the ratio, in ``[1/N, 1]``
+    """
+    squares = grad**2
+    return float(squares.sum() ** 2 / (len(grad) * (squares**2).sum()))
 
 
 def noise_corrected_cosines(agreement: float) -> tuple[float, float]:
@@ -111,6 +127,7 @@ def estimator_cosines(config: dict[str, Any], n_updates: int, seed: int = 0) -> 
         single_update_cosine=float(np.mean(single)) / reference_cosine,
         averaged_cosines_raw=averaged_cosines,
         averaged_cosine=averaged_cosines[-1] / reference_cosine,
+        reference_participation=participation_ratio(reference),
         norms=dict(reference=float(np.linalg.norm(reference)), first=float(np.linalg.norm(first))),
     )
 
