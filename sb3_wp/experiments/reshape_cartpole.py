@@ -119,7 +119,7 @@ def estimator_cosines(config: dict[str, Any], n_updates: int, seed: int = 0) -> 
         n_params=n_params,
         n_perturbations=model.n_perturbations,
         sigma=sigma,
-        probe_rollouts=2 * (2 * n_params + 4),
+        probe_rollouts=len(first_directions) * 2,
         probe_agreement=agreement,
         probe_cosine=probe_cosine,
         reference_cosine=reference_cosine,
@@ -153,7 +153,7 @@ def reshape_cartpole(options: RunOptions) -> FigureResult:
         Check(
             "the two independent probes agree in direction (cosine > 0)",
             result["probe_agreement"] > 0,
-            f"cos(A, B) = {result['probe_agreement']:.3f} with {result['probe_rollouts'] // 2} rollouts each",
+            f"cos(A, B) = {result['probe_agreement']:.3f} with {result['probe_rollouts']} rollouts each",
         ),
         Check(
             "averaging updates raises the cosine to the reference over one update's",
@@ -166,7 +166,7 @@ def reshape_cartpole(options: RunOptions) -> FigureResult:
     figure, axes = new_figure(1, width=6.5, height=4.3)
     axes.plot(updates, corrected, "o-", label=f"β = {MOMENTUM} average of Σ⁻¹Δw")
     axes.axhline(result["single_update_cosine"], color="C1", label="one update's Σ⁻¹Δw (pairwise)")
-    axes.axhline(result["probe_cosine"], color="C2", label=f"probe, {result['probe_rollouts'] // 2} rollouts")
+    axes.axhline(result["probe_cosine"], color="C2", label=f"probe, {result['probe_rollouts']} rollouts")
     axes.set(
         xlabel="updates averaged (weights fixed)",
         ylabel="estimated cos(estimate, g)",
