@@ -14,7 +14,9 @@ estimate), the exponential average with ``β = 0.9`` after ``t`` updates (the di
 momentum), and probe ``A``. The reference is itself noisy; if the probe errors are independent and of equal
 size, ``cos(A, B) ≈ cos(A, g)²``, and the reference (twice the data) has
 ``cos(ref, g)² ≈ 1 / (1 + (1/cos(A, g)² − 1) / 2)``. The estimated cosine to the smoothed gradient ``g``
-of an estimator independent of the reference is then ``cos(est, ref) / cos(ref, g)``.
+of an estimator independent of the reference is then ``cos(est, ref) / cos(ref, g)``. The reference's
+:func:`participation_ratio` places the task's gradient between the study's two gradient families (its
+noise spreads it, so the true gradient is at least as concentrated).
 """
 
 from __future__ import annotations
@@ -40,6 +42,37 @@ QUICK_CONFIG: dict[str, Any] = {
 
 def _cosine(first: np.ndarray, second: np.ndarray) -> float:
     return float(first @ second / (np.linalg.norm(first) * np.linalg.norm(second)))
+
+
+def participation_ratio(grad: np.ndarray) -> float:
+    """
+    How evenly a gradient spreads over its coordinates: ``(Σ g_i²)² / (N Σ g_i⁴)``.
+
+    1 for equal magnitudes, ``1/N`` for a single coordinate, about 1/3 for i.i.d. Gaussian entries
+    (the reshaping study's ``"gaussian"`` family) and near ``1/N`` for its heavy-tailed ``"cauchy"`` one.
+
+    :param grad: the gradient, shape ``(N,)``
+    :return: the ratio, in ``[1/N, 1]``
+    """
+    squares = grad**2
+    return float(squares.sum() ** 2 / (len(grad) * (squares**2).sum()))
+
+
+def noise_corrected_cosines(agreement: float) -> tuple[float, float]:
+    """
+    Cosines to the true gradient of one probe and of the joint fit of two, from the probes' agreement.
+
+    With ``A = g + e_A`` and ``B = g + e_B``, independent errors of equal expected size ``|e|² = r |g|²``
+    and nearly orthogonal to ``g`` and to each other (large ``N``): ``cos(A, B) ≈ 1 / (1 + r) = cos(A, g)²``,
+    and the joint fit, with half the error variance, has ``cos(ref, g)² ≈ 1 / (1 + r/2)``.
+
+    :param agreement: ``cos(A, B)``
+    :return: ``(cos(A, g), cos(ref, g))``; nan for ``agreement <= 0``
+    """
+    if not agreement > 0:
+        return math.nan, math.nan
+    ratio = 1 / agreement - 1
+    return math.sqrt(agreement), 1 / math.sqrt(1 + ratio / 2)
 
 
 def estimator_cosines(config: dict[str, Any], n_updates: int, seed: int = 0) -> dict[str, Any]:
@@ -80,14 +113,13 @@ def estimator_cosines(config: dict[str, Any], n_updates: int, seed: int = 0) -> 
         averaged_cosines.append(_cosine(average, reference))
 
     agreement = _cosine(first, second)
-    probe_cosine = math.sqrt(agreement) if agreement > 0 else math.nan
-    reference_cosine = 1 / math.sqrt(1 + (1 / probe_cosine**2 - 1) / 2) if agreement > 0 else math.nan
+    probe_cosine, reference_cosine = noise_corrected_cosines(agreement)
     single = [_cosine(update, reference) for update in whitened_updates]
     return dict(
         n_params=n_params,
         n_perturbations=model.n_perturbations,
         sigma=sigma,
-        probe_rollouts=2 * (2 * n_params + 4),
+        probe_rollouts=len(first_directions) * 2,
         probe_agreement=agreement,
         probe_cosine=probe_cosine,
         reference_cosine=reference_cosine,
@@ -95,6 +127,7 @@ def estimator_cosines(config: dict[str, Any], n_updates: int, seed: int = 0) -> 
         single_update_cosine=float(np.mean(single)) / reference_cosine,
         averaged_cosines_raw=averaged_cosines,
         averaged_cosine=averaged_cosines[-1] / reference_cosine,
+        reference_participation=participation_ratio(reference),
         norms=dict(reference=float(np.linalg.norm(reference)), first=float(np.linalg.norm(first))),
     )
 
@@ -120,7 +153,7 @@ def reshape_cartpole(options: RunOptions) -> FigureResult:
         Check(
             "the two independent probes agree in direction (cosine > 0)",
             result["probe_agreement"] > 0,
-            f"cos(A, B) = {result['probe_agreement']:.3f} with {result['probe_rollouts'] // 2} rollouts each",
+            f"cos(A, B) = {result['probe_agreement']:.3f} with {result['probe_rollouts']} rollouts each",
         ),
         Check(
             "averaging updates raises the cosine to the reference over one update's",
@@ -133,7 +166,7 @@ def reshape_cartpole(options: RunOptions) -> FigureResult:
     figure, axes = new_figure(1, width=6.5, height=4.3)
     axes.plot(updates, corrected, "o-", label=f"β = {MOMENTUM} average of Σ⁻¹Δw")
     axes.axhline(result["single_update_cosine"], color="C1", label="one update's Σ⁻¹Δw (pairwise)")
-    axes.axhline(result["probe_cosine"], color="C2", label=f"probe, {result['probe_rollouts'] // 2} rollouts")
+    axes.axhline(result["probe_cosine"], color="C2", label=f"probe, {result['probe_rollouts']} rollouts")
     axes.set(
         xlabel="updates averaged (weights fixed)",
         ylabel="estimated cos(estimate, g)",
