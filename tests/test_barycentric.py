@@ -291,7 +291,10 @@ def test_numpy_forward_equals_torch_bit_for_bit(low, high, n_points, periodic, o
     params = th.randn(len(states), policy.n_params, generator=th.Generator().manual_seed(1))
     with th.inference_mode():
         expected = policy.forward_batch(th.from_numpy(states.astype(np.float32)), params).numpy()
-    np.testing.assert_array_equal(policy.forward_batch_numpy(states.astype(np.float32), params.numpy()), expected)
+    outputs = policy.forward_batch_numpy(states.astype(np.float32), params.numpy())
+    # Bit patterns, signed zeros included.
+    np.testing.assert_array_equal(np.signbit(outputs), np.signbit(expected))
+    np.testing.assert_array_equal(outputs, expected)
     with th.inference_mode():
         outputs = policy.outputs_to_actions(th.from_numpy(expected)).numpy()
     np.testing.assert_array_equal(policy.batched_actions(states, params), np.clip(outputs, -1.0, 1.0))

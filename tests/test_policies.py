@@ -154,5 +154,8 @@ def test_linear_numpy_forward_equals_torch_bit_for_bit(obs_dim, action_space, bi
     obs = np.random.default_rng(0).normal(scale=4.0, size=(500, obs_dim))
     with th.inference_mode():
         expected = policy.forward_batch(th.from_numpy(obs.astype(np.float32)).to(dtype), params).numpy()
-    np.testing.assert_array_equal(policy.forward_batch_numpy(obs.astype(np.float32), params.numpy()), expected)
+    outputs = policy.forward_batch_numpy(obs.astype(np.float32), params.numpy())
+    # Bit patterns, signed zeros included.
+    np.testing.assert_array_equal(np.signbit(outputs), np.signbit(expected))
+    np.testing.assert_array_equal(outputs, expected)
     np.testing.assert_array_equal(policy.batched_actions(obs, params), torch_actions(policy, obs, params))

@@ -101,7 +101,6 @@ class BarycentricPolicy(PerturbablePolicy):
             "n_points": points.astype(np.int64),
             "periodic": periodic_array,
             "strides": strides.astype(np.int64),
-            "steps": np.concatenate([np.zeros((1, dims), np.int64), np.tril(np.ones((dims, dims), np.int64))]),
         }
 
     @staticmethod
@@ -142,33 +141,32 @@ class BarycentricPolicy(PerturbablePolicy):
         return th.einsum("kv,kvo->ko", weights.to(values.dtype), touched)
 
     def forward_batch_numpy(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
-        # vertices_and_weights and forward_batch step by step, in numpy (the same operations, so the same bits).
+        # vertices_and_weights and forward_batch in numpy: the same float operations, so the same bits.
         grid_arrays = self._numpy_grid
-        n_cells = grid_arrays["n_cells"]
+        n_cells, n_points, strides = grid_arrays["n_cells"], grid_arrays["n_points"], grid_arrays["strides"]
         grid = (obs.astype(np.float64) - grid_arrays["low"]) * grid_arrays["cells_per_unit"]
         grid = np.where(
             grid_arrays["periodic"], np.remainder(grid, n_cells), np.minimum(np.maximum(grid, 0.0), n_cells)
         )
         base = np.minimum(np.floor(grid), n_cells - 1)
-        fraction = grid - base
-        order = np.argsort(-fraction, axis=1, kind="stable")
+        order = np.argsort(base - grid, axis=1, kind="stable")
         rows = np.arange(len(obs))[:, None]
-        sorted_fraction = fraction[rows, order]
-        dims = obs.shape[1]
-        weights = np.empty((len(obs), dims + 1))
-        weights[:, 0] = 1.0 - sorted_fraction[:, 0]
-        weights[:, 1:dims] = sorted_fraction[:, :-1] - sorted_fraction[:, 1:]
-        weights[:, dims] = sorted_fraction[:, -1]
-        # Vertex k adds one grid step along each of the k largest fractional coordinates: row k of the
-        # lower-triangular `steps`, permuted by the order.
-        steps = np.zeros((len(obs), dims + 1, dims), dtype=np.int64)
-        steps[rows[:, :, None], np.arange(dims + 1)[None, :, None], order[:, None, :]] = grid_arrays["steps"]
-        coordinates = base.astype(np.int64)[:, None, :] + steps
-        vertices = np.remainder(coordinates, grid_arrays["n_points"]) @ grid_arrays["strides"]
-        values = params.reshape(len(params), self.n_vertices, self.output_dim)
-        touched = values[rows, vertices]
+        # 1, the fractional coordinates in decreasing order, 0: the weights are the successive differences.
+        padded = np.zeros((len(obs), obs.shape[1] + 2))
+        padded[:, 0] = 1.0
+        padded[:, 1:-1] = (grid - base)[rows, order]
+        # Negated differences rather than reversed ones: the same signed zeros as torch's -diff.
+        weights = -(padded[:, 1:] - padded[:, :-1])
+        # Vertex k steps from vertex k - 1 along the k-th largest fraction: one stride, or back across the
+        # seam of a periodic dimension (in integers, so exactly the vertices of vertices_and_weights).
+        cell = base.astype(np.int64)
+        step = np.where(cell < n_points - 1, strides, strides * (1 - n_points))
+        vertices = np.empty((len(obs), obs.shape[1] + 1), dtype=np.int64)
+        vertices[:, 0] = cell @ strides
+        vertices[:, 1:] = vertices[:, :1] + np.add.accumulate(step[rows, order], axis=1)
+        touched = params.reshape(len(params), self.n_vertices, self.output_dim)[rows, vertices]
         # Accumulated in vertex order, as torch's einsum adds the products on CPU.
-        return np.add.accumulate(weights.astype(values.dtype)[:, :, None] * touched, axis=1)[:, -1]
+        return np.add.accumulate(weights.astype(params.dtype)[:, :, None] * touched, axis=1)[:, -1]
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
