@@ -98,9 +98,12 @@ class BarycentricPolicy(PerturbablePolicy):
             "low": low_array,
             "cells_per_unit": cells / (high_array - low_array),
             "n_cells": cells.astype(np.float64),
-            "n_points": points.astype(np.int64),
+            "top_cell": cells.astype(np.float64) - 1,
             "periodic": periodic_array,
+            "last_vertex": points.astype(np.int64) - 1,
             "strides": strides.astype(np.int64),
+            # Stepping past a periodic dimension's last vertex lands on vertex 0: one stride minus the loop.
+            "seam": np.where(periodic_array, points * strides, 0).astype(np.int64),
         }
 
     @staticmethod
@@ -143,27 +146,28 @@ class BarycentricPolicy(PerturbablePolicy):
     def forward_batch_numpy(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
         # vertices_and_weights and forward_batch in numpy: the same float operations, so the same bits.
         grid_arrays = self._numpy_grid
-        n_cells, n_points, strides = grid_arrays["n_cells"], grid_arrays["n_points"], grid_arrays["strides"]
+        n_cells, strides = grid_arrays["n_cells"], grid_arrays["strides"]
         grid = (obs.astype(np.float64) - grid_arrays["low"]) * grid_arrays["cells_per_unit"]
         grid = np.where(
             grid_arrays["periodic"], np.remainder(grid, n_cells), np.minimum(np.maximum(grid, 0.0), n_cells)
         )
-        base = np.minimum(np.floor(grid), n_cells - 1)
+        base = np.minimum(np.floor(grid), grid_arrays["top_cell"])
         order = np.argsort(base - grid, axis=1, kind="stable")
         rows = np.arange(len(obs))[:, None]
+        n_queries, dims = obs.shape
         # 1, the fractional coordinates in decreasing order, 0: the weights are the successive differences.
-        padded = np.zeros((len(obs), obs.shape[1] + 2))
+        padded = np.zeros((n_queries, dims + 2))
         padded[:, 0] = 1.0
         padded[:, 1:-1] = (grid - base)[rows, order]
         # Negated differences rather than reversed ones: the same signed zeros as torch's -diff.
         weights = -(padded[:, 1:] - padded[:, :-1])
-        # Vertex k steps from vertex k - 1 along the k-th largest fraction: one stride, or back across the
-        # seam of a periodic dimension (in integers, so exactly the vertices of vertices_and_weights).
+        # Vertex k is vertex k - 1 plus one step along the k-th largest fraction, in flat indices (integers,
+        # so exactly the vertices of vertices_and_weights).
         cell = base.astype(np.int64)
-        step = np.where(cell < n_points - 1, strides, strides * (1 - n_points))
-        vertices = np.empty((len(obs), obs.shape[1] + 1), dtype=np.int64)
-        vertices[:, 0] = cell @ strides
-        vertices[:, 1:] = vertices[:, :1] + np.add.accumulate(step[rows, order], axis=1)
+        steps = np.empty((n_queries, dims + 1), dtype=np.int64)
+        steps[:, 0] = cell @ strides
+        steps[:, 1:] = (strides - (cell == grid_arrays["last_vertex"]) * grid_arrays["seam"])[rows, order]
+        vertices = np.add.accumulate(steps, axis=1)
         touched = params.reshape(len(params), self.n_vertices, self.output_dim)[rows, vertices]
         # Accumulated in vertex order, as torch's einsum adds the products on CPU.
         return np.add.accumulate(weights.astype(params.dtype)[:, :, None] * touched, axis=1)[:, -1]
