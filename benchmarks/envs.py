@@ -203,7 +203,9 @@ repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]}, MuJoCo {r
 {BATCH} cart-poles: `RolloutVecEnv` {medians["batched 1"]:,.0f} env steps/s on 1 thread, {medians["batched 2"]:,.0f}
 on 2; the bare `mujoco.rollout` calls {medians["raw rollout 2"]:,.0f} on 2; `DummyVecEnv` {medians["dummy"]:,.0f}
 (batched / Dummy: {batched_over_dummy:.1f}×). Fixed zero actions: no sub-env meets an end stop, so every step
-goes through `mujoco.rollout` (a step near a stop is redone on the sub-env's own `MjData`).
+goes through `mujoco.rollout` (a step near a stop is redone on the sub-env's own `MjData`). The pool's
+threads sleep between calls; on a machine whose cores are busy with other work, waking them costs more
+than the physics they share, and the thread ratio measures the load as much as the env.
 Load average during the run: {result["load_average_1min"]:.1f} on {result["machine"]["cores"]} cores.
 
 The cart-pole's step adds {python_us:.1f} µs of Python to {raw_us:.1f} µs of physics (action check,

@@ -147,7 +147,7 @@ class PerturbablePolicy(BasePolicy):
         """
         obs_array = np.asarray(obs, dtype=np.float32).reshape(len(obs), -1)
         outputs = None
-        # tanh differs between numpy and torch in the last bit: squashed actions take the torch path.
+        # numpy's tanh need not match torch's bit for bit: squashed actions take the torch path.
         if params.device.type == "cpu" and not self.squash_output:
             outputs = self.forward_batch_numpy(obs_array, params.detach().numpy())
         if outputs is None:
