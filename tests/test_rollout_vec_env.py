@@ -37,6 +37,8 @@ def single_env_trajectories(actions: np.ndarray, seed: int, **env_kwargs) -> lis
         steps = [(obs, None, None, None, None)]
         for action in actions[:, index]:
             obs, reward, terminated, truncated, info = env.step(action)
+            # Once rl_zoo3 is imported, its patched TimeLimit adds this key to every env's info.
+            info.pop("TimeLimit.truncated", None)
             steps.append((obs, reward, terminated, truncated, info))
             if terminated or truncated:
                 obs, _ = env.reset()
@@ -202,6 +204,8 @@ def test_make_vec_uses_the_vector_entry_point_and_matches_sync_vector_env():
                 for final, ref_final in zip(infos[key], ref_value, strict=True):
                     np.testing.assert_array_equal(final, ref_final)
             elif key == "final_info":
+                # Once rl_zoo3 is imported, its patched TimeLimit adds this key to every env's info.
+                ref_value = {k: v for k, v in ref_value.items() if not k.endswith("TimeLimit.truncated")}
                 assert infos[key].keys() == ref_value.keys()
                 for info_key in ref_value:
                     np.testing.assert_array_equal(infos[key][info_key], ref_value[info_key])
