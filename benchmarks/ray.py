@@ -332,7 +332,20 @@ def markdown(result: dict) -> str:
             f"| {name} | {1e3 * parts['driver']:.0f} | {1e3 * parts['per_worker']:.1f} "
             f"| {1e3 * parts['episode']:.1f} | {at['10']} / {at['100']} / {at['1000']} | {parts['max_speedup']:.0f} |"
         )
-    lines += ["", f"![speed-up vs workers]({os.path.relpath(ROOT / result['figure'], ROOT / 'docs')})"]
+    lines += [
+        "",
+        f"![speed-up vs workers]({os.path.relpath(ROOT / result['figure'], ROOT / 'docs')})",
+        "",
+        f"Reading: the load average was {result['load_average_1min']:.0f} on {result['machine']['cores']} cores "
+        "at the end of this run. Where it exceeds the cores, 2 workers do not get a second core's worth of CPU "
+        "and the 2-worker ratios say little about scaling; the Ray overhead (1 worker ÷ local, and the driver's "
+        "milliseconds next to the worker's hundreds) is what such a run measures. "
+        "The model's `episode` is the per-episode cost of a worker stepping its envs batched (17 or 9 per "
+        "policy forward); with a few episodes per worker it is higher. It leaves out network latency between "
+        "machines. What bends the curves down is the driver: `W · per_worker` for the cart-pole, whose "
+        "episodes are short, and for the MLP `driver(K)`, dominated by sampling and updating "
+        "K × 10,356 perturbations.",
+    ]
     return "\n".join(lines)
 
 
