@@ -7,8 +7,8 @@ runs them with the loop of :class:`~sb3_wp.evaluation.VecEnvEvaluator` (or the o
 where it applies) and sends back the episodes' returns, lengths, infos and its step count.
 
 Job ``j`` (episode ``j // K`` of candidate ``j % K``, the order of the other back-ends) starts from
-an env reset with the ``j``-th word of ``SeedSequence(seed)``'s state (:func:`job_seeds`), so results do not depend on how
-many workers ran the jobs, nor on how many envs each had.
+an env reset with the ``j``-th word of ``SeedSequence(seed)``'s state (:func:`job_seeds`), so results
+do not depend on how many workers ran the jobs, nor on how many envs each had.
 """
 
 from __future__ import annotations
