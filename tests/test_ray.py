@@ -22,6 +22,8 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_wp import WeightPerturbation
 from sb3_wp.evaluation import VecEnvEvaluator
 from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator
+from sb3_wp.experiments import compare as compare_module
+from sb3_wp.experiments import fig4 as fig4_module
 from sb3_wp.experiments.compare import main as compare_main
 from sb3_wp.experiments.plate import PLATE_CONFIG
 from sb3_wp.experiments.reproduce import main as reproduce_main
@@ -294,3 +296,23 @@ def test_evaluator_ray_with_worker_processes_is_refused_in_one_line(main, capsys
     assert capsys.readouterr().err.endswith(
         "error: --evaluator ray runs each run's candidates in parallel: use it with --workers 1\n"
     )
+
+
+def test_evaluator_reaches_the_runs_of_compare_and_reproduce(monkeypatch):
+    class Captured(Exception):
+        pass
+
+    captured = {}
+
+    def capture(function, tasks, workers, desc):
+        captured[desc] = tasks
+        raise Captured
+
+    monkeypatch.setattr(compare_module, "run_tasks", capture)
+    monkeypatch.setattr(fig4_module, "run_tasks", capture)
+    with pytest.raises(Captured):
+        compare_main(["--env", CARTPOLE, "--budget", "1000", "--evaluator", "ray"])
+    with pytest.raises(Captured):
+        reproduce_main(["fig4", "--quick", "--evaluator", "ray"])
+    assert sorted(captured) == ["compare sb3_wp/CartPoleSwingUp-v0", "fig4"]
+    assert all(task["evaluator"] == "ray" for tasks in captured.values() for task in tasks)
