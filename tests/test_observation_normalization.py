@@ -121,3 +121,19 @@ def test_zoo_yaml_turns_it_on(tmp_path):
     assert code == 0
     model = WeightPerturbation.load(tmp_path / "logs" / "wp" / "Pendulum-v1_1" / "Pendulum-v1.zip")
     assert model.normalize_observations and float(model.policy.observation_count) > 1000
+
+
+def test_evaluators_that_report_finished_episodes_only_are_refused():
+    from sb3_wp.evaluation import VecEnvEvaluator, resolve_evaluator
+
+    assert not resolve_evaluator("open_loop").reports_every_step
+    assert not resolve_evaluator("ray").reports_every_step
+    assert resolve_evaluator("vec_env").reports_every_step
+
+    class EpisodesOnly(VecEnvEvaluator):
+        reports_every_step = False
+
+    model = normalized_model(evaluator=EpisodesOnly)
+    with pytest.raises(ValueError, match="EpisodesOnly reports finished episodes only"):
+        model.learn(1)
+    assert model.num_timesteps == 0

@@ -20,7 +20,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -223,6 +223,8 @@ class RayEvaluator(CandidateEvaluator):
     :param env_kwargs: keyword arguments of ``env_id``
     :param max_restarts: how often Ray may restart a dead worker (and retry its call)
     """
+
+    reports_every_step: ClassVar[bool] = False
 
     def __init__(
         self,
