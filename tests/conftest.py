@@ -74,17 +74,22 @@ np.savez(out, before=before, after=after, reference=renderer.render())
 """
 
 
+def run_python(backend: str, *args: str) -> subprocess.CompletedProcess:
+    """:return: ``python ARGS`` run to its end in a fresh interpreter with MuJoCo's OpenGL backend set"""
+    return subprocess.run(
+        [sys.executable, *args],
+        env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+
+
 def rendering_backend() -> str:
     """:return: an OpenGL backend MuJoCo renders with here; skips the test (with each backend's error) if none"""
     errors = []
     for backend in [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else RENDER_BACKENDS:
-        probe = subprocess.run(
-            [sys.executable, "-c", _BACKEND_PROBE],
-            env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
-            capture_output=True,
-            text=True,
-            timeout=120,
-        )
+        probe = run_python(backend, "-c", _BACKEND_PROBE)
         if probe.returncode == 0:
             return backend
         errors.append(f"{backend}: {(probe.stderr.strip().splitlines() or [probe.returncode])[-1]}")
@@ -95,15 +100,8 @@ def check_rgb_array(env_id: str, module: str, tmp_path) -> None:
     """Frames of ``env_id`` in ``rgb_array`` mode are the scene: not blank, moving with the state, and equal to a
     bare MuJoCo render from the documented camera. Fails (not skips) when a backend exists and the env's render fails.
     """
-    backend = rendering_backend()
     out = tmp_path / "frames.npz"
-    result = subprocess.run(
-        [sys.executable, "-c", _RENDER_SCRIPT, env_id, module, str(out)],
-        env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    result = run_python(rendering_backend(), "-c", _RENDER_SCRIPT, env_id, module, str(out))
     assert result.returncode == 0, result.stderr
     frames = np.load(out)
     before, after = frames["before"], frames["after"]
@@ -115,12 +113,5 @@ def check_rgb_array(env_id: str, module: str, tmp_path) -> None:
 
 def run_render_script(script: str) -> None:
     """Run a rendering script, which prints "ok" at its end, in a fresh interpreter under a backend that renders."""
-    backend = rendering_backend()
-    result = subprocess.run(
-        [sys.executable, "-c", script],
-        env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    result = run_python(rendering_backend(), "-c", script)
     assert result.returncode == 0 and result.stdout.strip().endswith("ok"), result.stderr
