@@ -15,8 +15,9 @@ momentum), and probe ``A``. The reference is itself noisy; if the probe errors a
 size, ``cos(A, B) ≈ cos(A, g)²``, and the reference (twice the data) has
 ``cos(ref, g)² ≈ 1 / (1 + (1/cos(A, g)² − 1) / 2)``. The estimated cosine to the smoothed gradient ``g``
 of an estimator independent of the reference is then ``cos(est, ref) / cos(ref, g)``. The reference's
-:func:`participation_ratio` places the task's gradient between the study's two gradient families (its
-noise spreads it, so the true gradient is at least as concentrated).
+:func:`participation_ratio`, beside the median of each of the study's gradient families at the same ``N``
+(200 draws), places the task's gradient between them (the reference's noise spreads it, so the true
+gradient is at least as concentrated).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ import torch as th
 
 from sb3_wp import snr
 from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure
+from sb3_wp.experiments.reshape_map import GRADIENT_FAMILIES, draw_gradient
 from sb3_wp.experiments.swingup import SWINGUP_CONFIG, make_model
 
 #: the distribution's default momentum β
@@ -112,6 +114,7 @@ def estimator_cosines(config: dict[str, Any], n_updates: int, seed: int = 0) -> 
         average = MOMENTUM * average + (1 - MOMENTUM) * update
         averaged_cosines.append(_cosine(average, reference))
 
+    rng = np.random.default_rng(seed)
     agreement = _cosine(first, second)
     probe_cosine, reference_cosine = noise_corrected_cosines(agreement)
     single = [_cosine(update, reference) for update in whitened_updates]
@@ -128,6 +131,10 @@ def estimator_cosines(config: dict[str, Any], n_updates: int, seed: int = 0) -> 
         averaged_cosines_raw=averaged_cosines,
         averaged_cosine=averaged_cosines[-1] / reference_cosine,
         reference_participation=participation_ratio(reference),
+        family_participation={
+            family: float(np.median([participation_ratio(draw_gradient(family, n_params, rng)) for _ in range(200)]))
+            for family in GRADIENT_FAMILIES
+        },
         norms=dict(reference=float(np.linalg.norm(reference)), first=float(np.linalg.norm(first))),
     )
 
