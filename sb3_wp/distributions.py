@@ -318,9 +318,10 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
     Evidence for choosing (docs/RESULTS.md, "When reshaping helps"): on the bowl with N = 288 and 16
     perturbations per update, the optimised variances beat the isotropic Gaussian's SNR only for an
     estimate of cosine above about 0.63 to the gradient (0.11 for a heavy-tailed gradient); once
-    reshaping had started, ``"momentum"`` reached a cosine of 0.14 and ``"whitened"`` 0.22 there, and
-    on the cart-pole the average of 40 updates at fixed weights reached 0.25. ``tempering=0.25``
-    lowers that break-even to 0.24. The defaults are the paper's.
+    reshaping had started, ``"momentum"`` reached a cosine of 0.14 and ``"whitened"`` 0.22 for
+    Gaussian-like gradients, and ``"momentum"`` 0.75 for heavy-tailed ones. ``tempering=0.25`` lowers
+    the first break-even to 0.24. A learning rate tuned for the isotropic Gaussian overshoots with
+    reshaped variances. The defaults are the paper's.
 
     The first ``start_after`` updates sample isotropically while the average settles; update
     ``start_after + 1`` is the first reshaped one (the paper's reshaping "began on the eighth trial",
