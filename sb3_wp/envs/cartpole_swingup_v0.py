@@ -217,7 +217,7 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         self.physics = CartPolePhysics(self.model, self.data)
         self.metadata = {**self.metadata, "render_fps": int(np.round(1.0 / self.dt))}
         self._success_steps = max(1, int(np.ceil(self.success_duration / self.dt - 1e-9)))
-        self._task_state = self.initial_task_state()
+        self._upright_steps = int(self.initial_task_state())
 
     def _step_mujoco_simulation(self, ctrl: np.ndarray | float, n_frames: int) -> None:
         # MujocoEnv also runs mj_rnePostConstraint for contact-force sensors; this model has none.
@@ -230,27 +230,26 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         controls = self.batch_controls(np.asarray(action)[None])
         instabilities = self.physics.instability_count()
         self._step_mujoco_simulation(controls[0], self.frame_skip)
-        unstable = np.array([self.physics.instability_count() > instabilities])
-        result = self.batch_task_step(
-            self.data.qpos[None], self.data.qvel[None], controls, unstable, self._task_state[None]
-        )
-        self._task_state = result.task_state[0]
-        info = {key: value[0].item() for key, value in result.infos.items()}
+        unstable = self.physics.instability_count() > instabilities
+        # The batch's task code on Python floats: one sub-env without numpy's per-call cost.
+        x, theta, control = float(self.data.qpos[0]), float(self.data.qpos[1]), float(controls[0, 0])
+        reward, costs, self._upright_steps, is_success = self.task_terms(x, theta, control, self._upright_steps)
+        info = {**costs, "is_success": is_success, "physics_unstable": unstable}
         if self.render_mode == "human":
             self.render()
         # The time limit is gymnasium's TimeLimit (added by `make`); instability truncates here.
-        return self._get_obs(), float(result.rewards[0]), bool(result.terminated[0]), bool(result.truncated[0]), info
+        return self._get_obs(), reward, False, unstable, info
 
     def reset_model(self) -> np.ndarray:
         scale = self.reset_noise_scale
         qpos = self.init_qpos + self.np_random.uniform(low=-scale, high=scale, size=self.model.nq)
         qvel = self.init_qvel + self.np_random.uniform(low=-scale, high=scale, size=self.model.nv)
         self.set_state(qpos, qvel)
-        self._task_state = self.initial_task_state()
+        self._upright_steps = int(self.initial_task_state())
         return self._get_obs()
 
     def _get_obs(self) -> np.ndarray:
-        return self.batch_observations(self.data.qpos[None], self.data.qvel[None], self._task_state[None])[0]
+        return self.batch_observations(self.data.qpos[None], self.data.qvel[None], None)[0]
 
     # The task, for B sub-envs at once (sb3_wp.envs.mujoco_batch.BatchTask).
 
@@ -272,22 +271,34 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         self, qpos: np.ndarray, qvel: np.ndarray, controls: np.ndarray, unstable: np.ndarray, task_state: np.ndarray
     ) -> TaskStep:
         """The cost terms, ``is_success`` and the truncation on instability; see the class docstring."""
-        dt = self.dt
-        angle_error = qpos[:, 1] % (2 * np.pi) - np.pi
-        control = controls[:, 0]
-        cost_angle = self.angle_cost_weight * angle_error**2 * dt
-        cost_position = self.position_cost_weight * qpos[:, 0] ** 2 * dt
-        cost_control = self.control_cost_weight * control**2 * dt
-        rewards = -(cost_angle + cost_position + cost_control)
-        upright_steps = np.where(np.abs(angle_error) <= self.upright_tolerance, task_state + 1, 0)
-        infos = {
-            "cost_angle": cost_angle,
-            "cost_position": cost_position,
-            "cost_control": cost_control,
-            "is_success": upright_steps >= self._success_steps,
-            "physics_unstable": unstable,
-        }
+        rewards, costs, upright_steps, is_success = self.task_terms(qpos[:, 0], qpos[:, 1], controls[:, 0], task_state)
+        infos = {**costs, "is_success": is_success, "physics_unstable": unstable}
         return TaskStep(rewards, np.zeros(len(rewards), dtype=bool), unstable, infos, upright_steps)
+
+    def task_terms(self, x: Any, theta: Any, control: Any, upright_steps: Any) -> tuple[Any, dict[str, Any], Any, Any]:
+        """
+        The task's arithmetic, elementwise: on Python floats for :meth:`step`, on arrays over sub-envs for
+        :meth:`batch_task_step` (the same IEEE operations in the same order, so the same bits).
+
+        :param x: cart position(s) after the step
+        :param theta: pole angle(s) after the step, unwrapped
+        :param control: the applied control(s), in [-1, 1]
+        :param upright_steps: control steps spent upright in a row before the step
+        :return: reward, the three cost terms by name, the new upright count and ``is_success``
+        """
+        dt = self.dt
+        angle_error = theta % (2 * np.pi) - np.pi
+        # Squares as products: Python's x**2 calls libm's pow, which is not correctly rounded and differs
+        # from numpy's square; x * x is the same IEEE product in both.
+        costs = {
+            "cost_angle": self.angle_cost_weight * (angle_error * angle_error) * dt,
+            "cost_position": self.position_cost_weight * (x * x) * dt,
+            "cost_control": self.control_cost_weight * (control * control) * dt,
+        }
+        reward = -(costs["cost_angle"] + costs["cost_position"] + costs["cost_control"])
+        # A count that restarts at 0 whenever the pole leaves the upright band.
+        upright_steps = (abs(angle_error) <= self.upright_tolerance) * (upright_steps + 1)
+        return reward, costs, upright_steps, upright_steps >= self._success_steps
 
 
 def _check_number(value: Any, name: str, positive: bool = False) -> None:
