@@ -91,9 +91,34 @@ class CartPoleSwingUpV1Env(CartPoleSwingUpEnv):
         if isinstance(episode_steps, bool) or not isinstance(episode_steps, (int, np.integer)) or episode_steps < 1:
             raise ValueError(f"episode_steps must be an integer >= 1, got {episode_steps!r}")
         self.episode_steps = int(episode_steps)
+        self._steps_taken = 0
         super().__init__(**kwargs)
         # Pickling rebuilds the env from these: v1's signature, not the one v0 recorded.
         utils.EzPickle.__init__(self, episode_steps=episode_steps, **kwargs)
+
+    def stop_rule(self, rewards: Any, touched: Any, steps_taken: Any) -> tuple[Any, Any]:
+        """
+        v1's episode end, elementwise (on one env's floats or on arrays over sub-envs): where the cart touched
+        a stop, the reward also pays :func:`stop_charge` for the steps left.
+
+        :param rewards: v0's rewards for the step
+        :param touched: whether the cart touched a stop during the step (it then terminates)
+        :param steps_taken: control steps taken in the episode, this one included
+        :return: the rewards and the charges
+        """
+        charges = stop_charge(touched, np.maximum(self.episode_steps - steps_taken, 0), self.angle_cost_weight, self.dt)
+        return rewards - charges, charges
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        observation, reward, terminated, truncated, info = super().step(action)
+        self._steps_taken += 1
+        reward, charge = self.stop_rule(reward, info["touching_stop"], self._steps_taken)
+        info["cost_stop"] = float(charge)
+        return observation, float(reward), terminated or info["touching_stop"], truncated, info
+
+    def reset_model(self) -> np.ndarray:
+        self._steps_taken = 0
+        return super().reset_model()
 
     # The task, for B sub-envs at once: v0's, plus the stops' termination and charge.
 
@@ -112,15 +137,15 @@ class CartPoleSwingUpV1Env(CartPoleSwingUpEnv):
     ) -> TaskStep:
         """v0's step, ended with the charge for the time left where the cart touched a stop."""
         step = super().batch_task_step(qpos, qvel, controls, unstable, task_state[:, 0], substep_qpos)
-        elapsed = task_state[:, 1] + 1
+        steps_taken = task_state[:, 1] + 1
         touched = step.infos["touching_stop"]
-        charge = stop_charge(touched, np.maximum(self.episode_steps - elapsed, 0), self.angle_cost_weight, self.dt)
+        rewards, charges = self.stop_rule(step.rewards, touched, steps_taken)
         return TaskStep(
-            rewards=step.rewards - charge,
+            rewards=rewards,
             terminated=step.terminated | touched,
             truncated=step.truncated,
-            infos={**step.infos, "cost_stop": charge},
-            task_state=np.stack([step.task_state, elapsed], axis=1),
+            infos={**step.infos, "cost_stop": charges},
+            task_state=np.stack([step.task_state, steps_taken], axis=1),
         )
 
 
