@@ -146,12 +146,12 @@ ESTIMATOR_TOLERANCES = {
     ("probe", 5, True, 200): (0.21, 0.56),
     ("probe", 10, False, 200): (0.09, 0.15),
     ("probe", 10, True, 200): (0.15, 0.43),
-    ("probe", 5, True, 800): (None, None),
-    ("probe", 10, True, 800): (None, None),
-    ("pairwise", 10, False, 300): (None, None),
-    ("pairwise", 10, True, 300): (None, None),
-    ("pairwise", 30, False, 300): (None, None),
-    ("pairwise", 30, True, 300): (None, None),
+    ("probe", 5, True, 800): (0.10, 0.43),
+    ("probe", 10, True, 800): (0.07, 0.18),
+    ("pairwise", 10, False, 300): (0.51, 0.26),
+    ("pairwise", 10, True, 300): (0.47, 0.26),
+    ("pairwise", 30, False, 300): (0.45, 0.26),
+    ("pairwise", 30, True, 300): (0.63, 0.32),
 }
 
 
