@@ -47,6 +47,22 @@ def test_structured_solver_matches_slsqp(seed):
     assert anisotropic_snr(solve_structured(grad, trace, min_variance), grad) >= reference * (1 - 1e-7)
 
 
+def test_structured_solver_matches_slsqp_over_a_wide_family_of_floors():
+    # Floors from 1e-3 to 1 times the isotropic variance and N up to 40: optima on every kind of KKT segment,
+    # including those where the active set changes (where a wrong segment bound costs 1e-7 to 10 % of the SNR).
+    worst = 0.0
+    for seed in range(100):
+        rng = np.random.default_rng(1000 + seed)
+        n_params = int(rng.integers(2, 40))
+        grad = rng.normal(size=n_params) * np.exp(rng.normal(0, 1.5, size=n_params))
+        isotropic = float(rng.uniform(0.01, 2.0))
+        min_variance = float(10 ** rng.uniform(-3, 0)) * isotropic
+        trace = n_params * isotropic
+        structured = anisotropic_snr(solve_structured(grad, trace, min_variance), grad)
+        worst = min(worst, structured / anisotropic_snr(solve_slsqp(grad, trace, min_variance), grad) - 1)
+    assert worst >= -1e-7
+
+
 @pytest.mark.parametrize("solver", sorted(SOLVERS))
 def test_axis_aligned_gradient_puts_the_budget_on_that_axis(solver):
     grad = np.zeros(6)
