@@ -316,3 +316,7 @@ def test_ratio_of_means_standard_error_and_degenerate_windows():
         degenerate = snr.ratio_of_means(parallel, perpendicular)
         assert math.isnan(degenerate) and math.isnan(degenerate.stderr)
         assert degenerate.n_samples == len(parallel)
+
+
+def test_estimate_repr_shows_value_error_and_count():
+    assert repr(snr.SNREstimate(1.5, 0.25, 10)) == "SNREstimate(1.5 ± 0.25, n_samples=10)"
