@@ -8,7 +8,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_wp import WeightPerturbation
 from sb3_wp.distributions import ReshapedGaussianPerturbation, make_distribution
-from sb3_wp.reshaping import optimal_variances, solve_slsqp, solve_structured
+from sb3_wp.reshaping import optimal_variances, snr_objective, solve_slsqp, solve_structured
 from sb3_wp.snr import anisotropic_snr
 
 SOLVERS = {"slsqp": solve_slsqp, "structured": solve_structured}
@@ -218,6 +218,7 @@ def test_reshaped_model_resumes_bitwise_after_save_and_load(tmp_path):
         (lambda: optimal_variances(np.array([1.0, np.nan]), 3.0, 0.1), r"grad_estimate must be a finite vector"),
         (lambda: optimal_variances(np.ones(3), -1.0, 0.1), "trace must be a positive finite number"),
         (lambda: optimal_variances(np.ones(3), np.inf, 0.1), "trace must be a positive finite number"),
+        (lambda: optimal_variances(np.ones(3), 0.0, 0.1), "trace must be a positive finite number"),
         (lambda: optimal_variances(np.ones(3), 3.0, 0.0), r"min_variance must be > 0 and at most trace / N = 1,"),
         (lambda: optimal_variances(np.ones(3), 3.0, 1.5), r"min_variance must be > 0 and at most trace / N = 1,"),
         (lambda: solve_slsqp(np.ones(3), 3.0, 1.5), r"min_variance must be > 0"),
@@ -248,3 +249,19 @@ def test_boundary_values_are_accepted():
     distribution.setup(3)
     fake_update(distribution, np.array([1.0, 0.0, 0.0]))
     np.testing.assert_allclose(distribution.variances().numpy(), np.full(3, 0.01))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_snr_objective_gradient_matches_central_differences(seed):
+    # SLSQP is handed this Jacobian: a wrong one can still converge, near but not at the optimum.
+    rng = np.random.default_rng(seed)
+    squared_grad = rng.uniform(0.1, 3.0, size=5) ** 2
+    variances = 3.0 * rng.dirichlet(np.ones(5))  # any trace, not only the solver's 1
+    value, gradient = snr_objective(variances, squared_grad)
+    step = 1e-6
+    numeric = [
+        (snr_objective(variances + step * e, squared_grad)[0] - snr_objective(variances - step * e, squared_grad)[0])
+        / (2 * step)
+        for e in np.eye(5)
+    ]
+    np.testing.assert_allclose(gradient, numeric, rtol=1e-5, atol=1e-8 * abs(value))
