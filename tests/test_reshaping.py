@@ -8,7 +8,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_wp import WeightPerturbation
 from sb3_wp.distributions import GaussianPerturbation, ReshapedGaussianPerturbation, make_distribution
-from sb3_wp.reshaping import optimal_variances, solve_slsqp, solve_structured
+from sb3_wp.reshaping import optimal_variances, snr_objective, solve_slsqp, solve_structured
 from sb3_wp.snr import anisotropic_snr
 
 SOLVERS = {"slsqp": solve_slsqp, "structured": solve_structured}
@@ -45,6 +45,22 @@ def test_structured_solver_matches_slsqp(seed):
     _, grad, trace, min_variance = random_problem(100 + seed)
     reference = anisotropic_snr(solve_slsqp(grad, trace, min_variance), grad)
     assert anisotropic_snr(solve_structured(grad, trace, min_variance), grad) >= reference * (1 - 1e-7)
+
+
+def test_structured_solver_matches_slsqp_over_a_wide_family_of_floors():
+    # Floors from 1e-3 to 1 times the isotropic variance and N up to 40: optima on every kind of KKT segment,
+    # including those where the active set changes (where a wrong segment bound costs 1e-7 to 10 % of the SNR).
+    worst = 0.0
+    for seed in range(100):
+        rng = np.random.default_rng(1000 + seed)
+        n_params = int(rng.integers(2, 40))
+        grad = rng.normal(size=n_params) * np.exp(rng.normal(0, 1.5, size=n_params))
+        isotropic = float(rng.uniform(0.01, 2.0))
+        min_variance = float(10 ** rng.uniform(-3, 0)) * isotropic
+        trace = n_params * isotropic
+        structured = anisotropic_snr(solve_structured(grad, trace, min_variance), grad)
+        worst = min(worst, structured / anisotropic_snr(solve_slsqp(grad, trace, min_variance), grad) - 1)
+    assert worst >= -1e-7
 
 
 @pytest.mark.parametrize("solver", sorted(SOLVERS))
@@ -282,6 +298,7 @@ def test_whitened_estimator_averages_the_updates_divided_by_their_variances():
         (lambda: optimal_variances(np.array([1.0, np.nan]), 3.0, 0.1), r"grad_estimate must be a finite vector"),
         (lambda: optimal_variances(np.ones(3), -1.0, 0.1), "trace must be a positive finite number"),
         (lambda: optimal_variances(np.ones(3), np.inf, 0.1), "trace must be a positive finite number"),
+        (lambda: optimal_variances(np.ones(3), 0.0, 0.1), "trace must be a positive finite number"),
         (lambda: optimal_variances(np.ones(3), 3.0, 0.0), r"min_variance must be > 0 and at most trace / N = 1,"),
         (lambda: optimal_variances(np.ones(3), 3.0, 1.5), r"min_variance must be > 0 and at most trace / N = 1,"),
         (lambda: solve_slsqp(np.ones(3), 3.0, 1.5), r"min_variance must be > 0"),
@@ -312,3 +329,19 @@ def test_boundary_values_are_accepted():
     distribution.setup(3)
     fake_update(distribution, np.array([1.0, 0.0, 0.0]))
     np.testing.assert_allclose(distribution.variances().numpy(), np.full(3, 0.01))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_snr_objective_gradient_matches_central_differences(seed):
+    # SLSQP is handed this Jacobian: a wrong one can still converge, near but not at the optimum.
+    rng = np.random.default_rng(seed)
+    squared_grad = rng.uniform(0.1, 3.0, size=5) ** 2
+    variances = 3.0 * rng.dirichlet(np.ones(5))  # any trace, not only the solver's 1
+    value, gradient = snr_objective(variances, squared_grad)
+    step = 1e-6
+    numeric = [
+        (snr_objective(variances + step * e, squared_grad)[0] - snr_objective(variances - step * e, squared_grad)[0])
+        / (2 * step)
+        for e in np.eye(5)
+    ]
+    np.testing.assert_allclose(gradient, numeric, rtol=1e-5, atol=1e-8 * abs(value))
