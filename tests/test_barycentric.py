@@ -304,7 +304,8 @@ def test_without_a_grid_that_fits_the_observations_low_and_high_are_required(mak
 def test_the_default_grid_learns_to_swing_the_pole_up():
     # WP's swing-up hyperparameters, the policy's defaults: 5 vertices per dimension (625 parameters) over the
     # declared grid. Within 8 updates (27 200 steps; every one of seeds 0-6 did) the unperturbed policy
-    # swings the pole from hanging to within the env's upright tolerance.
+    # swings the pole from hanging to within the env's upright tolerance. 22.5 s, niced, at a load average of 9
+    # on the 2-core container.
     hyperparameters = {key: SWINGUP_CONFIG[key] for key in ("learning_rate", "noise_kwargs", "n_perturbations")}
     env = make_vec_env(CARTPOLE, n_envs=SWINGUP_CONFIG["n_envs"], seed=0)
     model = WeightPerturbation("BarycentricPolicy", env, seed=0, **hyperparameters)
