@@ -24,6 +24,10 @@ if TYPE_CHECKING:
 
 HANGING_RETURN = -39.48
 
+#: Seed 1 is one of the 5 seeds of 10 in which this configuration balances on v1 within 1 M steps
+#: (docs/RESULTS.md, "Cart-pole swing-up without the end stops (v1)"); seed 0 swings up too late to hold it.
+DEMO_SEED = 1
+
 #: The version whose end stops end the episode: the learned swing-up must stay on the track by itself.
 ENV_ID = "sb3_wp/CartPoleSwingUp-v1"
 
@@ -84,7 +88,7 @@ def snr_summary(callback: SNRCallback) -> str:
 def train_demo(
     out: Path,
     timesteps: int,
-    seed: int = 0,
+    seed: int = DEMO_SEED,
     measure_snr: bool = True,
     progress_bar: bool = True,
     n_threads: int | None = None,
@@ -130,7 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--timesteps", type=int, default=SWINGUP_CONFIG["n_timesteps"], help="training budget in env steps"
     )
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=DEMO_SEED, help="seed of the run")
     parser.add_argument(
         "--n-threads", type=int, default=None, help="C threads stepping the sub-envs (default: all cores)"
     )
