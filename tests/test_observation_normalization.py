@@ -137,3 +137,13 @@ def test_evaluators_that_report_finished_episodes_only_are_refused():
     with pytest.raises(ValueError, match="EpisodesOnly reports finished episodes only"):
         model.learn(1)
     assert model.num_timesteps == 0
+
+
+def test_the_batched_forward_normalises_to_the_same_bits_as_predict():
+    # batched_actions normalises in numpy, predict in torch: the same float32 operations in the same order.
+    model = normalized_model()
+    model.learn(2 * 5 * 200)
+    assert not np.allclose(model.policy.observation_mean.numpy(), 0.0)
+    obs = np.random.default_rng(1).uniform(-8, 8, size=(32, 3)).astype(np.float32)
+    params = model.policy.flat_parameters().expand(len(obs), -1)
+    np.testing.assert_array_equal(model.policy.batched_actions(obs, params), model.predict(obs)[0])
