@@ -157,3 +157,29 @@ def test_table_counts_final_episodes_that_touched_a_stop_over_seeds():
     # Envs that do not report stop contact get no such column.
     plain = [{key: value for key, value in run.items() if key != "stop_episodes"} for run in runs]
     assert "touched a stop" not in markdown_table(summarize(plain, metric), metric, budget=100, eval_every=100)
+
+
+def test_resume_reads_back_finished_runs_and_gives_the_same_curves(bowl_comparison, tmp_path, monkeypatch):
+    from sb3_wp.experiments import compare as compare_module
+
+    argv = ["--env", BOWL, "--algos", "wp-gaussian", "ars", "--budget", str(BUDGET), "--n-evals", "2",
+            "--eval-episodes", "1", "--threshold", "0.5", "--resume", "--out", str(tmp_path)]  # fmt: skip
+    # A first comparison stopped after one seed, then the full one resumed in the same folder.
+    assert main([*argv, "--seeds", "1"]) == 0
+    trained = []
+
+    class CountingRecorder(LearningCurveRecorder):
+        def _on_training_start(self):
+            trained.append(self.model.seed)
+            super()._on_training_start()
+
+    monkeypatch.setattr(compare_module, "LearningCurveRecorder", CountingRecorder)
+    assert main([*argv, "--seeds", "2"]) == 0
+    assert trained == [1, 1]  # seed 0 of both variants was read back
+    resumed = json.loads((tmp_path / "compare_sb3_wp-QuadraticBowl-v0.json").read_text())["runs"]
+    # The same curves as the uninterrupted comparison (made with 2 workers, without --resume).
+    _, report = bowl_comparison
+    uninterrupted = {(run["variant"], run["seed"]): run["returns"] for run in report["runs"]}
+    assert {(run["variant"], run["seed"]): run["returns"] for run in resumed} == {
+        key: uninterrupted[key] for key in [("wp-gaussian", 0), ("wp-gaussian", 1), ("ars", 0), ("ars", 1)]
+    }

@@ -70,11 +70,19 @@ def _shell_map_has_a_winning_region(summary):
     assert all(best["max_ratio"] > 1.05 and best["fraction_above_1"] > 0.5 for best in summary["best"].values())
 
 
+def _reshaped_cells_differ_from_the_gaussian(summary):
+    # Nine updates include one reshaped one: every reshaped cell has left the Gaussian's path.
+    for task in summary.values():
+        means = {cell: stats["mean"] for cell, stats in task["cells"].items()}
+        assert all(mean != means["gaussian"] for cell, mean in means.items() if cell != "gaussian"), means
+
+
 #: The headline comparison of each figure that a quick run resolves, checked on its JSON summary.
 HEADLINES = {
     "fig1b": lambda summary: summary["spearman_rho"] > 0.9,
     "fig3": _shell_beats_gaussian_under_noise,
     "shell-map": _shell_map_has_a_winning_region,
+    "reshape-grid": _reshaped_cells_differ_from_the_gaussian,
 }
 
 
@@ -122,6 +130,7 @@ def test_same_seed_same_numbers_whatever_the_workers(tmp_path):
         (["fig4", "--noise-std", "-0.1"], "expected a finite number >= 0, got -0.1"),
         (["fig4", "--noise-std", "loud"], "expected a finite number >= 0, got 'loud'"),
         (["fig3", "--noise-std", "0.2"], "--noise-std applies to fig4 only, not 'fig3'"),
+        (["fig2", "--resume"], "--resume applies to reshape-grid only, not 'fig2'"),
     ],
 )
 def test_bad_arguments_give_a_one_line_error(argv, message, capsys):

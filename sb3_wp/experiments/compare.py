@@ -388,6 +388,7 @@ def compare(
     n_eval_episodes: int = 5,
     threshold: float | None = None,
     evaluator: str | None = None,
+    resume: bool = False,
 ) -> dict[str, Path]:
     """
     Train every variant for every seed, then write the curves (PNG), the table (markdown) and all numbers (JSON).
@@ -402,6 +403,9 @@ def compare(
     :param n_eval_episodes: episodes per evaluation
     :param threshold: replaces the env's default threshold of its metric
     :param evaluator: candidate evaluator of the WP variants (e.g. ``"ray"``; None: the default)
+    :param resume: keep every finished run's curve in ``out/results`` and read back those already there
+        (same env, variant, seed, budget and evaluations), so a stopped comparison continues where it
+        stopped; a run's zoo config is not part of the key, so change ``out`` after editing it
     :return: the files written, by kind
     """
     metric = metric_for(env_id, threshold)
@@ -422,7 +426,8 @@ def compare(
         for seed in range(seeds)
     ]
     start = time.perf_counter()
-    runs = run_tasks(train_and_evaluate, tasks, workers, desc=f"compare {env_id}")
+    cache = out / "results" if resume else None
+    runs = run_tasks(train_and_evaluate, tasks, workers, desc=f"compare {env_id}", cache=cache)
     wall_time = time.perf_counter() - start
     rows = summarize(runs, metric)
     paths = {
@@ -466,6 +471,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--n-evals", type=_int_at_least(1), default=10, help="evaluations per run, besides the first")
     parser.add_argument("--eval-episodes", type=_int_at_least(1), default=5, help="episodes per evaluation")
     parser.add_argument("--threshold", type=float, default=None, help="metric threshold for 'env steps to threshold'")
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help="keep every finished run in OUT/results and read back those already there (a stopped comparison "
+        "continues; use another OUT after editing a zoo config)",
+    )
     add_evaluator_argument(parser)
     args = parser.parse_args(argv)
     check_evaluator_and_workers(parser, args)
@@ -475,7 +486,7 @@ def main(argv: list[str] | None = None) -> int:
         start = time.perf_counter()
         paths = compare(
             args.env, args.algos, args.seeds, budget, args.out, args.workers, args.n_evals, args.eval_episodes,
-            args.threshold, args.evaluator,
+            args.threshold, args.evaluator, args.resume,
         )  # fmt: skip
     except ConfigError as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
 import platform
@@ -33,6 +34,8 @@ class RunOptions:
         figure's default
     :param evaluator: candidate evaluator of the figures that train ``WeightPerturbation`` on an env
         (fig2, fig4), e.g. ``"ray"``; None: the default one
+    :param run_cache: folder where a long study (reshape-grid) keeps each finished run, so that it resumes
+        where it stopped; None: keep nothing
     """
 
     quick: bool = False
@@ -40,6 +43,7 @@ class RunOptions:
     workers: int = 1
     noise_std: float | None = None
     evaluator: str | None = None
+    run_cache: str | None = None
 
     def count(self, full: int, quick: int) -> int:
         """
@@ -104,7 +108,13 @@ def _init_worker() -> None:
     threadpool_limits(1)
 
 
-def run_tasks(function: Callable[..., Any], tasks: Sequence[dict[str, Any]], workers: int, desc: str) -> list[Any]:
+def run_tasks(
+    function: Callable[..., Any],
+    tasks: Sequence[dict[str, Any]],
+    workers: int,
+    desc: str,
+    cache: str | Path | None = None,
+) -> list[Any]:
     """
     Call ``function(**task)`` for every task, in worker processes, with a progress bar.
 
@@ -115,8 +125,13 @@ def run_tasks(function: Callable[..., Any], tasks: Sequence[dict[str, Any]], wor
     :param tasks: keyword arguments of each call
     :param workers: worker processes (1: call in this process)
     :param desc: label of the progress bar
+    :param cache: folder keeping every finished task's result as JSON, under a name made of the function
+        and a hash of its arguments: a task already there is read back instead of run, so a long study
+        stopped half-way resumes where it stopped, with any worker count. The results must then be
+        JSON data, and are returned as read back from JSON whether they were run or read. None: keep nothing.
     :return: the results, in the order of ``tasks``
     """
+    paths = [None if cache is None else str(_cache_path(Path(cache), function, task)) for task in tasks]
     results: list[Any] = [None] * len(tasks)
     with tqdm(total=len(tasks), desc=desc, unit="task", dynamic_ncols=True) as progress:
         if workers == 1:
@@ -124,18 +139,42 @@ def run_tasks(function: Callable[..., Any], tasks: Sequence[dict[str, Any]], wor
             try:
                 with threadpool_limits(1):
                     th.set_num_threads(1)
-                    for index, task in enumerate(tasks):
-                        results[index] = function(**task)
+                    for index, (task, path) in enumerate(zip(tasks, paths, strict=True)):
+                        results[index] = _call(function, path, task)
                         progress.update()
             finally:
                 th.set_num_threads(threads)
             return results
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_worker) as pool:
-            futures = {pool.submit(function, **task): index for index, task in enumerate(tasks)}
+            futures = {
+                pool.submit(_call, function, path, task): index
+                for index, (task, path) in enumerate(zip(tasks, paths, strict=True))
+            }
             for future in as_completed(futures):
                 results[futures[future]] = future.result()
                 progress.update()
     return results
+
+
+def _cache_path(cache: Path, function: Callable[..., Any], task: dict[str, Any]) -> Path:
+    arguments = json.dumps(task, sort_keys=True, default=str)
+    digest = hashlib.sha256(f"{function.__module__}.{function.__qualname__}:{arguments}".encode()).hexdigest()
+    return cache / f"{function.__name__}-{digest[:20]}.json"
+
+
+def _call(function: Callable[..., Any], path: str | None, task: dict[str, Any]) -> Any:
+    """``function(**task)``, or its result kept at ``path`` (written there once run, if ``path`` is given)."""
+    if path is None:
+        return function(**task)
+    file = Path(path)
+    if file.exists():
+        return json.loads(file.read_text())
+    text = json.dumps(function(**task))
+    file.parent.mkdir(parents=True, exist_ok=True)
+    partial = file.with_suffix(".partial")
+    partial.write_text(text)
+    partial.replace(file)  # a run killed while writing leaves no half-written result behind
+    return json.loads(text)
 
 
 def chunks(total: int, size: int) -> list[tuple[int, int]]:

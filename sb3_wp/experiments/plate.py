@@ -89,9 +89,18 @@ def learning_curve(
     """
     if isinstance(n_updates, bool) or not isinstance(n_updates, int) or n_updates < 1:
         raise ValueError(f"n_updates must be an integer >= 1, got {n_updates!r}")
-    model = make_model(seed, config, env_kwargs, **overrides)
+    return learn_with_curve(make_model(seed, config, env_kwargs, **overrides), n_updates)
+
+
+def learn_with_curve(model: WeightPerturbation, n_updates: int) -> np.ndarray:
+    """
+    :param model: WP on the plate with the value baseline, whose rollouts are the current weights' trials
+    :param n_updates: number of WP updates to train for
+    :return: ``R(w_0) .. R(w_n)`` of the training, shape ``(n_updates + 1,)``: the value rollout of every
+        update and one trial of the final weights
+    """
     if model.baseline != "value":
-        raise ValueError(f"learning_curve reads the value baseline; baseline must be 'value', got {model.baseline!r}")
+        raise ValueError(f"learn_with_curve reads the value baseline; baseline must be 'value', got {model.baseline!r}")
     episode_steps = model.env.get_attr("episode_steps", indices=0)[0]
     steps_per_update = (model.n_candidates + 1) * model.n_eval_episodes * episode_steps
     recorder = _ValueRecorder()

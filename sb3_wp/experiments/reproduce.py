@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import math
 import sys
@@ -29,11 +30,18 @@ FIGURES: dict[str, tuple[str, str]] = {
         "sb3_wp.experiments.reshape_cartpole:reshape_cartpole",
         "gradient estimators for reshaping on the cart-pole: cosine to a large probe at fixed weights",
     ),
+    "reshape-grid": (
+        "sb3_wp.experiments.reshape_grid:reshape_grid",
+        "reshaping knobs on the cart-pole and the plate, then the best against the Gaussian on fresh seeds",
+    ),
 }
 
 
 #: figures whose env has an evaluation noise that ``--noise-std`` sets
 NOISE_STD_FIGURES = ("fig4",)
+
+#: figures whose runs ``--resume`` keeps in ``OUT/NAME-runs/``, to read back those already there
+RESUMABLE_FIGURES = ("reshape-grid",)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -97,10 +105,12 @@ def reproduce(name: str, options: RunOptions, out: Path) -> FigureResult:
     Make one figure and write ``NAME.png``, ``NAME.csv``, ``NAME.json`` into ``out``.
 
     :param name: a key of :data:`FIGURES`
-    :param options: quick or full, seeds, workers
+    :param options: quick or full, seeds, workers; a ``run_cache`` (any value) keeps the runs in ``out/NAME-runs``
     :param out: output folder
     :return: the figure's result
     """
+    if options.run_cache is not None:
+        options = dataclasses.replace(options, run_cache=str(out / f"{name}-runs"))
     start = time.perf_counter()
     result = figure_function(name)(options)
     wall_time = time.perf_counter() - start
@@ -147,14 +157,27 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help=f"evaluation noise of the env (figures {', '.join(NOISE_STD_FIGURES)}; default: the figure's)",
     )
+    parser.add_argument(
+        "--resume",
+        action="store_true",
+        help=f"keep every finished run in OUT/FIG-runs and read back those already there, so a stopped run "
+        f"continues (figures {', '.join(RESUMABLE_FIGURES)})",
+    )
     add_evaluator_argument(parser)
     args = parser.parse_args(argv)
     check_evaluator_and_workers(parser, args)
     if args.noise_std is not None and args.figure not in NOISE_STD_FIGURES:
         parser.error(f"--noise-std applies to {', '.join(NOISE_STD_FIGURES)} only, not {args.figure!r}")
+    if args.resume and args.figure not in RESUMABLE_FIGURES:
+        parser.error(f"--resume applies to {', '.join(RESUMABLE_FIGURES)} only, not {args.figure!r}")
 
     options = RunOptions(
-        quick=args.quick, seeds=args.seeds, workers=args.workers, noise_std=args.noise_std, evaluator=args.evaluator
+        quick=args.quick,
+        seeds=args.seeds,
+        workers=args.workers,
+        noise_std=args.noise_std,
+        evaluator=args.evaluator,
+        run_cache=str(args.out) if args.resume else None,
     )
     names = list(FIGURES) if args.figure == "all" else [args.figure]
     not_holding = [name for name in names if not reproduce(name, options, args.out).passed]

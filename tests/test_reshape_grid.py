@@ -1,0 +1,120 @@
+"""The reshaping grid on the tasks: each cell changes only the distribution, runs resume from their cache."""
+
+import json
+
+import numpy as np
+import pytest
+
+from sb3_wp.experiments import reshape_grid
+from sb3_wp.experiments.fig2 import EPISODE_STEPS
+from sb3_wp.experiments.figures import run_tasks
+from sb3_wp.experiments.plate import PLATE_CONFIG, learning_curve
+from sb3_wp.experiments.reproduce import main
+from sb3_wp.experiments.reshape_grid import CELLS, cartpole_run, plate_run
+from sb3_wp.experiments.swingup import SWINGUP_CONFIG, LearningCurveCallback, make_model
+
+N_UPDATES = 10  # past the eighth, the first reshaped update
+
+
+@pytest.mark.parametrize("cell", ["gaussian", "whitened-tempered"])
+def test_a_plate_cell_is_the_plate_config_with_that_distribution(cell):
+    # Reference: the plate's own learning curve with the distribution spelled out by hand.
+    noise_kwargs = {"sigma": PLATE_CONFIG["noise_kwargs"]["sigma"]}
+    if cell == "whitened-tempered":
+        noise_kwargs.update(estimator="whitened", tempering=0.25)
+    expected = learning_curve(3, N_UPDATES, noise=CELLS[cell].noise, noise_kwargs=noise_kwargs)
+    run = plate_run(cell, 3, N_UPDATES)
+    np.testing.assert_array_equal(run["curve"], expected)
+    assert np.isfinite(run["score"]) and run["score"] > 0
+
+
+def test_a_cartpole_cell_is_the_swingup_config_with_that_distribution():
+    config = {
+        **SWINGUP_CONFIG,
+        "n_threads": 1,
+        "noise": "reshaped",
+        "noise_kwargs": {"sigma": SWINGUP_CONFIG["noise_kwargs"]["sigma"], "tempering": 0.25},
+    }
+    model = make_model(5, config)
+    steps_per_update = (model.n_candidates + 1) * EPISODE_STEPS
+    recorder = LearningCurveCallback(eval_freq=steps_per_update)
+    model.learn(N_UPDATES * steps_per_update, callback=recorder)
+    assert model.distribution.tempering == 0.25 and model._n_updates == N_UPDATES
+
+    run = cartpole_run("reshaped-tempered", 5, N_UPDATES)
+    np.testing.assert_array_equal(run["curve"], -np.asarray(recorder.returns))
+    assert len(run["curve"]) == N_UPDATES + 1
+    assert run["score"] == run["curve"][-1]
+    # The cells differ once reshaping has started.
+    assert cartpole_run("reshaped", 5, N_UPDATES)["curve"][-1] != run["score"]
+
+
+def _count_calls(calls, result):
+    def function(**task):
+        calls.append(task)
+        return result(**task)
+
+    return function
+
+
+def test_run_tasks_cache_reads_finished_tasks_back_instead_of_running_them(tmp_path):
+    calls = []
+    square = _count_calls(calls, lambda seed, scale: dict(value=scale * seed**2, seeds=(seed,)))
+    tasks = [dict(seed=seed, scale=0.5) for seed in range(3)]
+    first = run_tasks(square, tasks, workers=1, desc="test", cache=tmp_path)
+    # Results come back as JSON data (the tuple as a list), the same whether run or read.
+    assert first == [dict(value=0.5 * seed**2, seeds=[seed]) for seed in range(3)]
+    assert run_tasks(square, tasks[::-1], workers=1, desc="test", cache=tmp_path) == first[::-1]
+    assert len(calls) == 3
+    # Other arguments are other tasks; without a cache every task runs.
+    run_tasks(square, [dict(seed=1, scale=2.0)], workers=1, desc="test", cache=tmp_path)
+    run_tasks(square, tasks[:1], workers=1, desc="test")
+    assert calls[3:] == [dict(seed=1, scale=2.0), dict(seed=0, scale=0.5)]
+    assert len(list(tmp_path.glob("*.json"))) == 4 and not list(tmp_path.glob("*.partial"))
+
+
+def test_a_task_that_fails_leaves_nothing_in_the_cache(tmp_path):
+    def broken(seed):
+        raise FloatingPointError(f"diverged at seed {seed}")
+
+    with pytest.raises(FloatingPointError):
+        run_tasks(broken, [dict(seed=0)], workers=1, desc="test", cache=tmp_path)
+    assert not list(tmp_path.iterdir())
+
+
+def test_the_study_picks_the_best_reshaped_cell_and_gives_it_fresh_seeds(tmp_path, monkeypatch):
+    # Scores made up per cell: the study must find the best reshaped one on each task, whichever way
+    # the task's score points, and the CI must be that of the head-to-head's scores.
+    quality = {"gaussian": 0.0, "reshaped": 1.0, "reshaped-tempered": 3.0, "whitened": 2.0, "whitened-tempered": -1.0}
+    seen = []
+
+    def fake(sign):
+        def run(cell, seed, n_updates=None):
+            seen.append((sign, cell, seed))
+            score = sign * (quality[cell] + 0.01 * seed)
+            return dict(curve=[0.0, score], score=score, balanced=False, touched_stop=False)
+
+        return run
+
+    monkeypatch.setitem(reshape_grid.RUNS, "plate", fake(1.0))
+    monkeypatch.setitem(reshape_grid.RUNS, "cartpole", fake(-1.0))
+    assert main(["reshape-grid", "--seeds", "3", "--out", str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / "reshape-grid.json").read_text())["summary"]
+    for task, sign in (("plate", 1.0), ("cartpole", -1.0)):
+        assert summary[task]["winner"] == "reshaped-tempered"
+        head = summary[task]["head_to_head"]
+        assert head["seeds"] == {"gaussian": [0, 2], "reshaped-tempered": [3, 5]}
+        grid_seeds = {seed for s, cell, seed in seen if s == sign and cell == "whitened"}
+        assert grid_seeds == {0, 1, 2}
+        # reshaped-tempered on seeds 3..5 against the Gaussian on 0..2: 3 + 0.04 - 0.01 better.
+        assert head["reshaped_minus_gaussian"]["estimate"] == pytest.approx(3.03)
+        assert summary[task]["cells"]["whitened"]["mean"] == pytest.approx(sign * 2.01)
+    # Each run once: the head-to-head's Gaussian seeds 0-2 are the grid's, on both tasks.
+    count = len(seen)
+    assert count == 2 * (5 * 3 + 3)
+    # With --resume, a rerun with the same --out reads every run back.
+    assert main(["reshape-grid", "--seeds", "3", "--resume", "--out", str(tmp_path / "kept")]) == 0
+    assert len(seen) == 2 * count
+    assert main(["reshape-grid", "--seeds", "3", "--resume", "--out", str(tmp_path / "kept")]) == 0
+    assert len(seen) == 2 * count
+    assert (tmp_path / "kept" / "reshape-grid-runs").is_dir()
