@@ -5,6 +5,8 @@ import sys
 import numpy as np
 import pytest
 import torch as th
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_wp import WeightPerturbation
@@ -13,8 +15,9 @@ from sb3_wp.distributions import make_distribution
 from sb3_wp.experiments import reproduce as reproduce_module
 from sb3_wp.experiments.bowl import BowlBatch, run_wp
 from sb3_wp.experiments.fig1 import FIG1A
-from sb3_wp.experiments.fig4 import fig4_run
+from sb3_wp.experiments.fig4 import fig4_run, local_quadratic, predicted_shell_gain
 from sb3_wp.experiments.figures import RunOptions, chunks
+from sb3_wp.experiments.plate import PLATE_CONFIG
 from sb3_wp.experiments.reproduce import FIGURES, main, reproduce
 
 #: Paper claims that our quick runs do not reproduce; docs/RESULTS.md ("Paper figures") gives the numbers
@@ -190,3 +193,36 @@ def test_fig4_noise_std_reaches_the_plate(monkeypatch, tmp_path):
     assert main(["fig4", "--quick", "--noise-std", "0.2", "--out", str(tmp_path)]) == 0
     assert calls and all(call["env_kwargs"] == {"noise_std": 0.2} for call in calls)
     assert json.loads((tmp_path / "fig4.json").read_text())["summary"]["protocol"]["noise_std"] == 0.2
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    n_params=st.integers(1, 6),
+    seed=st.integers(0, 2**31 - 1),
+    step=st.floats(1e-3, 1.0),
+)
+def test_local_quadratic_is_exact_on_a_quadratic(n_params, seed, step):
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal((n_params, n_params))
+    hessian, gradient, point = a + a.T, rng.standard_normal(n_params), rng.standard_normal(n_params)
+
+    def quadratic(points):
+        return 0.5 * np.einsum("ki,ij,kj->k", points, hessian, points) + points @ gradient + 3.0
+
+    value, grad, hess = local_quadratic(quadratic, point, step)
+    assert value == pytest.approx(quadratic(point[None])[0])
+    np.testing.assert_allclose(grad, hessian @ point + gradient, atol=1e-8 * (1 + np.abs(hessian).sum()) / step)
+    np.testing.assert_allclose(hess, hessian, atol=1e-7 * (1 + np.abs(point).max()) ** 2 / step**2)
+
+
+def test_fig4_predicts_the_shell_gain_from_the_plates_local_quadratic():
+    quiet, noisy = predicted_shell_gain(0.0, n_samples=20_000), predicted_shell_gain(0.5, n_samples=20_000)
+    # The same local model whatever the noise; the noise only enters the Monte Carlo.
+    assert quiet["hessian_eigenvalues"] == noisy["hessian_eigenvalues"] and quiet["noise_ratio"] == 0
+    # phi = (noise_std R)^2 / (sigma |grad|)^2, R = 1.92 at the smoothed square wave (the env's docstring).
+    sigma = PLATE_CONFIG["noise_kwargs"]["sigma"]
+    assert noisy["noise_ratio"] == pytest.approx((0.5 * 1.92 / (sigma * noisy["gradient_norm"])) ** 2, rel=0.01)
+    # Noise lowers both SNRs.
+    for name in ("gaussian", "shell"):
+        assert noisy["snr"][name]["value"] < quiet["snr"][name]["value"] - 5 * quiet["snr"][name]["stderr"]
+    assert quiet["ratio"] == pytest.approx(quiet["snr"]["shell"]["value"] / quiet["snr"]["gaussian"]["value"])
