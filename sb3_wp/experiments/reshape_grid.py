@@ -69,6 +69,7 @@ class Task:
     :param higher_is_better: whether a larger score is better (False for a cost)
     :param grid_seeds: seeds per grid cell (full run)
     :param head_to_head_seeds: seeds per arm of the head-to-head (full run)
+    :param curve_name: what the training curve of a run is
     """
 
     name: str
@@ -76,13 +77,26 @@ class Task:
     higher_is_better: bool
     grid_seeds: int
     head_to_head_seeds: int
+    curve_name: str
 
 
 TASKS: dict[str, Task] = {
     "plate": Task(
-        "plate", "efficiency, noise off (rad/J)", higher_is_better=True, grid_seeds=10, head_to_head_seeds=20
+        "plate",
+        "efficiency, noise off (rad/J)",
+        higher_is_better=True,
+        grid_seeds=10,
+        head_to_head_seeds=20,
+        curve_name="efficiency, one noisy trial (rad/J)",
     ),
-    "cartpole": Task("cartpole", "episode cost", higher_is_better=False, grid_seeds=10, head_to_head_seeds=50),
+    "cartpole": Task(
+        "cartpole",
+        "episode cost",
+        higher_is_better=False,
+        grid_seeds=10,
+        head_to_head_seeds=50,
+        curve_name="episode cost, deterministic policy",
+    ),
 }
 
 
@@ -286,8 +300,9 @@ def reshape_grid(options: RunOptions) -> FigureResult:
             )
         curve_axes.set(
             xlabel="update",
-            ylabel=f"{task.score_name} (training curve)",
-            title=f"{task.name}: head-to-head, difference {study['difference']}",
+            ylabel=task.curve_name,
+            title=f"{task.name}: {summary['winner']} vs gaussian, fresh seeds\n"
+            f"reshaped better by {study['difference']}",
         )
         curve_axes.grid(alpha=0.3)
         curve_axes.legend(fontsize=7)
