@@ -1,4 +1,4 @@
-# ARS baselines (sb3_contrib.ARS) on sb3_wp's envs, in rl_zoo3's format: `sb3-wp train --algo ars --env ENV`.
+# ARS baselines (sb3_contrib.ARS) in rl_zoo3's format, `sb3-wp train --algo ars --env ENV`: sb3_wp's envs and the v5 locomotion suite.
 # Each entry is rl_zoo3's own (2.9.2 hyperparams/ars.yml) for the most similar task it has, with
 # n_timesteps set to the WP entry's budget so that `sb3-wp compare` trains both for the same number of
 # env steps. Other envs fall back to rl_zoo3's file.
@@ -45,3 +45,49 @@ sb3_wp/FlappingPlate-v0:
   n_delta: 1
   n_top: 1
   alive_bonus_offset: 0
+
+# The locomotion suite of Mania, Guy & Recht (2018): rl_zoo3's (2.9.2 hyperparams/ars.yml) Swimmer-v4,
+# Hopper-v4, HalfCheetah-v4 and Walker2d-v4 entries, unchanged, on gymnasium's v5 of the same tasks
+# (v5 fixed bugs of v4 and changed no dynamics that these entries depend on). Their budgets are rl_zoo3's.
+Swimmer-v5:
+  n_envs: 1
+  policy: LinearPolicy
+  n_timesteps: !!float 2e6
+  learning_rate: !!float 0.02
+  delta_std: !!float 0.01
+  n_delta: 1
+  n_top: 1
+  alive_bonus_offset: 0
+
+Hopper-v5:
+  n_envs: 1
+  policy: LinearPolicy
+  n_timesteps: !!float 7e6
+  learning_rate: !!float 0.01
+  delta_std: !!float 0.025
+  n_delta: 8
+  n_top: 4
+  alive_bonus_offset: -1
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+HalfCheetah-v5:
+  n_envs: 1
+  policy: LinearPolicy
+  n_timesteps: !!float 1.25e7
+  learning_rate: !!float 0.02
+  delta_std: !!float 0.03
+  n_delta: 32
+  n_top: 4
+  alive_bonus_offset: 0
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+Walker2d-v5:
+  n_envs: 1
+  policy: LinearPolicy
+  n_timesteps: !!float 7.5e7
+  learning_rate: !!float 0.03
+  delta_std: !!float 0.025
+  n_delta: 40
+  n_top: 30
+  alive_bonus_offset: -1
+  normalize: "dict(norm_obs=True, norm_reward=False)"
