@@ -86,6 +86,9 @@ HEADLINES = {
     "fig3": _shell_beats_gaussian_under_noise,
     "shell-map": _shell_map_has_a_winning_region,
     "reshape-grid": _reshaped_cells_differ_from_the_gaussian,
+    "reshape-duel": lambda summary: _reshaped_cells_differ_from_the_gaussian(
+        {t: s["grid"] for t, s in summary.items()}
+    ),
 }
 
 
@@ -133,7 +136,7 @@ def test_same_seed_same_numbers_whatever_the_workers(tmp_path):
         (["fig4", "--noise-std", "-0.1"], "expected a finite number >= 0, got -0.1"),
         (["fig4", "--noise-std", "loud"], "expected a finite number >= 0, got 'loud'"),
         (["fig3", "--noise-std", "0.2"], "--noise-std applies to fig4 only, not 'fig3'"),
-        (["fig2", "--resume"], "--resume applies to reshape-grid only, not 'fig2'"),
+        (["fig2", "--resume"], "--resume applies to reshape-grid, reshape-duel only, not 'fig2'"),
     ],
 )
 def test_bad_arguments_give_a_one_line_error(argv, message, capsys):

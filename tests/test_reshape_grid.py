@@ -82,7 +82,7 @@ def test_a_task_that_fails_leaves_nothing_in_the_cache(tmp_path):
     assert not list(tmp_path.iterdir())
 
 
-def test_the_study_picks_the_best_reshaped_cell_and_gives_it_fresh_seeds(tmp_path, monkeypatch):
+def test_the_duel_picks_the_best_reshaped_cell_gives_it_fresh_seeds_and_reads_the_grid_back(tmp_path, monkeypatch):
     # Scores made up per cell: the study must find the best reshaped one on each task, whichever way
     # the task's score points, and the CI must be that of the head-to-head's scores.
     quality = {"gaussian": 0.0, "reshaped": 1.0, "reshaped-tempered": 3.0, "whitened": 2.0, "whitened-tempered": -1.0}
@@ -98,23 +98,26 @@ def test_the_study_picks_the_best_reshaped_cell_and_gives_it_fresh_seeds(tmp_pat
 
     monkeypatch.setitem(reshape_grid.RUNS, "plate", fake(1.0))
     monkeypatch.setitem(reshape_grid.RUNS, "cartpole", fake(-1.0))
-    assert main(["reshape-grid", "--seeds", "3", "--out", str(tmp_path)]) == 0
-    summary = json.loads((tmp_path / "reshape-grid.json").read_text())["summary"]
+    out = str(tmp_path)
+    assert main(["reshape-grid", "--seeds", "3", "--resume", "--out", out]) == 0
+    grid = json.loads((tmp_path / "reshape-grid.json").read_text())["summary"]
+    assert len(seen) == 2 * 5 * 3
+    assert main(["reshape-duel", "--seeds", "3", "--resume", "--out", out]) == 0
+    summary = json.loads((tmp_path / "reshape-duel.json").read_text())["summary"]
+    # The duel ran only the winner's fresh seeds: the grid, the Gaussian's seeds 0-2 included, was read back.
+    assert sorted(seen[30:]) == sorted((sign, "reshaped-tempered", seed) for sign in (1.0, -1.0) for seed in (3, 4, 5))
     for task, sign in (("plate", 1.0), ("cartpole", -1.0)):
-        assert summary[task]["winner"] == "reshaped-tempered"
+        assert grid[task]["winner"] == summary[task]["head_to_head"]["winner"] == "reshaped-tempered"
+        assert summary[task]["grid"] == grid[task]
         head = summary[task]["head_to_head"]
         assert head["seeds"] == {"gaussian": [0, 2], "reshaped-tempered": [3, 5]}
-        grid_seeds = {seed for s, cell, seed in seen if s == sign and cell == "whitened"}
-        assert grid_seeds == {0, 1, 2}
         # reshaped-tempered on seeds 3..5 against the Gaussian on 0..2: 3 + 0.04 - 0.01 better.
         assert head["reshaped_minus_gaussian"]["estimate"] == pytest.approx(3.03)
-        assert summary[task]["cells"]["whitened"]["mean"] == pytest.approx(sign * 2.01)
-    # Each run once: the head-to-head's Gaussian seeds 0-2 are the grid's, on both tasks.
+        assert grid[task]["cells"]["whitened"]["mean"] == pytest.approx(sign * 2.01)
+        # The grid's check: the paper's setting against the Gaussian, better by 1 on the same seeds.
+        assert grid[task]["paper_reshaped_minus_gaussian"]["estimate"] == pytest.approx(1.0)
+    assert (tmp_path / "reshape-runs").is_dir()
+    # Without --resume nothing is kept or read back.
     count = len(seen)
-    assert count == 2 * (5 * 3 + 3)
-    # With --resume, a rerun with the same --out reads every run back.
-    assert main(["reshape-grid", "--seeds", "3", "--resume", "--out", str(tmp_path / "kept")]) == 0
-    assert len(seen) == 2 * count
-    assert main(["reshape-grid", "--seeds", "3", "--resume", "--out", str(tmp_path / "kept")]) == 0
-    assert len(seen) == 2 * count
-    assert (tmp_path / "kept" / "reshape-grid-runs").is_dir()
+    assert main(["reshape-grid", "--seeds", "3", "--out", str(tmp_path / "fresh")]) == 0
+    assert len(seen) == count + 30 and not (tmp_path / "fresh" / "reshape-runs").exists()

@@ -32,7 +32,11 @@ FIGURES: dict[str, tuple[str, str]] = {
     ),
     "reshape-grid": (
         "sb3_wp.experiments.reshape_grid:reshape_grid",
-        "reshaping knobs on the cart-pole and the plate, then the best against the Gaussian on fresh seeds",
+        "reshaping knobs (estimator x tempering) on the cart-pole and the plate, 10 seeds per cell",
+    ),
+    "reshape-duel": (
+        "sb3_wp.experiments.reshape_grid:reshape_duel",
+        "the grid's best reshaped cell against the Gaussian on fresh seeds (50 cart-pole, 20 plate)",
     ),
 }
 
@@ -40,8 +44,9 @@ FIGURES: dict[str, tuple[str, str]] = {
 #: figures whose env has an evaluation noise that ``--noise-std`` sets
 NOISE_STD_FIGURES = ("fig4",)
 
-#: figures whose runs ``--resume`` keeps in ``OUT/NAME-runs/``, to read back those already there
-RESUMABLE_FIGURES = ("reshape-grid",)
+#: figures whose runs ``--resume`` keeps under ``OUT/``, to read back those already there (the two
+#: reshaping studies share their runs: the duel reads the grid's back)
+RESUMABLE_FIGURES = {"reshape-grid": "reshape-runs", "reshape-duel": "reshape-runs"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -105,12 +110,13 @@ def reproduce(name: str, options: RunOptions, out: Path) -> FigureResult:
     Make one figure and write ``NAME.png``, ``NAME.csv``, ``NAME.json`` into ``out``.
 
     :param name: a key of :data:`FIGURES`
-    :param options: quick or full, seeds, workers; a ``run_cache`` (any value) keeps the runs in ``out/NAME-runs``
+    :param options: quick or full, seeds, workers; a ``run_cache`` (any value) keeps the runs under ``out``
+        (:data:`RESUMABLE_FIGURES`)
     :param out: output folder
     :return: the figure's result
     """
     if options.run_cache is not None:
-        options = dataclasses.replace(options, run_cache=str(out / f"{name}-runs"))
+        options = dataclasses.replace(options, run_cache=str(out / RESUMABLE_FIGURES[name]))
     start = time.perf_counter()
     result = figure_function(name)(options)
     wall_time = time.perf_counter() - start
@@ -160,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--resume",
         action="store_true",
-        help=f"keep every finished run in OUT/FIG-runs and read back those already there, so a stopped run "
+        help=f"keep every finished run under OUT and read back those already there, so a stopped run "
         f"continues (figures {', '.join(RESUMABLE_FIGURES)})",
     )
     add_evaluator_argument(parser)

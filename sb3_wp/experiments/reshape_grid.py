@@ -1,6 +1,7 @@
 """
 When reshaping helps, on the tasks: a grid over the knobs of the SNR-reshaped Gaussian on the cart-pole
-and the plate, then the grid's best reshaped cell against the isotropic Gaussian on fresh seeds.
+and the plate (``reshape-grid``), then the grid's best reshaped cell against the isotropic Gaussian on
+fresh seeds (``reshape-duel``).
 
 Every cell trains ``WeightPerturbation`` from the task's own configuration at its comparison budget
 (:data:`~sb3_wp.experiments.swingup.SWINGUP_CONFIG`, 1 M env steps, and
@@ -175,144 +176,170 @@ def _summary(scores: np.ndarray) -> dict[str, float]:
     return dict(mean=float(mean[0]), std=float(std[0]), n=len(scores))
 
 
-def _study(task: Task, options: RunOptions) -> dict[str, Any]:
-    """The grid on one task, then its best reshaped cell against the Gaussian on fresh seeds."""
+def _n_updates(options: RunOptions) -> int | None:
+    # Quick: one update past the eighth, the first reshaped one, so that the cells differ.
+    return 9 if options.quick else None
+
+
+def _sign(task: Task) -> float:
+    return 1.0 if task.higher_is_better else -1.0
+
+
+def _grid(task: Task, options: RunOptions) -> dict[str, Any]:
+    """Every cell on the grid's seeds of one task: the runs, their summary and the best reshaped cell."""
+    n_grid = options.count(full=task.grid_seeds, quick=2)
+    specs = [
+        dict(task=task.name, cell=cell, seed=seed, n_updates=_n_updates(options))
+        for cell in CELLS
+        for seed in range(n_grid)
+    ]
+    outputs = _run_all(specs, options, f"reshape grid {task.name}")
+    runs = {cell: [run for spec, run in zip(specs, outputs, strict=True) if spec["cell"] == cell] for cell in CELLS}
+    scores = {cell: np.array([run["score"] for run in cell_runs]) for cell, cell_runs in runs.items()}
+    reshaped_cells = [cell for cell in CELLS if CELLS[cell].noise == "reshaped"]
+    winner = max(reshaped_cells, key=lambda cell: _sign(task) * scores[cell].mean())
+    cells = {cell: dict(label=CELLS[cell].label, **_summary(cell_scores)) for cell, cell_scores in scores.items()}
+    if task.name == "cartpole":
+        for cell, cell_runs in runs.items():
+            cells[cell]["balanced"] = sum(run["balanced"] for run in cell_runs)
+            cells[cell]["touched_stop"] = sum(run["touched_stop"] for run in cell_runs)
+    # The paper's claim, on the grid's seeds: its reshaped setting beats the isotropic Gaussian.
+    paper = mean_difference_ci(_sign(task) * scores["reshaped"], _sign(task) * scores[BASELINE])
+    summary = dict(
+        score=task.score_name,
+        higher_is_better=task.higher_is_better,
+        seeds=n_grid,
+        cells=cells,
+        winner=winner,
+        paper_reshaped_minus_gaussian=dict(estimate=paper.estimate, low=paper.low, high=paper.high),
+    )
+    return dict(runs=runs, scores=scores, winner=winner, summary=summary, paper=paper)
+
+
+def _head_to_head(task: Task, grid: dict[str, Any], options: RunOptions) -> dict[str, Any]:
+    """The grid's best reshaped cell against the Gaussian; the winner on seeds the grid did not use."""
     n_grid = options.count(full=task.grid_seeds, quick=2)
     n_head = options.count(full=task.head_to_head_seeds, quick=2)
-    # Quick: one update past the eighth, the first reshaped one, so that the cells differ.
-    n_updates = 9 if options.quick else None
-    sign = 1.0 if task.higher_is_better else -1.0
-
-    grid_tasks = [
-        dict(task=task.name, cell=cell, seed=seed, n_updates=n_updates) for cell in CELLS for seed in range(n_grid)
-    ]
-    grid_runs = _run_all(grid_tasks, options, f"reshape-grid {task.name}")
-    grid = {
-        cell: [run for spec, run in zip(grid_tasks, grid_runs, strict=True) if spec["cell"] == cell] for cell in CELLS
-    }
-    grid_scores = {cell: np.array([run["score"] for run in runs]) for cell, runs in grid.items()}
-    reshaped_cells = [cell for cell in CELLS if CELLS[cell].noise == "reshaped"]
-    winner = max(reshaped_cells, key=lambda cell: sign * grid_scores[cell].mean())
-
-    # The winner was picked on the grid's seeds, so its head-to-head seeds are fresh ones; the
-    # Gaussian was not picked, and its seeds start with the grid's.
+    winner = grid["winner"]
+    # The winner was picked on the grid's seeds, so its seeds are fresh ones; the Gaussian was not
+    # picked, and its seeds start with the grid's (those runs are the grid's, read back from the cache).
     seeds = {BASELINE: range(n_head), winner: range(n_grid, n_grid + n_head)}
-    head_tasks = [
-        dict(task=task.name, cell=cell, seed=seed, n_updates=n_updates) for cell in seeds for seed in seeds[cell]
+    specs = [
+        dict(task=task.name, cell=cell, seed=seed, n_updates=_n_updates(options))
+        for cell in seeds
+        for seed in seeds[cell]
     ]
-    # The Gaussian's runs on the grid's seeds are the same runs: reuse them.
-    done = {tuple(spec.items()): run for spec, run in zip(grid_tasks, grid_runs, strict=True)}
-    to_run = [spec for spec in head_tasks if tuple(spec.items()) not in done]
-    done.update(
-        zip(
-            (tuple(spec.items()) for spec in to_run),
-            _run_all(to_run, options, f"reshape-grid {task.name} head-to-head"),
-            strict=True,
-        )
-    )
-    head_runs = [done[tuple(spec.items())] for spec in head_tasks]
-    head = {
-        cell: [run for spec, run in zip(head_tasks, head_runs, strict=True) if spec["cell"] == cell]
-        for cell in (BASELINE, winner)
-    }
-    head_scores = {cell: np.array([run["score"] for run in runs]) for cell, runs in head.items()}
+    outputs = _run_all(specs, options, f"reshape duel {task.name}")
+    runs = {cell: [run for spec, run in zip(specs, outputs, strict=True) if spec["cell"] == cell] for cell in seeds}
+    scores = {cell: np.array([run["score"] for run in cell_runs]) for cell, cell_runs in runs.items()}
     # Positive: the reshaped cell is better, whichever way the score points.
-    difference = mean_difference_ci(sign * head_scores[winner], sign * head_scores[BASELINE])
-
-    cells = {}
-    for cell, scores in grid_scores.items():
-        cells[cell] = dict(label=CELLS[cell].label, **_summary(scores))
-        if task.name == "cartpole":
-            cells[cell]["balanced"] = sum(run["balanced"] for run in grid[cell])
-            cells[cell]["touched_stop"] = sum(run["touched_stop"] for run in grid[cell])
-    head_summary = {cell: _summary(scores) for cell, scores in head_scores.items()}
+    difference = mean_difference_ci(_sign(task) * scores[winner], _sign(task) * scores[BASELINE])
+    arms = {cell: _summary(cell_scores) for cell, cell_scores in scores.items()}
     if task.name == "cartpole":
-        for cell in head:
-            head_summary[cell]["balanced"] = sum(run["balanced"] for run in head[cell])
-    return dict(
-        task=task,
-        grid=grid,
-        head=head,
-        summary=dict(
-            score=task.score_name,
-            higher_is_better=task.higher_is_better,
-            grid_seeds=n_grid,
-            cells=cells,
-            winner=winner,
-            head_to_head=dict(
-                seeds={cell: [cell_seeds.start, cell_seeds.stop - 1] for cell, cell_seeds in seeds.items()},
-                arms=head_summary,
-                reshaped_minus_gaussian=dict(
-                    estimate=difference.estimate,
-                    low=difference.low,
-                    high=difference.high,
-                    confidence=difference.confidence,
-                    sign="positive: the reshaped cell scores better",
-                ),
-            ),
+        for cell, cell_runs in runs.items():
+            arms[cell]["balanced"] = sum(run["balanced"] for run in cell_runs)
+    summary = dict(
+        winner=winner,
+        seeds={cell: [cell_seeds.start, cell_seeds.stop - 1] for cell, cell_seeds in seeds.items()},
+        arms=arms,
+        reshaped_minus_gaussian=dict(
+            estimate=difference.estimate,
+            low=difference.low,
+            high=difference.high,
+            confidence=difference.confidence,
+            sign="positive: the reshaped cell scores better",
         ),
-        difference=difference,
     )
+    return dict(runs=runs, seeds=seeds, difference=difference, summary=summary)
+
+
+def _plot_scores(axes: Any, runs: dict[str, list[dict[str, Any]]], task: Task, title: str) -> None:
+    """Each run's final score per cell, with the cell's mean ± std."""
+    for index, (cell, cell_runs) in enumerate(runs.items()):
+        scores = [run["score"] for run in cell_runs]
+        axes.scatter(np.full(len(scores), index), scores, color=f"C{list(CELLS).index(cell)}", alpha=0.6, s=14)
+        spread = np.std(scores, ddof=1) if len(scores) > 1 else 0.0
+        axes.errorbar(index + 0.2, np.mean(scores), yerr=spread, fmt="o", color="k", capsize=3)
+    axes.set_xticks(range(len(runs)), list(runs), rotation=20, fontsize=8)
+    axes.set(ylabel=task.score_name, title=title)
+    axes.grid(alpha=0.3)
+
+
+def _plot_curves(axes: Any, runs: dict[str, list[dict[str, Any]]], task: Task, title: str) -> None:
+    for cell, cell_runs in runs.items():
+        curves = np.array([run["curve"] for run in cell_runs])
+        plot_band(axes, np.arange(curves.shape[1]), curves, CELLS[cell].label, f"C{list(CELLS).index(cell)}")
+    axes.set(xlabel="update", ylabel=task.curve_name, title=title)
+    axes.grid(alpha=0.3)
+    axes.legend(fontsize=7)
+
+
+def _rows(task: Task, phase: str, runs: dict[str, list[dict[str, Any]]], seeds: dict[str, range]) -> list[dict]:
+    return [
+        dict(task=task.name, phase=phase, cell=cell, seed=seed, score=run["score"])
+        for cell, cell_runs in runs.items()
+        for seed, run in zip(seeds[cell], cell_runs, strict=True)
+    ]
 
 
 def reshape_grid(options: RunOptions) -> FigureResult:
     """
-    The knob grid and the head-to-head on the cart-pole and the plate.
+    The knob grid on the cart-pole and the plate: every cell on the same seeds, at the comparison budget.
+
+    :param options: ``seeds`` = seeds per cell (full 10; quick 2, 9 updates); ``run_cache`` keeps finished runs
+    :return: the figure: per task, the final scores per cell and the mean training curves; checks the
+        paper's claim that the reshaped Gaussian (its own setting) beats the isotropic one
+    """
+    figure, axes = new_figure(2, width=6.5, height=4.2, n_rows=len(TASKS))
+    rows, checks, summary = [], [], {}
+    for (score_axes, curve_axes), task in zip(axes, TASKS.values(), strict=True):
+        grid = _grid(task, options)
+        summary[task.name] = grid["summary"]
+        seeds = {cell: range(grid["summary"]["seeds"]) for cell in CELLS}
+        rows.extend(_rows(task, "grid", grid["runs"], seeds))
+        _plot_scores(score_axes, grid["runs"], task, f"{task.name}: {grid['summary']['seeds']} seeds per cell")
+        _plot_curves(curve_axes, grid["runs"], task, f"{task.name}: training, mean ± std over seeds")
+        paper = grid["paper"]
+        checks.append(
+            Check(
+                f"paper: {task.name}: the reshaped Gaussian (paper's setting) beats the isotropic one "
+                "(difference > 0, 95% CI, better = positive)",
+                paper.low > 0,
+                f"{paper}, {grid['summary']['seeds']} seeds each",
+                required=not options.quick,
+            )
+        )
+    return FigureResult(figure, rows, summary, checks)
+
+
+def reshape_duel(options: RunOptions) -> FigureResult:
+    """
+    The grid's best reshaped cell against the isotropic Gaussian, on the cart-pole and the plate.
+
+    The grid (:func:`reshape_grid`) picks the winner; with ``run_cache`` its runs are read back.
 
     :param options: ``seeds`` overrides both the grid's seeds per cell and the head-to-head's per arm
         (full: 10 per cell; 50 per arm on the cart-pole, 20 on the plate; quick: 2 each, 9 updates);
         ``run_cache`` keeps finished runs
-    :return: the figure: per task, the grid's final scores per cell and the head-to-head's curves
+    :return: the figure: per task, the final scores and the training curves of both arms
     """
-    studies = [_study(task, options) for task in TASKS.values()]
-
-    figure, axes = new_figure(2, width=6.5, height=4.2, n_rows=len(studies))
-    rows: list[dict[str, Any]] = []
-    checks = []
-    for (grid_axes, curve_axes), study in zip(axes, studies, strict=True):
-        task, summary = study["task"], study["summary"]
-        names = list(CELLS)
-        for index, cell in enumerate(names):
-            scores = [run["score"] for run in study["grid"][cell]]
-            grid_axes.scatter(np.full(len(scores), index), scores, color=f"C{index}", alpha=0.6, s=14)
-            grid_axes.errorbar(
-                index + 0.2,
-                np.mean(scores),
-                yerr=np.std(scores, ddof=1) if len(scores) > 1 else 0,
-                fmt="o",
-                color="k",
-                capsize=3,
-            )
-            rows.extend(
-                dict(task=task.name, phase="grid", cell=cell, seed=seed, score=run["score"])
-                for seed, run in enumerate(study["grid"][cell])
-            )
-        grid_axes.set_xticks(range(len(names)), names, rotation=20, fontsize=8)
-        grid_axes.set(ylabel=task.score_name, title=f"{task.name}: grid, {summary['grid_seeds']} seeds per cell")
-        grid_axes.grid(alpha=0.3)
-        for index, (cell, runs) in enumerate(study["head"].items()):
-            curves = np.array([run["curve"] for run in runs])
-            plot_band(curve_axes, np.arange(curves.shape[1]), curves, CELLS[cell].label, f"C{0 if index == 0 else 3}")
-            first = summary["head_to_head"]["seeds"][cell][0]
-            rows.extend(
-                dict(task=task.name, phase="head-to-head", cell=cell, seed=first + offset, score=run["score"])
-                for offset, run in enumerate(runs)
-            )
-        curve_axes.set(
-            xlabel="update",
-            ylabel=task.curve_name,
-            title=f"{task.name}: {summary['winner']} vs gaussian, fresh seeds\n"
-            f"reshaped better by {study['difference']}",
-        )
-        curve_axes.grid(alpha=0.3)
-        curve_axes.legend(fontsize=7)
+    figure, axes = new_figure(2, width=6.5, height=4.2, n_rows=len(TASKS))
+    rows, checks, summary = [], [], {}
+    for (score_axes, curve_axes), task in zip(axes, TASKS.values(), strict=True):
+        grid = _grid(task, options)
+        duel = _head_to_head(task, grid, options)
+        summary[task.name] = dict(grid=grid["summary"], head_to_head=duel["summary"])
+        rows.extend(_rows(task, "head-to-head", duel["runs"], duel["seeds"]))
+        winner, difference = grid["winner"], duel["difference"]
+        _plot_scores(score_axes, duel["runs"], task, f"{task.name}: {winner} vs gaussian")
+        _plot_curves(curve_axes, duel["runs"], task, f"{task.name}: reshaped better by {difference}")
         checks.append(
             Check(
-                f"{task.name}: the best reshaped cell ({summary['winner']}) beats the Gaussian on fresh seeds "
+                f"{task.name}: the grid's best reshaped cell ({winner}) beats the Gaussian on fresh seeds "
                 "(difference > 0, 95% CI)",
-                study["difference"].low > 0,
-                f"{study['difference']}, {len(study['head'][BASELINE])} seeds each",
+                difference.low > 0,
+                f"{difference}, {len(duel['runs'][BASELINE])} seeds each",
                 required=not options.quick,
             )
         )
-    return FigureResult(figure, rows, {study["task"].name: study["summary"] for study in studies}, checks)
+    return FigureResult(figure, rows, summary, checks)
