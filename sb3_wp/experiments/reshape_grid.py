@@ -185,8 +185,15 @@ def _sign(task: Task) -> float:
     return 1.0 if task.higher_is_better else -1.0
 
 
-def _grid(task: Task, options: RunOptions) -> dict[str, Any]:
-    """Every cell on the grid's seeds of one task: the runs, their summary and the best reshaped cell."""
+def grid_study(task: Task, options: RunOptions) -> dict[str, Any]:
+    """
+    Every cell on the grid's seeds of one task.
+
+    :param task: one of :data:`TASKS`
+    :param options: seeds, workers, quick, ``run_cache``
+    :return: ``runs`` and ``scores`` per cell, the best reshaped cell ``winner``, the paper's setting
+        against the Gaussian (``paper``, a confidence interval) and the JSON ``summary``
+    """
     n_grid = options.count(full=task.grid_seeds, quick=2)
     specs = [
         dict(task=task.name, cell=cell, seed=seed, n_updates=_n_updates(options))
@@ -216,8 +223,15 @@ def _grid(task: Task, options: RunOptions) -> dict[str, Any]:
     return dict(runs=runs, scores=scores, winner=winner, summary=summary, paper=paper)
 
 
-def _head_to_head(task: Task, grid: dict[str, Any], options: RunOptions) -> dict[str, Any]:
-    """The grid's best reshaped cell against the Gaussian; the winner on seeds the grid did not use."""
+def head_to_head(task: Task, grid: dict[str, Any], options: RunOptions) -> dict[str, Any]:
+    """
+    The grid's best reshaped cell against the Gaussian, the winner on seeds the grid did not use.
+
+    :param task: one of :data:`TASKS`
+    :param grid: its :func:`grid_study`
+    :param options: seeds, workers, quick, ``run_cache``
+    :return: ``runs`` and ``seeds`` per arm, the ``difference`` (reshaped better: positive) and the JSON ``summary``
+    """
     n_grid = options.count(full=task.grid_seeds, quick=2)
     n_head = options.count(full=task.head_to_head_seeds, quick=2)
     winner = grid["winner"]
@@ -293,7 +307,7 @@ def reshape_grid(options: RunOptions) -> FigureResult:
     figure, axes = new_figure(2, width=6.5, height=4.2, n_rows=len(TASKS))
     rows, checks, summary = [], [], {}
     for (score_axes, curve_axes), task in zip(axes, TASKS.values(), strict=True):
-        grid = _grid(task, options)
+        grid = grid_study(task, options)
         summary[task.name] = grid["summary"]
         seeds = {cell: range(grid["summary"]["seeds"]) for cell in CELLS}
         rows.extend(_rows(task, "grid", grid["runs"], seeds))
@@ -326,8 +340,8 @@ def reshape_duel(options: RunOptions) -> FigureResult:
     figure, axes = new_figure(2, width=6.5, height=4.2, n_rows=len(TASKS))
     rows, checks, summary = [], [], {}
     for (score_axes, curve_axes), task in zip(axes, TASKS.values(), strict=True):
-        grid = _grid(task, options)
-        duel = _head_to_head(task, grid, options)
+        grid = grid_study(task, options)
+        duel = head_to_head(task, grid, options)
         summary[task.name] = dict(grid=grid["summary"], head_to_head=duel["summary"])
         rows.extend(_rows(task, "head-to-head", duel["runs"], duel["seeds"]))
         winner, difference = grid["winner"], duel["difference"]
