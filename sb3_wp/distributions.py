@@ -321,7 +321,10 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
     reshaping had started, ``"momentum"`` reached a cosine of 0.14 and ``"whitened"`` 0.22 for
     Gaussian-like gradients, and ``"momentum"`` 0.75 for heavy-tailed ones. ``tempering=0.25`` lowers
     the first break-even to 0.24. A learning rate tuned for the isotropic Gaussian overshoots with
-    reshaped variances. The defaults are the paper's.
+    reshaped variances. On the tasks (``sb3-wp reproduce reshape-grid``, 10 seeds per setting at each
+    task's comparison budget) ``estimator="whitened", tempering=0.25`` was the best reshaped setting on
+    both the 288-parameter cart-pole and the plate, and the paper's the worst; none beat the isotropic
+    Gaussian. The defaults are the paper's.
 
     The first ``start_after`` updates sample isotropically while the average settles; update
     ``start_after + 1`` is the first reshaped one (the paper's reshaping "began on the eighth trial",
