@@ -304,7 +304,8 @@ def test_evaluator_reaches_the_runs_of_compare_and_reproduce(monkeypatch):
 
     captured = {}
 
-    def capture(function, tasks, workers, desc):
+    def capture(function, tasks, workers, desc, cache=None):
+        assert cache is None  # nothing is kept without --resume
         captured[desc] = tasks
         raise Captured
 
