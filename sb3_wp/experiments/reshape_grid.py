@@ -29,7 +29,7 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from sb3_wp.envs.cartpole_swingup_v1 import EPISODE_STEPS
 from sb3_wp.experiments import plate, swingup
 from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure, plot_band, run_tasks
-from sb3_wp.experiments.stats import mean_difference_ci, mean_std
+from sb3_wp.experiments.stats import ConfidenceInterval, mean_difference_ci, mean_std
 
 
 @dataclass(frozen=True)
@@ -296,6 +296,16 @@ def _rows(task: Task, phase: str, runs: dict[str, list[dict[str, Any]]], seeds: 
     ]
 
 
+def _beats(claim: str, difference: ConfidenceInterval, n_seeds: int, options: RunOptions) -> Check:
+    """The check that a reshaped cell scores better than the Gaussian: the CI of the difference above 0."""
+    return Check(
+        f"{claim} (difference > 0, 95% CI, better = positive)",
+        difference.low > 0,
+        f"{difference}, {n_seeds} seeds each",
+        required=not options.quick,
+    )
+
+
 def reshape_grid(options: RunOptions) -> FigureResult:
     """
     The knob grid on the cart-pole and the plate: every cell on the same seeds, at the comparison budget.
@@ -313,16 +323,8 @@ def reshape_grid(options: RunOptions) -> FigureResult:
         rows.extend(_rows(task, "grid", grid["runs"], seeds))
         _plot_scores(score_axes, grid["runs"], task, f"{task.name}: {grid['summary']['seeds']} seeds per cell")
         _plot_curves(curve_axes, grid["runs"], task, f"{task.name}: training, mean ± std over seeds")
-        paper = grid["paper"]
-        checks.append(
-            Check(
-                f"paper: {task.name}: the reshaped Gaussian (paper's setting) beats the isotropic one "
-                "(difference > 0, 95% CI, better = positive)",
-                paper.low > 0,
-                f"{paper}, {grid['summary']['seeds']} seeds each",
-                required=not options.quick,
-            )
-        )
+        claim = f"paper: {task.name}: the reshaped Gaussian (paper's setting) beats the isotropic one"
+        checks.append(_beats(claim, grid["paper"], grid["summary"]["seeds"], options))
     return FigureResult(figure, rows, summary, checks)
 
 
@@ -347,13 +349,6 @@ def reshape_duel(options: RunOptions) -> FigureResult:
         winner, difference = grid["winner"], duel["difference"]
         _plot_scores(score_axes, duel["runs"], task, f"{task.name}: {winner} vs gaussian")
         _plot_curves(curve_axes, duel["runs"], task, f"{task.name}: reshaped better by {difference}")
-        checks.append(
-            Check(
-                f"{task.name}: the grid's best reshaped cell ({winner}) beats the Gaussian on fresh seeds "
-                "(difference > 0, 95% CI)",
-                difference.low > 0,
-                f"{difference}, {len(duel['runs'][BASELINE])} seeds each",
-                required=not options.quick,
-            )
-        )
+        claim = f"{task.name}: the grid's best reshaped cell ({winner}) beats the Gaussian on fresh seeds"
+        checks.append(_beats(claim, difference, len(duel["runs"][BASELINE]), options))
     return FigureResult(figure, rows, summary, checks)
