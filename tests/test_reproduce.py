@@ -229,3 +229,10 @@ def test_fig4_predicts_the_shell_gain_from_the_plates_local_quadratic():
     for name in ("gaussian", "shell"):
         assert noisy["snr"][name]["value"] < quiet["snr"][name]["value"] - 5 * quiet["snr"][name]["stderr"]
     assert quiet["ratio"] == pytest.approx(quiet["snr"]["shell"]["value"] / quiet["snr"]["gaussian"]["value"])
+
+
+def test_bad_arguments_of_the_shell_prediction_are_refused_before_any_work():
+    with pytest.raises(ValueError, match="step must be a positive number, got 0"):
+        local_quadratic(lambda points: points.sum(axis=1), np.zeros(2), 0.0)
+    with pytest.raises(ValueError, match=r"noise_std must be a number >= 0, got -0\.1"):
+        predicted_shell_gain(-0.1)

@@ -121,3 +121,9 @@ def test_the_duel_picks_the_best_reshaped_cell_gives_it_fresh_seeds_and_reads_th
     count = len(seen)
     assert main(["reshape-grid", "--seeds", "3", "--out", str(tmp_path / "fresh")]) == 0
     assert len(seen) == count + 30 and not (tmp_path / "fresh" / "reshape-runs").exists()
+
+
+@pytest.mark.parametrize("run", [cartpole_run, plate_run])
+def test_an_unknown_cell_is_refused_before_any_work(run):
+    with pytest.raises(ValueError, match=r"cell must be one of \['gaussian', 'reshaped'"):
+        run("anisotropic", 0, 1)

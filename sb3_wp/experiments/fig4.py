@@ -46,6 +46,8 @@ def local_quadratic(
     :param step: the difference step ``h`` (the scale the model should describe)
     :return: ``f(w)``, ``∇f(w)`` and ``∇²f(w)``, from ``1 + 2N + 4N²`` evaluations
     """
+    if not step > 0:
+        raise ValueError(f"step must be a positive number, got {step!r}")
     n_params = len(point)
     steps = np.eye(n_params) * step
     value = float(function(point[None, :])[0])
@@ -73,6 +75,8 @@ def predicted_shell_gain(noise_std: float, n_samples: int = 400_000, seed: int =
     :return: ``ratio``, both SNRs with standard errors, the noise ratio ``φ = s² / (σ² |∇R|²)``, ``|∇R|``
         and the Hessian's eigenvalues
     """
+    if not noise_std >= 0:
+        raise ValueError(f"noise_std must be a number >= 0, got {noise_std!r}")
     model = make_model(0, env_kwargs=dict(noise_std=0.0))
     dtype = model.policy.flat_parameters().dtype
     weights = model.policy.flat_parameters().detach().double().numpy()

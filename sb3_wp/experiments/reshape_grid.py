@@ -101,8 +101,15 @@ TASKS: dict[str, Task] = {
 }
 
 
-def _noise_kwargs(config: dict[str, Any], cell: Cell) -> dict[str, Any]:
-    return {**config["noise_kwargs"], **cell.knobs}
+#: The plate's comparison budget: 20 updates of 5 rollouts of 600 steps, ``PLATE_CONFIG``'s 60 000 env steps.
+PLATE_UPDATES = 20
+
+
+def _with_cell(config: dict[str, Any], cell: str) -> dict[str, Any]:
+    """The config with the cell's distribution: its noise, and its knobs added to the config's ``sigma``."""
+    if cell not in CELLS:
+        raise ValueError(f"cell must be one of {list(CELLS)}, got {cell!r}")
+    return {**config, "noise": CELLS[cell].noise, "noise_kwargs": {**config["noise_kwargs"], **CELLS[cell].knobs}}
 
 
 def cartpole_run(cell: str, seed: int, n_updates: int | None = None) -> dict[str, Any]:
@@ -116,8 +123,7 @@ def cartpole_run(cell: str, seed: int, n_updates: int | None = None) -> dict[str
     :return: ``curve`` (the cost ``-R(w)`` of the deterministic policy before every update and after the
         last), ``score`` (the final cost), ``balanced`` (whether the final policy ends balanced) and ``touched_stop``
     """
-    config = {**swingup.SWINGUP_CONFIG, "noise": CELLS[cell].noise, "n_threads": 1}
-    config["noise_kwargs"] = _noise_kwargs(config, CELLS[cell])
+    config = _with_cell({**swingup.SWINGUP_CONFIG, "n_threads": 1}, cell)
     model = swingup.make_model(seed, config)
     steps_per_update = (model.n_candidates + 1) * model.n_eval_episodes * EPISODE_STEPS
     budget = config["n_timesteps"] if n_updates is None else n_updates * steps_per_update
@@ -132,22 +138,21 @@ def cartpole_run(cell: str, seed: int, n_updates: int | None = None) -> dict[str
     )
 
 
-def plate_run(cell: str, seed: int, n_updates: int = 20) -> dict[str, Any]:
+def plate_run(cell: str, seed: int, n_updates: int | None = None) -> dict[str, Any]:
     """
     One run of :data:`~sb3_wp.experiments.plate.PLATE_CONFIG` (``sb3_wp/FlappingPlate-v0`` with its
     evaluation noise, 5 parameters) with the cell's distribution.
 
     :param cell: a key of :data:`CELLS`
     :param seed: seed of the run
-    :param n_updates: WP updates (20: the config's 60 000 env steps)
+    :param n_updates: WP updates (None: 20, the config's 60 000 env steps)
     :return: ``curve`` (one noisy trial of the weights before every update and after the last, as in
         Fig. 4) and ``score`` (the final weights' efficiency with the noise off, mean of 2 episodes, as
         ``sb3-wp compare`` scores the plate)
     """
-    config = {**plate.PLATE_CONFIG, "noise": CELLS[cell].noise}
-    config["noise_kwargs"] = _noise_kwargs(config, CELLS[cell])
+    config = _with_cell(plate.PLATE_CONFIG, cell)
     model = plate.make_model(seed, config)
-    curve = plate.learn_with_curve(model, n_updates)
+    curve = plate.learn_with_curve(model, PLATE_UPDATES if n_updates is None else n_updates)
     eval_env = make_vec_env(plate.ENV_ID, n_envs=1, seed=seed, env_kwargs=dict(noise_std=0.0))
     score, _ = evaluate_policy(model, eval_env, n_eval_episodes=2, deterministic=True)
     return dict(curve=curve.tolist(), score=float(score))
@@ -164,7 +169,7 @@ def grid_run(task: str, cell: str, seed: int, n_updates: int | None) -> dict[str
     :param n_updates: WP updates (None: the task's comparison budget)
     :return: the run on that task (:func:`cartpole_run`, :func:`plate_run`)
     """
-    return RUNS[task](cell, seed, n_updates) if n_updates is not None else RUNS[task](cell, seed)
+    return RUNS[task](cell, seed, n_updates)
 
 
 def _run_all(tasks: list[dict[str, Any]], options: RunOptions, desc: str) -> list[dict[str, Any]]:
