@@ -10,7 +10,6 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
-from scipy.stats import rankdata
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
@@ -29,11 +28,9 @@ from sb3_wp.evaluation import (
 )
 from sb3_wp.policies import BarycentricPolicy, LinearPolicy, MlpPolicy, PerturbablePolicy, SplinePolicy
 from sb3_wp.rng import TorchRNG
+from sb3_wp.shaping import BASELINES, FITNESS_SHAPINGS, perturbation_weights
 
 SelfWeightPerturbation = TypeVar("SelfWeightPerturbation", bound="WeightPerturbation")
-
-BASELINES = ("value", "moving_average", "none")
-FITNESS_SHAPINGS = ("none", "std", "centered_ranks")
 
 
 class NonFiniteReturnError(RuntimeError):
@@ -340,43 +337,6 @@ class WeightPerturbation(BaseAlgorithm):
         self.policy.set_observation_statistics(statistics)
         self._visited = VisitedStates(self.policy.obs_dim)
 
-    def _compute_baseline(self, returns: np.ndarray, value: float | None) -> float:
-        if self.baseline == "value":
-            assert value is not None
-            return value
-        if self.baseline == "none":
-            return 0.0
-        if self._moving_average_return is None:
-            # No history yet: the current mean is the only estimate there is.
-            self._moving_average_return = float(returns.mean())
-        baseline = self._moving_average_return
-        momentum = self.baseline_momentum
-        self._moving_average_return = momentum * baseline + (1 - momentum) * float(returns.mean())
-        return baseline
-
-    def _select_top(self, perturbations: th.Tensor, returns: np.ndarray) -> tuple[th.Tensor, np.ndarray]:
-        """The antithetic pairs the update uses: all of them, or the ``n_top`` with the best ``max(R+, R-)``."""
-        if self.n_top is None:
-            return perturbations, returns
-        n_pairs = len(returns) // 2
-        best = np.maximum(returns[:n_pairs], returns[n_pairs:])
-        # A stable sort breaks ties by draw order, so the selection is a function of the returns alone.
-        pairs = np.sort(np.argsort(-best, kind="stable")[: self.n_top])
-        keep = np.concatenate([pairs, pairs + n_pairs])
-        return perturbations[th.as_tensor(keep)], returns[keep]
-
-    def _shape_fitness(self, returns: np.ndarray, baseline: float) -> np.ndarray:
-        """The weights of the perturbations in the update (see ``fitness_shaping``)."""
-        if self.fitness_shaping == "centered_ranks":
-            if len(returns) == 1:
-                return np.zeros(1)
-            return (rankdata(returns) - 1) / (len(returns) - 1) - 0.5
-        advantages = returns - baseline
-        if self.fitness_shaping == "std":
-            spread = returns.std()
-            return advantages / spread if spread > 0 else np.zeros_like(advantages)
-        return advantages
-
     def _check_finite(self, returns: np.ndarray, has_value: bool) -> None:
         bad = np.flatnonzero(~np.isfinite(returns))
         if len(bad) == 0:
@@ -408,11 +368,16 @@ class WeightPerturbation(BaseAlgorithm):
         all_returns = evaluation.returns
         self._check_finite(all_returns, has_value)
         returns = all_returns[1:] if has_value else all_returns
-        baseline = self._compute_baseline(returns, float(all_returns[0]) if has_value else None)
+        value = float(all_returns[0]) if has_value else None
 
+        # Eq. 1 with its variants (sb3_wp.shaping): delta_w = lr / n * sum over the kept i of f(R_i, b) z_i.
         learning_rate = self.lr_schedule(progress)
-        perturbations, returns = self._select_top(perturbations, returns)
-        advantages = th.as_tensor(self._shape_fitness(returns, baseline), dtype=th.float64)
+        baseline, self._moving_average_return = BASELINES[self.baseline](
+            returns, value, self._moving_average_return, self.baseline_momentum
+        )
+        kept, shaped = perturbation_weights(returns, baseline, self.fitness_shaping, self.n_top)
+        perturbations, returns = perturbations[th.as_tensor(kept)], returns[kept]
+        advantages = th.as_tensor(shaped, dtype=th.float64)
         update = learning_rate * (advantages @ perturbations) / len(perturbations)
         self.policy.set_flat_parameters(weights + update)
         if self.normalize_observations:

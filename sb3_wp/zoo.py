@@ -38,10 +38,11 @@ from sb3_contrib import ARS
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
-from sb3_wp.algorithm import BASELINES, FITNESS_SHAPINGS, WeightPerturbation
+from sb3_wp.algorithm import WeightPerturbation
 from sb3_wp.distributions import NOISE_REGISTRY
 from sb3_wp.envs import make_rollout_vec_env
 from sb3_wp.experiments.reproduce import _Parser
+from sb3_wp.shaping import BASELINES, FITNESS_SHAPINGS
 
 ALGO = "wp"
 CONFIG_DIR = Path(__file__).with_name("zoo_configs")
