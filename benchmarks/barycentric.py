@@ -22,7 +22,7 @@ import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from benchmarks.common import interleaved, machine, median, timed, write_json
+from benchmarks.common import integer_at_least, interleaved, machine, median, timed, write_json
 from benchmarks.envs import update_section
 from sb3_wp.experiments.swingup import SWINGUP_CONFIG
 from sb3_wp.policies import BarycentricPolicy, LinearPolicy
@@ -66,8 +66,8 @@ def looped(policy: BarycentricPolicy, states: th.Tensor, params: th.Tensor, n_ca
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--calls", type=int, default=2_000, help="batched calls per run")
+    parser.add_argument("--repeats", type=integer_at_least(1), default=7)
+    parser.add_argument("--calls", type=integer_at_least(1), default=2_000, help="batched calls per run")
     args = parser.parse_args(argv)
     start = time.perf_counter()
 

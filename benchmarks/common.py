@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import platform
@@ -14,6 +15,27 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
 DOC = ROOT / "docs" / "BENCHMARKS.md"
+
+
+def integer_at_least(minimum: int, reason: str = "") -> Callable[[str], int]:
+    """
+    An argparse ``type`` for a count: argparse names the argument, the message says what it accepts.
+
+    :param minimum: the smallest value accepted
+    :param reason: why smaller values are refused, appended to the message, e.g. ``" (a spread needs two)"``
+    :return: the parser of one command-line value
+    """
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = None
+        if value is None or value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}{reason}, got {text!r}")
+        return value
+
+    return parse
 
 
 def machine() -> dict[str, str | int]:

@@ -16,7 +16,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.common import interleaved, machine, median, update_doc_section, write_json
+from benchmarks.common import integer_at_least, interleaved, machine, median, update_doc_section, write_json
 from benchmarks.reshape import Stopwatch
 from sb3_wp.callbacks import SNRCallback
 from sb3_wp.demo import train_demo
@@ -48,8 +48,10 @@ def demo_run(timesteps: int, measure_snr: bool) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--timesteps", type=int, default=1_000_000, help="training budget of each run (the demo's)")
+    parser.add_argument("--repeats", type=integer_at_least(1), default=3)
+    parser.add_argument(
+        "--timesteps", type=integer_at_least(1), default=1_000_000, help="training budget of each run (the demo's)"
+    )
     args = parser.parse_args(argv)
 
     start = time.perf_counter()

@@ -32,7 +32,16 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import sb3_wp  # noqa: F401  (registers the env)
-from benchmarks.common import RESULTS, interleaved, machine, median, timed, update_doc_section, write_json
+from benchmarks.common import (
+    RESULTS,
+    integer_at_least,
+    interleaved,
+    machine,
+    median,
+    timed,
+    update_doc_section,
+    write_json,
+)
 from sb3_wp.envs import RolloutVecEnv
 
 ENVS = ("sb3_wp/CartPoleSwingUp-v0", "InvertedPendulum-v5")
@@ -133,8 +142,8 @@ def rollout_steps(venv: RolloutVecEnv, n_steps: int) -> tuple[int]:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--steps", type=int, default=20_000, help="control steps per run")
+    parser.add_argument("--repeats", type=integer_at_least(1), default=7)
+    parser.add_argument("--steps", type=integer_at_least(1), default=20_000, help="control steps per run")
     args = parser.parse_args(argv)
     start = time.perf_counter()
 

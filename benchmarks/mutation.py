@@ -23,7 +23,7 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks.common import RESULTS, ROOT, machine, update_doc_section, write_json
+from benchmarks.common import RESULTS, ROOT, integer_at_least, machine, update_doc_section, write_json
 
 # name -> (files or folders mutated, tests that exercise them)
 MODULES: dict[str, tuple[list[str], list[str]]] = {
@@ -234,7 +234,7 @@ def table(results: dict[str, dict]) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.mutation", description=__doc__.split("\n")[0])
     parser.add_argument("names", nargs="*", help=f"modules (default: all of {', '.join(MODULES)})")
-    parser.add_argument("--max-children", type=int, default=2, help="mutants run in parallel")
+    parser.add_argument("--max-children", type=integer_at_least(1), default=2, help="mutants run in parallel")
     parser.add_argument("--list-survivors", action="store_true", help="print the diff of every surviving mutant")
     parser.add_argument(
         "--recheck",

@@ -27,7 +27,7 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
-from benchmarks.common import interleaved, machine, median, timed, update_doc_section, write_json
+from benchmarks.common import integer_at_least, interleaved, machine, median, timed, update_doc_section, write_json
 from sb3_wp.evaluation import OpenLoopEvaluator, VecEnvEvaluator
 from sb3_wp.policies import SplinePolicy, smoothed_square_wave
 
@@ -40,8 +40,8 @@ def no_stop(n_env_steps: int, step_locals: dict) -> bool:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--candidates", type=int, default=16)
+    parser.add_argument("--repeats", type=integer_at_least(1), default=5)
+    parser.add_argument("--candidates", type=integer_at_least(1), default=16)
     args = parser.parse_args(argv)
     n_candidates = args.candidates
 

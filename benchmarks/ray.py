@@ -36,7 +36,7 @@ import ray
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
-from benchmarks.common import ROOT, interleaved, machine, median, update_doc_section, write_json
+from benchmarks.common import ROOT, integer_at_least, interleaved, machine, median, update_doc_section, write_json
 from sb3_wp import WeightPerturbation
 from sb3_wp.evaluation.base import replay_episodes
 from sb3_wp.evaluation.ray_workers import RayEvaluator, job_seeds
@@ -227,8 +227,13 @@ def plot(models: dict[str, dict[str, float]], measured: dict[str, float], path) 
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=5, help="interleaved rounds")
-    parser.add_argument("--updates", type=int, default=3, help="updates per round and configuration")
+    parser.add_argument("--repeats", type=integer_at_least(1), default=5, help="interleaved rounds")
+    parser.add_argument(
+        "--updates",
+        type=integer_at_least(2, " (the first update after the workers start is left out of the timings)"),
+        default=3,
+        help="updates per round and configuration",
+    )
     args = parser.parse_args(argv)
     uptime_before = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
     started = time.perf_counter()

@@ -22,7 +22,7 @@ from collections.abc import Callable
 import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 
-from benchmarks.common import interleaved, machine, median, update_doc_section, write_json
+from benchmarks.common import integer_at_least, interleaved, machine, median, update_doc_section, write_json
 from sb3_wp import WeightPerturbation
 from sb3_wp.callbacks import SNRCallback
 from sb3_wp.experiments.swingup import SWINGUP_CONFIG, make_model
@@ -148,11 +148,15 @@ def overheads(name: str, build: Callable[[str], WeightPerturbation], steps: int,
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--slsqp-max", type=int, default=1000, help="largest N solved by SLSQP")
-    parser.add_argument("--solver-repeats", type=int, default=3)
-    parser.add_argument("--bowl-steps", type=int, default=9_000, help="bowl env steps per run (1 000 updates)")
-    parser.add_argument("--cartpole-steps", type=int, default=17 * 200 * 6, help="cart-pole env steps per run")
+    parser.add_argument("--repeats", type=integer_at_least(1), default=5)
+    parser.add_argument("--slsqp-max", type=integer_at_least(0), default=1000, help="largest N solved by SLSQP")
+    parser.add_argument("--solver-repeats", type=integer_at_least(1), default=3)
+    parser.add_argument(
+        "--bowl-steps", type=integer_at_least(1), default=9_000, help="bowl env steps per run (1 000 updates)"
+    )
+    parser.add_argument(
+        "--cartpole-steps", type=integer_at_least(1), default=17 * 200 * 6, help="cart-pole env steps per run"
+    )
     args = parser.parse_args(argv)
 
     start = time.perf_counter()

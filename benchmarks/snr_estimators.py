@@ -6,7 +6,7 @@ window; the error of the single-perturbation SNR (``snr/measured_single``) and o
 (``snr/measured``) is taken relative to ``noisy_gaussian_snr``. The mean and the sample standard
 deviation of the errors over the seeds size the per-configuration tolerances of tests/test_callbacks.py.
 
-    python -m benchmarks.snr_estimators [--seeds 6]
+    python -m benchmarks.snr_estimators [--seeds 6] [--updates N]
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ import time
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
-from benchmarks.common import machine, update_doc_section, write_json
+from benchmarks.common import integer_at_least, machine, update_doc_section, write_json
 from sb3_wp import WeightPerturbation, snr
 from sb3_wp.callbacks import SNRCallback
 
@@ -72,11 +72,23 @@ def run(source: str, n_params: int, noise: bool, n_perturbations: int, n_updates
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.snr_estimators", description=__doc__.split("\n")[0])
-    parser.add_argument("--seeds", type=int, default=6, help="training runs per configuration")
+    parser.add_argument(
+        "--seeds",
+        type=integer_at_least(2, " (the spread over seeds needs two runs)"),
+        default=6,
+        help="training runs per configuration",
+    )
+    parser.add_argument(
+        "--updates",
+        type=integer_at_least(2, " (a window's SNR is a ratio of means over its updates)"),
+        default=None,
+        help="scored updates of every configuration's window (default: each configuration's own, 200 to 800)",
+    )
     args = parser.parse_args(argv)
     start = time.perf_counter()
     results = []
-    for source, n_params, noise, n_perturbations, n_updates in CONFIGS:
+    for source, n_params, noise, n_perturbations, config_updates in CONFIGS:
+        n_updates = args.updates or config_updates
         errors = [run(source, n_params, noise, n_perturbations, n_updates, seed) for seed in range(args.seeds)]
         entry = dict(source=source, n_params=n_params, noise=noise, n_perturbations=n_perturbations)
         entry["n_updates"] = n_updates
@@ -90,9 +102,10 @@ def main(argv: list[str] | None = None) -> None:
             flush=True,
         )
     write_json("snr_estimators", {"machine": machine(), "seeds": args.seeds, "configs": results})
+    updates = f" --updates {args.updates}" if args.updates else ""
     lines = [
         f"Relative error of the logged SNR against the closed form, mean ± standard deviation over {args.seeds} "
-        f"seeds (one window each; `python -m benchmarks.snr_estimators --seeds {args.seeds}`, "
+        f"seeds (one window each; `python -m benchmarks.snr_estimators --seeds {args.seeds}{updates}`, "
         f"{time.perf_counter() - start:.0f} s). φ = 1 where noisy.",
         "",
         "| gradient | N | noise | n | updates | `snr/measured_single` | `snr/measured` (update) |",

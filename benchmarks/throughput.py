@@ -31,7 +31,7 @@ import numpy as np
 from sb3_contrib import ARS
 from stable_baselines3.common.env_util import make_vec_env
 
-from benchmarks.common import interleaved, machine, median, timed, update_doc_section, write_json
+from benchmarks.common import integer_at_least, interleaved, machine, median, timed, update_doc_section, write_json
 from benchmarks.envs import bare_rollout, rollout_steps
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVecEnv
@@ -178,10 +178,18 @@ def run_replayed_cartpole(venv: RolloutVecEnv, states: np.ndarray, controls: np.
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=7)
-    parser.add_argument("--steps", type=int, default=32_000, help="env steps per run (10 updates of 16 x 200)")
+    parser.add_argument("--repeats", type=integer_at_least(1), default=7)
     parser.add_argument(
-        "--cartpole-steps", type=int, default=34_000, help="cart-pole env steps per run (10 updates of 17 x 200)"
+        "--steps",
+        type=integer_at_least(N_ENVS, f" (one vector step of the bare loop's {N_ENVS} sub-envs)"),
+        default=32_000,
+        help="env steps per run (10 updates of 16 x 200)",
+    )
+    parser.add_argument(
+        "--cartpole-steps",
+        type=integer_at_least(1),
+        default=34_000,
+        help="cart-pole env steps per run (10 updates of 17 x 200)",
     )
     args = parser.parse_args(argv)
 
