@@ -649,7 +649,8 @@ def test_rollout_vector_env_keeps_what_it_is_given_and_seeds_as_gymnasium():
 
 def test_positions_and_velocities_read_qpos_and_qvel_out_of_a_state():
     from sb3_wp.envs import FlappingPlateEnv
-    from sb3_wp.envs.mujoco_batch import STATE_SPEC, positions, state_size, velocities
+    from sb3_wp.envs.mujoco_batch import ROLLOUT_STATE_SPEC as STATE_SPEC
+    from sb3_wp.envs.mujoco_batch import positions, state_size, velocities
 
     model = FlappingPlateEnv().model  # its servo's filter adds an activation after qvel in the state
     assert model.na > 0

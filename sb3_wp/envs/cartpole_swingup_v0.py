@@ -188,6 +188,9 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         "high": [2.0, 2 * np.pi, 4.0, 10.0],
         "periodic": [False, True, False, False],
     }
+    step_fields: ClassVar[tuple[str, ...]] = ("qpos", "qvel")
+    #: Cart positions at every physics step, to see a stop touched between two control steps.
+    substep_fields: ClassVar[tuple[str, ...]] = ("qpos",)
 
     def __init__(
         self,

@@ -22,7 +22,8 @@ from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from sb3_wp.envs.mujoco_batch import STATE_SPEC, BatchTask, instability_count, positions, state_size, velocities
+from sb3_wp.envs.mujoco_batch import ROLLOUT_STATE_SPEC as STATE_SPEC
+from sb3_wp.envs.mujoco_batch import BatchTask, instability_count, positions, state_size, velocities
 
 #: Slack, as a fraction of a joint's range, in deciding whether its limit may be active during a physics step.
 _LIMIT_SLACK = 0.01
