@@ -18,6 +18,7 @@ import sys
 import time
 from collections.abc import Callable
 from contextlib import redirect_stdout
+from copy import deepcopy
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,7 +28,7 @@ import numpy as np
 from huggingface_sb3 import EnvironmentName
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
-from stable_baselines3.common.vec_env import VecEnv, sync_envs_normalization
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor, unwrap_vec_normalize, unwrap_vec_wrapper
 
 from sb3_wp.distributions import NOISE_REGISTRY
 from sb3_wp.experiments.figures import _jsonable, close_figure, new_figure, run_tasks
@@ -188,7 +189,7 @@ class LearningCurveRecorder(BaseCallback):
         self.steps.append(self.num_timesteps)
         self.seconds.append(started - self._clock - self._eval_seconds)
         self.episodes.append(self._training_episodes())
-        sync_envs_normalization(self.training_env, self.eval_env)
+        sync_normalization(self.training_env, self.eval_env)
         successes: list[bool] = []
         # Per sub-env: None until the env reports end-stop contact, then whether this episode touched a stop.
         touching: list[bool | None] = [None] * self.eval_env.num_envs
@@ -219,12 +220,36 @@ class LearningCurveRecorder(BaseCallback):
         self._eval_seconds += time.perf_counter() - started
 
     def _training_episodes(self) -> int | None:
-        # Every algorithm's training episodes pass through the sub-envs' Monitors (rl_zoo3 wraps each one),
-        # whether the algorithm steps the VecEnv (PPO, WP) or runs its own loop on it (ARS).
+        # Every algorithm's training episodes pass through the batch env's VecMonitor or the sub-envs' Monitors
+        # (rl_zoo3 wraps each one), whether the algorithm steps the VecEnv (PPO, WP) or runs its own loop on it (ARS).
+        monitor = unwrap_vec_wrapper(self.training_env, VecMonitor)
+        if monitor is not None:
+            return monitor.episode_count
         try:
             return sum(len(returns) for returns in self.training_env.get_attr("episode_returns"))
         except AttributeError:
             return None
+
+
+def sync_normalization(training_env: VecEnv, eval_env: VecEnv) -> None:
+    """
+    Give the evaluation env the training env's ``VecNormalize`` statistics, where the training env has a
+    ``VecNormalize``, as SB3's ``EvalCallback`` does. Unlike SB3's ``sync_envs_normalization``, the two envs need
+    not be wrapped alike below it: a batch env trains under a ``VecMonitor``, while the evaluation env is rl_zoo3's
+    (a ``Monitor`` on each sub-env) for every algorithm, so that all are scored on the same env.
+
+    :param training_env: the training env
+    :param eval_env: the evaluation env
+    """
+    training = unwrap_vec_normalize(training_env)
+    if training is None:
+        return
+    evaluation = unwrap_vec_normalize(eval_env)
+    if evaluation is None:
+        raise ValueError(f"the training env normalises its observations, the evaluation env {eval_env} does not")
+    if hasattr(training, "obs_rms"):
+        evaluation.obs_rms = deepcopy(training.obs_rms)
+    evaluation.ret_rms = deepcopy(training.ret_rms)
 
 
 def train_and_evaluate(
