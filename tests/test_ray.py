@@ -17,9 +17,10 @@ import torch as th
 import yaml
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
-from stable_baselines3.common.vec_env import VecNormalize
+from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
 from sb3_wp import WeightPerturbation
+from sb3_wp.envs import RolloutVecEnv
 from sb3_wp.evaluation import VecEnvEvaluator
 from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator
 from sb3_wp.experiments import compare as compare_module
@@ -49,9 +50,12 @@ def local_ray():
     ray.shutdown()
 
 
-def cartpole_model(evaluator=None, env_kwargs=None, n_envs=5, seed=0, **evaluator_kwargs) -> WeightPerturbation:
+def cartpole_model(
+    evaluator=None, env_kwargs=None, n_envs=5, seed=0, env=None, **evaluator_kwargs
+) -> WeightPerturbation:
     config = {key: value for key, value in SWINGUP_CONFIG.items() if key not in ENV_KEYS}
-    env = make_vec_env(CARTPOLE, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
+    if env is None:
+        env = make_vec_env(CARTPOLE, n_envs=n_envs, seed=seed, env_kwargs=env_kwargs)
     return WeightPerturbation(
         env=env,
         seed=seed,
@@ -78,6 +82,42 @@ def test_ray_equals_the_local_loop_on_a_deterministic_env():
     ray_model = cartpole_model("ray", num_workers=2, envs_per_worker=2)
     assert th.equal(trained(ray_model), trained(local))
     assert isinstance(local.evaluator, VecEnvEvaluator) and isinstance(ray_model.evaluator, RayEvaluator)
+
+
+@pytest.mark.parametrize("num_workers", [1, 2])
+def test_ray_rebuilds_the_batch_env_and_equals_the_local_loop(num_workers):
+    # Constructor arguments other than the defaults, so that a worker env built without them shows in the weights.
+    episode_steps, env_kwargs = 120, {"force_limit": 50.0}
+
+    def batch_env() -> VecMonitor:
+        env = RolloutVecEnv(CARTPOLE, 5, max_episode_steps=episode_steps, env_kwargs=env_kwargs)
+        env.seed(0)
+        return VecMonitor(env, info_keywords=("is_success",))
+
+    local = cartpole_model(env=batch_env())
+    ray_model = cartpole_model("ray", env=batch_env(), num_workers=num_workers)
+    n_updates = 3
+    for model in (local, ray_model):
+        model.learn(n_updates * (N_PERTURBATIONS + 1) * episode_steps)
+        assert model._n_updates == n_updates
+    assert th.equal(ray_model.policy.flat_parameters(), local.policy.flat_parameters())
+    assert isinstance(local.evaluator, VecEnvEvaluator) and isinstance(ray_model.evaluator, RayEvaluator)
+
+    def worker_env(worker) -> tuple:
+        env = worker.env
+        return (
+            type(env),
+            env.info_keywords,
+            type(env.venv),
+            env.venv.env_id,
+            env.venv.max_episode_steps,
+            env.venv.env_kwargs,
+        )
+
+    described = ray.get([worker.__ray_call__.remote(worker_env) for worker in ray_model.evaluator.workers])
+    assert (
+        described == [(VecMonitor, ("is_success",), RolloutVecEnv, CARTPOLE, episode_steps, env_kwargs)] * num_workers
+    )
 
 
 @pytest.mark.parametrize("num_workers, envs_per_worker", [(2, 3), (4, 1)])
@@ -266,6 +306,8 @@ def test_bad_ray_arguments_fail_before_any_work():
         RayEvaluator(env, model.policy, num_workers=64)
     with pytest.raises(ValueError, match="cannot rebuild the VecEnv wrapper VecNormalize"):
         RayEvaluator(VecNormalize(env), model.policy)
+    with pytest.raises(ValueError, match="cannot rebuild the VecEnv wrapper VecNormalize"):
+        RayEvaluator(VecNormalize(VecMonitor(RolloutVecEnv(CARTPOLE, 2))), model.policy)
     with pytest.raises(ValueError, match=r"evaluator_kwargs \['n_workers'\] not accepted by RayEvaluator"):
         cartpole_model("ray", n_workers=2)
     with pytest.raises(ValueError, match="evaluator must be one of"):

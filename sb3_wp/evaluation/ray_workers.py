@@ -1,7 +1,8 @@
 """Candidate evaluation on Ray actors: every core of one machine, or a whole cluster.
 
-Each worker is a Ray actor that owns its envs (built on the worker, with the wrappers ``make_vec_env``
-adds) and a copy of the policy (built from its class and constructor parameters). An update costs
+Each worker is a Ray actor that owns its envs (built on the worker: the training env's batch env with a
+``VecMonitor`` over it, or gymnasium envs with the wrappers ``make_vec_env`` adds) and a copy of the policy
+(built from its class and constructor parameters). An update costs
 one round trip per worker: the worker gets its share of the jobs (candidate vectors and job seeds),
 runs them with the loop of :class:`~sb3_wp.evaluation.VecEnvEvaluator` (or the open-loop fast path
 where it applies) and sends back the episodes' returns, lengths, infos and its step count.
@@ -29,14 +30,17 @@ import torch as th
 from ray.exceptions import RayActorError, RayTaskError
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
+from sb3_wp.envs.rollout_vec_env import RolloutVecEnv
 from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook, replay_episodes
 from sb3_wp.evaluation.open_loop import OpenLoopEvaluator, supports_open_loop
 from sb3_wp.evaluation.vec_env import VecEnvEvaluator
 from sb3_wp.policies.base import PerturbablePolicy
 
 EnvMaker = str | Callable[..., gym.Env]
+#: Builds a worker's VecEnv from its number of sub-envs.
+VecEnvMaker = Callable[[int], VecEnv]
 
 
 def job_seeds(seed: int | None, n_jobs: int) -> np.ndarray:
@@ -119,8 +123,9 @@ class EvaluationWorker:
     """
     Evaluates jobs in envs of its own; :class:`RayEvaluator` runs it as a Ray actor.
 
-    :param env_id: an env id or a picklable factory, as for ``make_vec_env``
-    :param env_kwargs: keyword arguments of the env (or of the factory)
+    :param make_env: picklable, builds the worker's VecEnv from its number of sub-envs (its episode ends must
+        carry Monitor's ``"episode"`` entry): :func:`gym_vec_env` or :func:`batch_vec_env` with their other
+        arguments bound
     :param n_envs: sub-envs stepped side by side
     :param policy_class: the policy's class
     :param policy_parameters: its constructor parameters (``_get_constructor_parameters()``)
@@ -128,13 +133,12 @@ class EvaluationWorker:
 
     def __init__(
         self,
-        env_id: EnvMaker,
-        env_kwargs: dict[str, Any] | None,
+        make_env: VecEnvMaker,
         n_envs: int,
         policy_class: type[PerturbablePolicy],
         policy_parameters: dict[str, Any],
     ) -> None:
-        self.env = make_vec_env(env_id, n_envs=n_envs, env_kwargs=env_kwargs, wrapper_class=_EpisodeLabel)
+        self.env = make_env(n_envs)
         self.policy = policy_class(**policy_parameters)
         if supports_open_loop(self.env, self.policy):
             self.evaluator: VecEnvEvaluator | OpenLoopEvaluator = OpenLoopEvaluator(self.env, self.policy)
@@ -210,7 +214,9 @@ class RayEvaluator(CandidateEvaluator):
     the job seeds make the retried jobs give the results the lost ones would have. An env raising on
     a worker surfaces as an :class:`EvaluationError` naming the worker and the candidate.
 
-    :param env: the training environment (a plain VecEnv: its wrappers are not rebuilt on the workers)
+    :param env: the training environment: a plain VecEnv, or a batch env (:class:`~sb3_wp.envs.RolloutVecEnv`) with
+        or without a ``VecMonitor`` over it; other VecEnv wrappers (e.g. ``VecNormalize``) are not rebuilt on the
+        workers and are refused
     :param policy: the policy
     :param num_workers: Ray actors to start, one CPU each (default: one per CPU of the cluster)
     :param envs_per_worker: sub-envs each worker steps side by side (default: the training env's
@@ -219,7 +225,8 @@ class RayEvaluator(CandidateEvaluator):
         default: a cluster started on this machine with ``ray start``, else a new local one), ``"auto"``,
         or an address such as ``"10.0.0.1:6379"``
     :param env_id: env id or picklable factory the workers build their envs from, as for ``make_vec_env``
-        (default: the training env's gymnasium spec, wrappers recorded in it included)
+        (default: for a batch env, a batch env of the same constructor arguments, under a ``VecMonitor``; otherwise
+        the training env's gymnasium spec, wrappers recorded in it included)
     :param env_kwargs: keyword arguments of ``env_id``
     :param max_restarts: how often Ray may restart a dead worker (and retry its call)
     """
@@ -243,15 +250,29 @@ class RayEvaluator(CandidateEvaluator):
                 _check_int(name, value, 1)
         if address is not None and not isinstance(address, str):
             raise ValueError(f"address must be None, 'auto' or a Ray cluster address string, got {address!r}")
-        if isinstance(env, VecEnvWrapper):
+        batch_env = _batch_env(env)
+        if isinstance(env, VecEnvWrapper) and batch_env is None:
             raise ValueError(
                 f"RayEvaluator rebuilds the envs on its workers and cannot rebuild the VecEnv wrapper "
-                f"{type(env).__name__}: train on a plain VecEnv (e.g. without VecNormalize)"
+                f"{type(env).__name__}: train on a plain VecEnv (e.g. without VecNormalize), or on a batch env "
+                "(RolloutVecEnv) with at most a VecMonitor over it"
             )
-        if env_id is None:
-            if env_kwargs is not None:
-                raise ValueError("env_kwargs needs env_id: without it the workers rebuild the env from its spec")
-            env_id = _factory_from_spec(env)
+        if env_id is None and env_kwargs is not None:
+            raise ValueError("env_kwargs needs env_id: without it the workers rebuild the training env")
+        if env_id is not None:
+            make_env: VecEnvMaker = functools.partial(gym_vec_env, env_id, env_kwargs)
+        elif batch_env is not None:
+            info_keywords = env.info_keywords if isinstance(env, VecMonitor) else ()
+            make_env = functools.partial(
+                batch_vec_env,
+                batch_env.env_id,
+                batch_env.n_threads,
+                batch_env.max_episode_steps,
+                batch_env.env_kwargs,
+                info_keywords,
+            )
+        else:
+            make_env = functools.partial(gym_vec_env, _factory_from_spec(env), None)
         super().__init__(env, policy)
         if not ray.is_initialized():
             ray.init(address=address)
@@ -270,8 +291,7 @@ class RayEvaluator(CandidateEvaluator):
         )
         policy_parameters = policy._get_constructor_parameters()
         self.workers = [
-            actor.remote(env_id, env_kwargs, envs_per_worker, type(policy), policy_parameters)
-            for _ in range(num_workers)
+            actor.remote(make_env, envs_per_worker, type(policy), policy_parameters) for _ in range(num_workers)
         ]
         #: Driver-side times of the last evaluation (seconds): ``submit`` (serialising and sending the
         #: calls), ``wait`` (until every result is back, deserialised), ``workers`` (each worker's own time).
@@ -338,6 +358,49 @@ class RayEvaluator(CandidateEvaluator):
             raise EvaluationError(f"{where} failed on {what}: {failure.message}") from None
         except RayActorError as error:
             raise EvaluationError(f"{where} died and could not be restarted: {_describe(error)}") from error
+
+
+def gym_vec_env(env_id: EnvMaker, env_kwargs: dict[str, Any] | None, n_envs: int) -> VecEnv:
+    """
+    A worker's envs from gymnasium: ``make_vec_env``'s ``DummyVecEnv`` of Monitor-wrapped envs, each of which
+    names the seed of its episode in the errors it raises.
+
+    :param env_id: an env id or a picklable factory, as for ``make_vec_env``
+    :param env_kwargs: keyword arguments of the env (or of the factory)
+    :param n_envs: number of sub-envs
+    :return: the VecEnv
+    """
+    return make_vec_env(env_id, n_envs=n_envs, env_kwargs=env_kwargs, wrapper_class=_EpisodeLabel)
+
+
+def batch_vec_env(
+    env_id: str,
+    n_threads: int | None,
+    max_episode_steps: int | None,
+    env_kwargs: dict[str, Any],
+    info_keywords: tuple[str, ...],
+    n_envs: int,
+) -> VecEnv:
+    """
+    A worker's batch env: a :class:`~sb3_wp.envs.RolloutVecEnv` of the training env's constructor arguments but its
+    number of sub-envs, under a ``VecMonitor`` that writes no file.
+
+    :param env_id: the batch env's ``env_id``
+    :param n_threads: its ``n_threads``
+    :param max_episode_steps: its ``max_episode_steps``
+    :param env_kwargs: its ``env_kwargs``
+    :param info_keywords: ``info_keywords`` of the training env's ``VecMonitor``
+    :param n_envs: number of sub-envs
+    :return: the VecEnv
+    """
+    batch_env = RolloutVecEnv(env_id, n_envs, n_threads, max_episode_steps, env_kwargs)
+    return VecMonitor(batch_env, info_keywords=info_keywords)
+
+
+def _batch_env(env: VecEnv) -> RolloutVecEnv | None:
+    """:return: ``env`` if it is a batch env, the batch env under ``env`` if that is a VecMonitor over one, else None"""
+    inner = env.venv if isinstance(env, VecMonitor) else env
+    return inner if isinstance(inner, RolloutVecEnv) else None
 
 
 def _factory_from_spec(env: VecEnv) -> Callable[[], gym.Env]:
