@@ -4,9 +4,12 @@ from functools import partial
 
 import gymnasium
 
+from sb3_wp.envs.batch_vec_env import make_batch_vec_env
 from sb3_wp.envs.cartpole_swingup_v0 import CartPoleSwingUpEnv
 from sb3_wp.envs.cartpole_swingup_v1 import EPISODE_STEPS, CartPoleSwingUpV1Env
 from sb3_wp.envs.flapping_plate_v0 import FlappingPlateEnv
+from sb3_wp.envs.locomotion import LOCOMOTION_TASKS
+from sb3_wp.envs.mujoco_batch import register_batch_task
 from sb3_wp.envs.quadratic_bowl_v0 import QuadraticBowlEnv
 from sb3_wp.envs.rollout_vec_env import RolloutVecEnv, RolloutVectorEnv, make_rollout_vec_env
 
@@ -28,10 +31,15 @@ _ENVS = {
 
 
 def register_envs() -> None:
-    """Register every env id with gymnasium (idempotent: a second import changes nothing)."""
+    """
+    Register every env id with gymnasium, and the batch tasks of gymnasium's locomotion envs (idempotent: a second
+    import changes nothing). Gymnasium's own registrations are left as they are.
+    """
     for env_id, kwargs in _ENVS.items():
         if env_id not in gymnasium.registry:
             gymnasium.register(id=env_id, **kwargs)
+    for env_id, task in LOCOMOTION_TASKS.items():
+        register_batch_task(env_id, task)
 
 
 __all__ = [
@@ -41,6 +49,7 @@ __all__ = [
     "QuadraticBowlEnv",
     "RolloutVecEnv",
     "RolloutVectorEnv",
+    "make_batch_vec_env",
     "make_rollout_vec_env",
     "register_envs",
 ]
