@@ -40,7 +40,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_wp.algorithm import WeightPerturbation
 from sb3_wp.distributions import NOISE_REGISTRY
-from sb3_wp.envs import make_rollout_vec_env
+from sb3_wp.envs import make_batch_vec_env
 from sb3_wp.experiments.reproduce import _Parser
 from sb3_wp.shaping import BASELINES, FITNESS_SHAPINGS
 
@@ -134,13 +134,13 @@ class ZooExperimentManager(ExperimentManager):
     rl_zoo3's experiment manager, with four changes: ``noise_kwargs`` and ``evaluator_kwargs`` may be
     Python strings in YAML, like ``policy_kwargs``; keys the algorithm does not take are rejected by name;
     the evaluation env gets the config's ``env_kwargs`` unless ``--eval-env-kwargs`` says otherwise; and a
-    config may say ``vec_env: rollout`` (with ``n_threads``, default the calling thread) to train on
-    :class:`~sb3_wp.envs.RolloutVecEnv`, all sub-envs in one ``mujoco.rollout`` call per step, instead of
-    rl_zoo3's ``DummyVecEnv`` (evaluation envs stay rl_zoo3's).
+    config may say ``vec_env: batch`` (with ``n_threads``, default chosen by the batch env; ``rollout`` is an older
+    name of it) to train on :func:`~sb3_wp.envs.make_batch_vec_env`'s env, all sub-envs stepped as one MuJoCo
+    batch, instead of rl_zoo3's ``DummyVecEnv`` (evaluation envs stay rl_zoo3's).
     Any error while reading the config and building the envs, callbacks and model is a :class:`ConfigError`.
     """
 
-    rollout_vec_env: bool = False
+    batch_vec_env: bool = False
     n_threads: int | None = None
 
     def setup_experiment(self) -> tuple[Any, dict[str, Any]] | None:
@@ -153,13 +153,13 @@ class ZooExperimentManager(ExperimentManager):
         self, hyperparams: dict[str, Any]
     ) -> tuple[dict[str, Any], Callable | None, list[BaseCallback], Callable | None]:
         vec_env = hyperparams.pop("vec_env", "dummy")
-        if vec_env not in ("dummy", "rollout"):
-            raise ValueError(f"vec_env must be 'dummy' or 'rollout', got {vec_env!r}")
-        self.rollout_vec_env = vec_env == "rollout"
+        if vec_env not in ("dummy", "batch", "rollout"):
+            raise ValueError(f"vec_env must be 'dummy' or 'batch' ('rollout' is an older name of it), got {vec_env!r}")
+        self.batch_vec_env = vec_env != "dummy"
         self.n_threads = hyperparams.pop("n_threads", None)
         hyperparams, env_wrapper, callbacks, vec_env_wrapper = super()._preprocess_hyperparams(hyperparams)
-        if self.rollout_vec_env and env_wrapper is not None:
-            raise ValueError("vec_env: rollout steps the registered env itself: it takes no env_wrapper")
+        if self.batch_vec_env and env_wrapper is not None:
+            raise ValueError(f"vec_env: {vec_env} steps the registered env itself: it takes no env_wrapper")
         if self._eval_env_kwargs_args is None:
             # rl_zoo3 chose the evaluation env's kwargs before reading the config's env_kwargs; without
             # this, an env configured in YAML (e.g. the bowl's n_params) is evaluated with its defaults.
@@ -172,11 +172,11 @@ class ZooExperimentManager(ExperimentManager):
         return hyperparams, env_wrapper, callbacks, vec_env_wrapper
 
     def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> VecEnv:
-        if eval_env or not self.rollout_vec_env:
+        if eval_env or not self.batch_vec_env:
             return super().create_envs(n_envs, eval_env, no_log)
         gym_id, n_threads = self.env_name.gym_id, self.n_threads
 
-        def make_rollout(
+        def make_batch(
             env_id: Any,
             n_envs: int,
             seed: int | None,
@@ -184,12 +184,18 @@ class ZooExperimentManager(ExperimentManager):
             monitor_dir: str | None,
             **_: Any,
         ) -> VecEnv:
-            return make_rollout_vec_env(
-                gym_id, n_envs, seed, n_threads, env_kwargs, monitor_dir, monitor_kwargs=self.monitor_kwargs
+            return make_batch_vec_env(
+                gym_id,
+                n_envs,
+                seed,
+                monitor_dir=monitor_dir,
+                env_kwargs=env_kwargs,
+                monitor_kwargs=self.monitor_kwargs,
+                n_threads=n_threads,
             )
 
         # rl_zoo3 builds the training env with make_vec_env, then adds its VecEnv wrappers: replace the first step.
-        with _replaced(rl_zoo3.exp_manager, "make_vec_env", make_rollout):
+        with _replaced(rl_zoo3.exp_manager, "make_vec_env", make_batch):
             return super().create_envs(n_envs, eval_env, no_log)
 
 
