@@ -2,10 +2,12 @@
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import threading
 import time
+import warnings
 from functools import cache
 from pathlib import Path
 
@@ -312,6 +314,43 @@ def test_bad_ray_arguments_fail_before_any_work():
         cartpole_model("ray", n_workers=2)
     with pytest.raises(ValueError, match="evaluator must be one of"):
         cartpole_model("ry")
+
+
+@pytest.mark.parametrize("answers", [False, True])
+def test_address_none_starts_a_local_ray_when_the_ray_start_cluster_is_gone(answers, tmp_path, monkeypatch):
+    # The address file `ray start` leaves in Ray's temporary folder, naming a port that accepts connections or not.
+    server = socket.create_server(("", 0))
+    port = server.getsockname()[1]
+    if not answers:
+        server.close()
+    (tmp_path / "ray").mkdir()
+    (tmp_path / "ray" / "ray_current_cluster").write_text(f"127.0.0.1:{port}")
+    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+
+    class Joined(Exception):
+        pass
+
+    addresses = []
+
+    def init(address=None, **kwargs):
+        # Stands in for ray.init, which retries a cluster that is gone for minutes: the verdict is the address.
+        addresses.append(address)
+        raise Joined
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", init)
+    model = cartpole_model()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        with pytest.raises(Joined):
+            RayEvaluator(model.env, model.policy)
+    server.close()
+    stale = [str(warning.message) for warning in caught if "does not answer" in str(warning.message)]
+    if answers:
+        assert len(addresses) == 1 and addresses[0].endswith(f":{port}") and not stale
+    else:
+        assert addresses == ["local"] and len(stale) == 1 and f":{port} " in stale[0]
 
 
 def test_without_ray_asking_for_it_fails_at_construction_with_one_line():

@@ -18,7 +18,9 @@ import dataclasses
 import functools
 import math
 import os
+import socket
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
@@ -27,6 +29,8 @@ import gymnasium as gym
 import numpy as np
 import ray
 import torch as th
+from ray._common.network_utils import parse_address
+from ray._private.services import canonicalize_bootstrap_address
 from ray.exceptions import RayActorError, RayTaskError
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
@@ -39,6 +43,9 @@ from sb3_wp.evaluation.vec_env import VecEnvEvaluator
 from sb3_wp.policies.base import PerturbablePolicy
 
 EnvMaker = str | Callable[..., gym.Env]
+
+#: Seconds to wait for the cluster that Ray's default address names to accept a connection.
+ADDRESS_PROBE_SECONDS = 5.0
 #: Builds a worker's VecEnv from its number of sub-envs.
 VecEnvMaker = Callable[[int], VecEnv]
 
@@ -221,8 +228,9 @@ class RayEvaluator(CandidateEvaluator):
     :param num_workers: Ray actors to start, one CPU each (default: one per CPU of the cluster)
     :param envs_per_worker: sub-envs each worker steps side by side (default: the training env's
         ``n_envs`` shared out among the workers, so that the batches of the policy forward stay as large)
-    :param address: Ray cluster to join if Ray is not initialised in this process yet: None (Ray's
-        default: a cluster started on this machine with ``ray start``, else a new local one), ``"auto"``,
+    :param address: Ray cluster to join if Ray is not initialised in this process yet: None (the cluster named by
+        ``RAY_ADDRESS`` or by the address file a ``ray start`` on this machine left, if it accepts a connection,
+        otherwise a new local Ray: see :func:`default_ray_address`), ``"local"`` (a new local Ray), ``"auto"``,
         or an address such as ``"10.0.0.1:6379"``
     :param env_id: env id or picklable factory the workers build their envs from, as for ``make_vec_env``
         (default: for a batch env, a batch env of the same constructor arguments, under a ``VecMonitor``; otherwise
@@ -275,7 +283,7 @@ class RayEvaluator(CandidateEvaluator):
             make_env = functools.partial(gym_vec_env, _factory_from_spec(env), None)
         super().__init__(env, policy)
         if not ray.is_initialized():
-            ray.init(address=address)
+            ray.init(address=default_ray_address() if address is None else address)
         # Workers beyond the cluster's CPUs would wait for one for ever; those beyond its free CPUs only
         # until other evaluators' workers stop.
         cluster_cpus = int(ray.cluster_resources().get("CPU", 0))
@@ -358,6 +366,32 @@ class RayEvaluator(CandidateEvaluator):
             raise EvaluationError(f"{where} failed on {what}: {failure.message}") from None
         except RayActorError as error:
             raise EvaluationError(f"{where} died and could not be restarted: {_describe(error)}") from error
+
+
+def default_ray_address() -> str:
+    """
+    The cluster ``address=None`` joins: the one Ray's own default names (``RAY_ADDRESS``, else the address file
+    ``ray_current_cluster`` that ``ray start`` leaves in Ray's temporary folder) if it accepts a connection within
+    :data:`ADDRESS_PROBE_SECONDS`, otherwise ``"local"``, a new Ray on this machine (with a warning). The address
+    file outlives its cluster (a crash, a reboot, processes killed without ``ray stop``), and ``ray.init`` would
+    retry a cluster that is gone for minutes before failing.
+
+    :return: the cluster's address, or ``"local"``
+    """
+    address = canonicalize_bootstrap_address(None)
+    if address is None:
+        return "local"
+    host, port = parse_address(address)
+    try:
+        socket.create_connection((host, int(port)), timeout=ADDRESS_PROBE_SECONDS).close()
+    except OSError as error:
+        warnings.warn(
+            f"the Ray cluster at {address} (named by RAY_ADDRESS or by the address file of an earlier `ray start`) "
+            f"does not answer ({error}): starting a local Ray; `ray stop` removes a stale address file",
+            stacklevel=3,
+        )
+        return "local"
+    return address
 
 
 def gym_vec_env(env_id: EnvMaker, env_kwargs: dict[str, Any] | None, n_envs: int) -> VecEnv:
