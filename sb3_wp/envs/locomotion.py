@@ -144,8 +144,11 @@ class LocomotionTask:
         return qvel
 
     def position_infos(self, qpos: np.ndarray) -> dict[str, np.ndarray]:
-        """:return: the position entries of the env's ``info`` (in its key order)"""
-        return {"x_position": qpos[:, 0]}
+        """
+        :return: the position entries of the env's ``info`` (in its key order), copies: the batch env may overwrite
+            the physics arrays (a reset) while the step's ``info`` is still read
+        """
+        return {"x_position": qpos[:, 0].copy()}
 
     def tracked_position(self, physics: Mapping[str, np.ndarray]) -> np.ndarray:
         """:return: the positions whose change gives the velocities, shape ``(B, 1)`` (x) or ``(B, 2)`` (x, y)"""
@@ -193,7 +196,8 @@ class _PlanarTask(LocomotionTask):
     tracked_positions = slice(0, 2)
 
     def position_infos(self, qpos: np.ndarray) -> dict[str, np.ndarray]:
-        return {"x_position": qpos[:, 0], "y_position": qpos[:, 1], "distance_from_origin": distance(qpos[:, 0:2])}
+        x_position, y_position = qpos[:, 0].copy(), qpos[:, 1].copy()
+        return {"x_position": x_position, "y_position": y_position, "distance_from_origin": distance(qpos[:, 0:2])}
 
     def step_infos(self, qpos: np.ndarray, velocity: np.ndarray) -> dict[str, np.ndarray]:
         return {**self.position_infos(qpos), "x_velocity": velocity[:, 0], "y_velocity": velocity[:, 1]}
@@ -229,7 +233,7 @@ class _UprightWalkerTask(LocomotionTask):
         return np.clip(qvel, -10, 10)
 
     def position_infos(self, qpos: np.ndarray) -> dict[str, np.ndarray]:
-        return {"x_position": qpos[:, 0], "z_distance_from_origin": qpos[:, 1] - self.init_qpos[1]}
+        return {"x_position": qpos[:, 0].copy(), "z_distance_from_origin": qpos[:, 1] - self.init_qpos[1]}
 
     def is_healthy(self, physics: Mapping[str, np.ndarray]) -> np.ndarray:
         z, angle = physics["qpos"][:, 1], physics["qpos"][:, 2]
