@@ -166,8 +166,7 @@ class ZooExperimentManager(ExperimentManager):
             self.eval_env_kwargs = self.env_kwargs
         for key in ("noise_kwargs", "evaluator_kwargs"):
             if isinstance(hyperparams.get(key), str):
-                # Evaluated as rl_zoo3 evaluates policy_kwargs: with its module's names (np, th, nn) in scope.
-                hyperparams[key] = eval(hyperparams[key], dict(vars(rl_zoo3.exp_manager)))
+                hyperparams[key] = _evaluate(hyperparams[key])
         _check_keys(ALGOS[self.algo], hyperparams)
         return hyperparams, env_wrapper, callbacks, vec_env_wrapper
 
@@ -311,6 +310,33 @@ def config_entries(path: Path) -> dict[str, Any]:
         return yaml.safe_load(path.read_text()) or {}
     except (OSError, yaml.YAMLError) as error:
         raise ConfigError(f"cannot read {path}: {_describe(error)}") from error
+
+
+def packaged_entry(algo: str, env_id: str) -> dict[str, Any]:
+    """
+    One entry of the packaged zoo configs, with the values rl_zoo3 trains with: every ``*_kwargs`` string
+    evaluated as rl_zoo3 evaluates ``policy_kwargs``, and ``n_timesteps`` an integer, as rl_zoo3 reads it.
+
+    :param algo: rl_zoo3 algorithm name (the packaged ``zoo_configs/<algo>.yml``)
+    :param env_id: environment id
+    :return: the entry's keys in the file's order
+    """
+    path = CONFIG_DIR / f"{algo}.yml"
+    entries = config_entries(path) if path.is_file() else {}
+    if env_id not in entries:
+        raise ConfigError(f"the packaged {algo}.yml has no entry for {env_id!r}; entries: {sorted(entries)}")
+    entry = dict(entries[env_id])
+    for key, value in entry.items():
+        if key.endswith("_kwargs") and isinstance(value, str):
+            entry[key] = _evaluate(value)
+    if "n_timesteps" in entry:
+        entry["n_timesteps"] = int(entry["n_timesteps"])
+    return entry
+
+
+def _evaluate(text: str) -> Any:
+    # As rl_zoo3 evaluates policy_kwargs: with its module's names (np, th, nn) in scope.
+    return eval(text, dict(vars(rl_zoo3.exp_manager)))
 
 
 def _describe(error: BaseException) -> str:

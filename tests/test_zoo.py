@@ -2,7 +2,7 @@
 
 import argparse
 import csv
-import importlib
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -20,11 +20,13 @@ from sb3_wp import WeightPerturbation
 from sb3_wp.distributions import ShellPerturbation
 from sb3_wp.zoo import (
     CONFIG_DIR,
+    ConfigError,
     ZooExperimentManager,
     config_entries,
     convert_wp_params,
     enjoy,
     learning_curves,
+    packaged_entry,
     plot,
     register,
     sample_wp_params,
@@ -275,24 +277,34 @@ def test_packaged_config_builds_a_model(tmp_path, algo, env_id):
     model.get_env().close()
 
 
-@pytest.mark.parametrize(
-    "algo, module_name, config_name, wrapper",
-    [
-        ("wp", "sb3_wp.experiments.swingup", "SWINGUP_CONFIG", None),
-        ("wp", "sb3_wp.experiments.plate", "PLATE_CONFIG", None),
-        ("ppo", "sb3_wp.experiments.swingup", "PPO_SWINGUP_CONFIG", "sb3_wp.experiments.swingup.angle_as_cos_sin"),
-    ],
-)
-def test_entries_match_the_experiments_configs(algo, module_name, config_name, wrapper):
-    module = importlib.import_module(module_name)
-    entry = yaml.safe_load((CONFIG_DIR / f"{algo}.yml").read_text())[module.ENV_ID]
-    assert entry.pop("env_wrapper", None) == wrapper
-    # rl_zoo3 evaluates these strings, with numpy in scope.
-    entry = {key: eval(value, {"np": np}) if key.endswith("_kwargs") else value for key, value in entry.items()}
-    expected = getattr(module, config_name)
-    assert sorted(entry) == sorted(expected)
-    for key, value in expected.items():
-        assert entry[key] == (pytest.approx(value) if not isinstance(value, dict) else value), key
+@pytest.mark.parametrize("algo, env_id", list(packaged_entries()))
+def test_a_packaged_entry_reads_as_rl_zoo3_reads_it(tmp_path, algo, env_id):
+    register()
+    args = argparse.Namespace(algo=algo, env=env_id)
+    manager = ZooExperimentManager(
+        args, algo, env_id, str(tmp_path / "logs"), eval_freq=-1, config=str(CONFIG_DIR / f"{algo}.yml"), verbose=0
+    )
+    hyperparams, _ = manager.read_hyperparameters()
+    model_kwargs, *_ = manager._preprocess_hyperparams(hyperparams)
+    entry = packaged_entry(algo, env_id)
+    assert type(entry["n_timesteps"]) is int and entry["n_timesteps"] == manager.n_timesteps
+    assert entry.get("n_envs", 1) == manager.n_envs
+    # What rl_zoo3 hands the algorithm (its own keys popped), with every kwargs string evaluated; a constant
+    # rate (learning_rate, ARS's delta_std) it wraps into a schedule, which gives the entry's value.
+    handed = {key: value(1.0) if callable(value) else value for key, value in model_kwargs.items()}
+    assert {key: entry[key] for key in model_kwargs} == handed
+
+
+def test_a_missing_entry_is_named_with_the_entries_there_are():
+    entries = sorted(yaml.safe_load((CONFIG_DIR / "ppo.yml").read_text()))
+    with pytest.raises(
+        ConfigError, match=re.escape(f"the packaged ppo.yml has no entry for 'NoSuchEnv-v0'; entries: {entries}")
+    ):
+        packaged_entry("ppo", "NoSuchEnv-v0")
+    with pytest.raises(
+        ConfigError, match=re.escape("the packaged sac.yml has no entry for 'NoSuchEnv-v0'; entries: []")
+    ):
+        packaged_entry("sac", "NoSuchEnv-v0")
 
 
 def test_default_config_is_ours_where_we_have_an_entry_else_rl_zoo3s():

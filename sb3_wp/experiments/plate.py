@@ -10,27 +10,15 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_wp.algorithm import WeightPerturbation
 from sb3_wp.envs.flapping_plate_v0 import FlappingPlateEnv
-from sb3_wp.policies.spline import smoothed_square_wave
+from sb3_wp.zoo import packaged_entry
 
 ENV_ID = "sb3_wp/FlappingPlate-v0"
 
-SIGMA = 0.05
-
-#: WP on ``sb3_wp/FlappingPlate-v0`` as in the paper's Fig. 4: the 5-parameter spline started from
-#: the smoothed square wave, the value baseline (one unperturbed trial per update), evaluation noise
-#: on (the env's default). Zoo-style keys; ``n_timesteps`` is 20 updates of 5 episodes of 600 steps.
-#: For ``noise="shell"`` the same ``noise_kwargs`` give the radius ``E|z|`` of this Gaussian.
-PLATE_CONFIG: dict[str, Any] = {
-    "n_envs": 1,
-    "n_timesteps": 60_000,
-    "policy": "SplinePolicy",
-    "learning_rate": 0.005 / SIGMA**2,
-    "noise": "gaussian",
-    "noise_kwargs": {"sigma": SIGMA},
-    "n_perturbations": 4,
-    "baseline": "value",
-    "policy_kwargs": {"initial_parameters": smoothed_square_wave()},
-}
+#: WP on ``sb3_wp/FlappingPlate-v0`` as in the paper's Fig. 4, the env's entry of the packaged ``wp.yml``: the
+#: 5-parameter spline started from the smoothed square wave, the value baseline (one unperturbed trial per
+#: update), evaluation noise on (the env's default). Zoo-style keys; ``n_timesteps`` is 20 updates of 5 episodes
+#: of 600 steps. For ``noise="shell"`` the same ``noise_kwargs`` give the radius ``E|z|`` of this Gaussian.
+PLATE_CONFIG: dict[str, Any] = packaged_entry("wp", ENV_ID)
 
 _ENV_KEYS = ("n_envs", "n_timesteps")
 

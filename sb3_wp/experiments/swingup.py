@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import os
 import time
 from collections.abc import Callable
@@ -23,38 +22,20 @@ from stable_baselines3.common.vec_env import VecEnv
 from sb3_wp.algorithm import WeightPerturbation
 from sb3_wp.envs import make_rollout_vec_env
 from sb3_wp.experiments.stats import mean_std
+from sb3_wp.zoo import packaged_entry
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
 
-SIGMA = 0.3
-
 #: The best WP configuration found for ``sb3_wp/CartPoleSwingUp-v0`` (docs/RESULTS.md, "Cart-pole
-#: swing-up"): zoo-style keys, the environment's (``n_envs``, ``n_timesteps``) next to the algorithm's.
-#: The update has no 1/σ² factor: the rate is η / σ² with η = 0.05 (the expected step is η ∇R).
-#: 17 sub-envs run the 16 candidates and the unperturbed weights of an update side by side, stepped as one
-#: batch by :class:`~sb3_wp.envs.RolloutVecEnv` (``"vec_env": "rollout"``, on ``n_threads`` C threads, None:
-#: the calling thread, the fastest for this small batch; ``"dummy"`` gives SB3's DummyVecEnv, with the same
-#: weights bit for bit). The grid has two vertices on x and on ẋ, so the policy is linear in them and its
-#: 288 parameters resolve the angle and the angular velocity: fewer parameters, a higher SNR
-#: ((n + 2)/(N − 1), SPEC §2).
-SWINGUP_CONFIG: dict[str, Any] = {
-    "n_envs": 17,
-    "n_timesteps": 1_000_000,
-    "vec_env": "rollout",
-    "n_threads": None,
-    "policy": "BarycentricPolicy",
-    "learning_rate": 0.05 / SIGMA**2,
-    "noise": "gaussian",
-    "noise_kwargs": {"sigma": SIGMA},
-    "n_perturbations": 16,
-    "baseline": "value",
-    "policy_kwargs": {
-        "low": [-2.0, 0.0, -4.0, -10.0],
-        "high": [2.0, 2 * math.pi, 4.0, 10.0],
-        "n_points": [2, 8, 2, 9],
-        "periodic": [False, True, False, False],
-    },
-}
+#: swing-up"): the env's entry of the packaged ``wp.yml``, zoo-style keys, the environment's (``n_envs``,
+#: ``n_timesteps``, ``vec_env``, ``n_threads``) next to the algorithm's. The update has no 1/σ² factor: the rate
+#: is η / σ² with η = 0.05 (the expected step is η ∇R). 17 sub-envs run the 16 candidates and the unperturbed
+#: weights of an update side by side, stepped as one batch by :class:`~sb3_wp.envs.RolloutVecEnv`
+#: (``"vec_env": "rollout"``, on ``n_threads`` C threads, None: the calling thread, the fastest for this small
+#: batch; ``"dummy"`` gives SB3's DummyVecEnv, with the same weights bit for bit). The grid has two vertices on
+#: x and on ẋ, so the policy is linear in them and its 288 parameters resolve the angle and the angular
+#: velocity: fewer parameters, a higher SNR (:func:`~sb3_wp.snr.gaussian_snr`, ``(n + 2)/(N − 1)``).
+SWINGUP_CONFIG: dict[str, Any] = packaged_entry("wp", ENV_ID)
 
 #: The first configuration studied, on a fine 5 × 8 × 5 × 9 grid (1 800 parameters), σ = 0.5,
 #: η = 0.15: it swings up but does not hold the pole within 1 M steps. Fig. 2 and the first learning
@@ -66,23 +47,13 @@ FINE_GRID_CONFIG: dict[str, Any] = {
     "policy_kwargs": {**SWINGUP_CONFIG["policy_kwargs"], "n_points": [5, 8, 5, 9]},
 }
 
-#: SB3 PPO beside it: rl_zoo3's hyperparameters and budget for Pendulum-v1 (the zoo's closest swing-up
-#: task, also 200-step episodes), with γ raised from 0.9 to 0.98 so that the discount horizon stays near 1 s at
-#: this env's 50 Hz (Pendulum runs at 20 Hz). PPO sees the angle as (cos θ, sin θ): see
-#: :func:`angle_as_cos_sin`.
+#: SB3 PPO beside it, the env's entry of the packaged ``ppo.yml``: rl_zoo3's hyperparameters and budget for
+#: Pendulum-v1 (the zoo's closest swing-up task, also 200-step episodes), with γ raised from 0.9 to 0.98 so that
+#: the discount horizon stays near 1 s at this env's 50 Hz (Pendulum runs at 20 Hz). PPO sees the angle as
+#: (cos θ, sin θ): the entry's ``env_wrapper``, :func:`angle_as_cos_sin`, which :func:`train_ppo_swingup`
+#: applies itself.
 PPO_SWINGUP_CONFIG: dict[str, Any] = {
-    "n_envs": 4,
-    "n_timesteps": 100_000,
-    "policy": "MlpPolicy",
-    "n_steps": 1024,
-    "gae_lambda": 0.95,
-    "gamma": 0.98,
-    "n_epochs": 10,
-    "ent_coef": 0.0,
-    "learning_rate": 1e-3,
-    "clip_range": 0.2,
-    "use_sde": True,
-    "sde_sample_freq": 4,
+    key: value for key, value in packaged_entry("ppo", ENV_ID).items() if key != "env_wrapper"
 }
 
 #: The keys of a config that make its env, not its model.

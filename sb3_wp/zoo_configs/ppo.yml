@@ -13,7 +13,7 @@ sb3_wp/QuadraticBowl-v0:
   n_steps: 64
   batch_size: 64
 
-# PPO_SWINGUP_CONFIG of sb3_wp/experiments/swingup.py (docs/RESULTS.md, "Cart-pole swing-up"):
+# The cart-pole swing-up (docs/RESULTS.md, "Cart-pole swing-up"; the studies' PPO_SWINGUP_CONFIG):
 # rl_zoo3's Pendulum-v1 entry (its closest swing-up task, 200-step episodes too) and its budget, with
 # gamma 0.98 instead of 0.9 to keep a horizon near 1 s at this env's 50 Hz; the pole angle is given to
 # the network as (cos, sin). An Optuna search found nothing better: `sb3-wp train --algo ppo --env
@@ -24,7 +24,6 @@ sb3_wp/CartPoleSwingUp-v0: &cartpole_swingup
   n_envs: 4
   n_timesteps: !!float 1e5
   policy: MlpPolicy
-  env_wrapper: sb3_wp.experiments.swingup.angle_as_cos_sin
   n_steps: 1024
   gae_lambda: 0.95
   gamma: 0.98
@@ -34,6 +33,7 @@ sb3_wp/CartPoleSwingUp-v0: &cartpole_swingup
   clip_range: 0.2
   use_sde: true
   sde_sample_freq: 4
+  env_wrapper: sb3_wp.experiments.swingup.angle_as_cos_sin
 
 # The same task with the end stops ending the episode: v0's entry, unchanged.
 sb3_wp/CartPoleSwingUp-v1: *cartpole_swingup

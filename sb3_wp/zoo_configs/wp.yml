@@ -21,41 +21,41 @@ sb3_wp/QuadraticBowl-v0:
   n_perturbations: 8
   baseline: value
 
-# SWINGUP_CONFIG of sb3_wp/experiments/swingup.py (docs/RESULTS.md, "Cart-pole swing-up"):
+# The cart-pole swing-up (docs/RESULTS.md, "Cart-pole swing-up"; the studies' SWINGUP_CONFIG): the
 # barycentric policy on a 2 x 8 x 2 x 9 grid (288 parameters), sigma = 0.3, rate = 0.05 / sigma^2 (the
 # update has no 1/sigma^2): the issue's calibration values, balanced in 10 of 10 seeds within 1e6 steps.
 # vec_env: rollout steps the 17 sub-envs with one mujoco.rollout call per step (sb3_wp.envs.RolloutVecEnv;
 # n_threads: C threads, default none: the calling thread, the fastest for this batch); `-params vec_env:"'dummy'"` gives DummyVecEnv, same weights.
 sb3_wp/CartPoleSwingUp-v0: &cartpole_swingup
   n_envs: 17
+  n_timesteps: !!float 1e6
   vec_env: rollout
   n_threads: null
-  n_timesteps: !!float 1e6
   policy: BarycentricPolicy
-  policy_kwargs: "dict(low=[-2.0, 0.0, -4.0, -10.0], high=[2.0, 2 * np.pi, 4.0, 10.0], n_points=[2, 8, 2, 9], periodic=[False, True, False, False])"
-  learning_rate: 0.5555555555555556
+  learning_rate: 0.5555555555555556  # 0.05 / 0.3**2 in double precision
   noise: gaussian
   noise_kwargs: "dict(sigma=0.3)"
   n_perturbations: 16
   baseline: value
+  policy_kwargs: "dict(low=[-2.0, 0.0, -4.0, -10.0], high=[2.0, 2 * np.pi, 4.0, 10.0], n_points=[2, 8, 2, 9], periodic=[False, True, False, False])"
 
 # The same task with the end stops ending the episode: v0's entry (docs/RESULTS.md, "Cart-pole swing-up
 # without the end stops (v1)"), the configuration `make demo` trains on v1.
 sb3_wp/CartPoleSwingUp-v1: *cartpole_swingup
 
-# PLATE_CONFIG of sb3_wp/experiments/plate.py (docs/RESULTS.md, "Flapping plate"): the paper's 5-parameter
+# The flapping plate (docs/RESULTS.md, "Flapping plate"; the studies' PLATE_CONFIG): the paper's 5-parameter
 # spline from the smoothed square wave, 20 updates of 4 perturbations + the value rollout (600 steps
 # each), rate = 0.005 / sigma^2.
 sb3_wp/FlappingPlate-v0:
   n_envs: 1
   n_timesteps: 60000
   policy: SplinePolicy
-  policy_kwargs: "dict(initial_parameters=[0.9, 0.9, 0.9, 0.9, 0.9])"
-  learning_rate: 2.0
+  learning_rate: 1.9999999999999996  # 0.005 / 0.05**2 in double precision
   noise: gaussian
   noise_kwargs: "dict(sigma=0.05)"
   n_perturbations: 4
   baseline: value
+  policy_kwargs: "dict(initial_parameters=[0.9, 0.9, 0.9, 0.9, 0.9])"
 
 # Sanity check on a gymnasium task. Tuned: `sb3-wp train --algo wp --env Pendulum-v1 -optimize
 # --n-trials 30 -n 50000 --n-evaluations 2 --seed 0` (TPE, 2-core container, 5 min 34 s; network and
