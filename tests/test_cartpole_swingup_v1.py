@@ -164,7 +164,7 @@ def test_v1_counts_steps_upright_in_a_row_for_success_on_one_env_and_in_the_batc
     env.reset(seed=2)
     success, angles = [], []
     for action in actions:
-        _, _, terminated, truncated, infos = venv.step_arrays(action)
+        _, _, terminated, truncated, infos, _ = venv.step_arrays(action)
         _, _, single_terminated, _, info = env.step(action[0])
         assert infos["is_success"][0] == info["is_success"] and terminated[0] == single_terminated
         success.append(info["is_success"])

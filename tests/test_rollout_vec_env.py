@@ -1,3 +1,4 @@
+import os
 import pickle
 from pathlib import Path
 
@@ -7,14 +8,16 @@ import numpy as np
 import pytest
 import torch as th
 from conftest import run_render_script
+from gymnasium.envs.mujoco import MujocoEnv
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecNormalize
 
-import sb3_wp.envs.rollout_vec_env as rollout_vec_env
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import CartPoleSwingUpEnv, RolloutVecEnv, RolloutVectorEnv, make_rollout_vec_env
 from sb3_wp.envs.cartpole_swingup_v0 import DEFAULT_XML
+from sb3_wp.envs.mujoco_batch import BATCH_TASKS, PhysicsStep, TaskStep, data_fields, instability_count
+from sb3_wp.envs.rollout_vec_env import POOL_WORK, default_threads, physics_work
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
 N_ENVS = 5
@@ -53,9 +56,10 @@ def batched_trajectories(venv: RolloutVecEnv, actions: np.ndarray, seed: int) ->
     obs = venv.reset()
     trajectories = [[(obs[index], None, None, None, None)] for index in range(venv.num_envs)]
     for action in actions:
-        new_obs, rewards, terminated, truncated, infos = venv.step_arrays(action)
+        new_obs, rewards, terminated, truncated, infos, masks = venv.step_arrays(action)
         for index in range(venv.num_envs):
-            info = {key: column[index].item() for key, column in infos.items()}
+            present = [key for key in infos if key not in masks or masks[key][index]]
+            info = {key: infos[key][index].item() for key in present}
             done = terminated[index] or truncated[index]
             entry = (
                 new_obs[index].copy(),
@@ -81,9 +85,10 @@ def assert_same_trajectories(batched: list[list[tuple]], single: list[list[tuple
             assert a[1:] == b[1:], f"sub-env {index}, entry {step}: {a[1:]} != {b[1:]}"
 
 
-def test_each_sub_env_follows_the_single_env_bit_for_bit_through_end_stops_and_resets():
+@pytest.mark.parametrize("n_threads", [1, 2])
+def test_each_sub_env_follows_the_single_env_bit_for_bit_through_end_stops_and_resets(n_threads):
     actions = bang_bang_actions(450, N_ENVS, seed=0)
-    venv = RolloutVecEnv(ENV_ID, N_ENVS, n_threads=2, env_kwargs=dict(reset_noise_scale=0.2))
+    venv = RolloutVecEnv(ENV_ID, N_ENVS, n_threads=n_threads, env_kwargs=dict(reset_noise_scale=0.2))
     batched = batched_trajectories(venv, actions, seed=11)
     single = single_env_trajectories(actions, seed=11, reset_noise_scale=0.2)
     assert_same_trajectories(batched, single)
@@ -93,9 +98,12 @@ def test_each_sub_env_follows_the_single_env_bit_for_bit_through_end_stops_and_r
     assert sum(entry[3] is True for entry in batched[0]) == 2
 
 
-def test_v1_sub_envs_end_at_the_stops_as_the_single_env_does():
+@pytest.mark.parametrize("n_threads", [1, 2])
+def test_v1_sub_envs_end_at_the_stops_as_the_single_env_does(n_threads):
     actions = bang_bang_actions(450, N_ENVS, seed=1)
-    venv = RolloutVecEnv("sb3_wp/CartPoleSwingUp-v1", N_ENVS, n_threads=2, env_kwargs=dict(reset_noise_scale=0.2))
+    venv = RolloutVecEnv(
+        "sb3_wp/CartPoleSwingUp-v1", N_ENVS, n_threads=n_threads, env_kwargs=dict(reset_noise_scale=0.2)
+    )
     batched = batched_trajectories(venv, actions, seed=5)
     assert_same_trajectories(
         batched, single_env_trajectories(actions, 5, "sb3_wp/CartPoleSwingUp-v1", reset_noise_scale=0.2)
@@ -112,35 +120,6 @@ def test_thread_count_does_not_change_the_trajectories(n_threads):
     assert_same_trajectories(batched_trajectories(RolloutVecEnv(ENV_ID, 4, n_threads=n_threads), actions, 0), reference)
 
 
-def test_sb3_api_matches_dummy_vec_env_with_auto_reset():
-    env_kwargs = dict(reset_noise_scale=0.1)
-    ours = make_rollout_vec_env(ENV_ID, N_ENVS, seed=3, n_threads=2, env_kwargs=env_kwargs)
-    theirs = make_vec_env(ENV_ID, n_envs=N_ENVS, seed=3, env_kwargs=env_kwargs)
-    np.testing.assert_array_equal(ours.reset(), theirs.reset())
-    n_dones = 0
-    for action in bang_bang_actions(230, N_ENVS, seed=2):
-        obs, rewards, dones, infos = ours.step(action)
-        ref_obs, ref_rewards, ref_dones, ref_infos = theirs.step(action)
-        np.testing.assert_array_equal(obs, ref_obs)
-        np.testing.assert_array_equal(rewards, ref_rewards)
-        assert rewards.dtype == ref_rewards.dtype
-        np.testing.assert_array_equal(dones, ref_dones)
-        for info, ref_info in zip(infos, ref_infos, strict=True):
-            episode, ref_episode = info.pop("episode", None), ref_info.pop("episode", None)
-            assert info.keys() == ref_info.keys()
-            for key, value in ref_info.items():
-                np.testing.assert_array_equal(info[key], value)
-                assert type(info[key]) is type(value), key
-            assert (episode is None) == (ref_episode is None)
-            if episode is not None:
-                n_dones += 1
-                # VecMonitor sums the float32 rewards of the VecEnv, Monitor the float64 ones of the env.
-                assert episode["l"] == ref_episode["l"] == 200
-                assert episode["r"] == pytest.approx(ref_episode["r"], abs=1e-4)
-                assert info["TimeLimit.truncated"] and "terminal_observation" in info
-    assert n_dones == N_ENVS
-
-
 def test_seeding_reproduces_and_distinguishes():
     actions = bang_bang_actions(40, 3, seed=4)
     venv = RolloutVecEnv(ENV_ID, 3, n_threads=2, env_kwargs=dict(reset_noise_scale=0.1))
@@ -152,16 +131,19 @@ def test_seeding_reproduces_and_distinguishes():
     np.testing.assert_array_equal(first[1][0][0], other[0][0][0])
 
 
-def test_instability_truncates_the_sub_env_that_blew_up_only():
-    # Beyond MuJoCo's largest allowed velocity (1e10): it warns and resets that sub-env's state.
-    actions = np.zeros((12, 3, 1), dtype=np.float32)
-    actions[5, 1] = 1.0
-    env_kwargs = dict(force_limit=1e13)
-    venv = RolloutVecEnv(ENV_ID, 3, n_threads=2, env_kwargs=env_kwargs)
+@pytest.mark.parametrize("n_threads", [1, 2])
+def test_instability_truncates_the_sub_env_that_blew_up_only(n_threads):
+    # Beyond MuJoCo's largest allowed velocity (1e10): it warns and resets that sub-env's state at the second of
+    # the control step's three physics steps, and the third runs on. The second blow-up, in the next episode, is
+    # seen only if a reset clears the warning counters.
+    actions = np.zeros((16, 3, 1), dtype=np.float32)
+    actions[[5, 11], 1] = 1.0
+    env_kwargs = dict(force_limit=1e13, frame_skip=3)
+    venv = RolloutVecEnv(ENV_ID, 3, n_threads=n_threads, env_kwargs=env_kwargs)
     batched = batched_trajectories(venv, actions, seed=0)
     assert_same_trajectories(batched, single_env_trajectories(actions, seed=0, **env_kwargs))
     flags = [[entry[4]["physics_unstable"] for entry in steps if entry[4] is not None] for steps in batched]
-    assert flags[1][5] and sum(flags[1]) == 1 and batched[1][6][3] is True
+    assert flags[1][5] and flags[1][11] and sum(flags[1]) == 2 and batched[1][6][3] is True
     assert not any(flags[0]) and not any(flags[2])
 
 
@@ -306,34 +288,6 @@ def test_bad_arguments_raise(kwargs, name):
         RolloutVecEnv(ENV_ID, **{"num_envs": 2, **kwargs})
 
 
-def test_models_with_other_constraints_are_refused(tmp_path):
-    xml = (
-        Path(DEFAULT_XML)
-        .read_text()
-        .replace('limited="true" range="-2 2"', 'limited="true" range="-2 2" frictionloss="1"')
-    )
-    assert "frictionloss" in xml
-    (tmp_path / "cartpole.xml").write_text(xml)
-    with pytest.raises(ValueError, match="friction loss"):
-        RolloutVecEnv(ENV_ID, 2, env_kwargs=dict(xml_file=str(tmp_path / "cartpole.xml")))
-    for env_id in ("sb3_wp/FlappingPlate-v0", "sb3_wp/QuadraticBowl-v0"):
-        with pytest.raises(ValueError, match="BatchTask"):
-            RolloutVecEnv(env_id, 2)
-
-
-def test_limit_check_is_what_keeps_the_end_stops_exact(monkeypatch):
-    # Without the slack and the velocity reach, steps that touch the stops go through mujoco.rollout with a
-    # cold solver warm start, and the trajectories part from the single env's.
-    monkeypatch.setattr(
-        rollout_vec_env.RolloutVecEnv, "_near_limit", lambda self, states: np.zeros(states.shape[:-1], bool)
-    )
-    actions = bang_bang_actions(150, 2, seed=0)
-    with pytest.raises(AssertionError):
-        assert_same_trajectories(
-            batched_trajectories(RolloutVecEnv(ENV_ID, 2, n_threads=2), actions, 0), single_env_trajectories(actions, 0)
-        )
-
-
 RENDER_SCRIPT = """
 import numpy as np, gymnasium as gym, sb3_wp
 from sb3_wp.envs import RolloutVecEnv
@@ -385,83 +339,14 @@ def cartpole_variant(tmp_path: Path, old: str, new: str) -> str:
 SLIDER_LIMIT = 'limited="true" range="-2 2"'
 
 
-def limit_active(model: mujoco.MjModel, qpos: np.ndarray, qvel: np.ndarray) -> bool:
-    """The reference: whether MuJoCo's forward pass at this state has an active constraint (the end stop)."""
-    data = mujoco.MjData(model)
-    data.qpos[:], data.qvel[:] = qpos, qvel
-    mujoco.mj_forward(model, data)
-    return data.nefc > 0
-
-
-LIMITS = {
-    "stops": (SLIDER_LIMIT, SLIDER_LIMIT),
-    "off-centre stops": (SLIDER_LIMIT, 'limited="true" range="-1.5 2.5"'),
-    "stops with a margin": (SLIDER_LIMIT, SLIDER_LIMIT + ' margin="0.3"'),
-    "stops and a limited hinge": (
-        'type="hinge" axis="0 -1 0"',
-        'type="hinge" axis="0 -1 0" limited="true" range="-2 5"',
-    ),
-}
-
-
-@pytest.mark.parametrize(("frame_skip", "limits"), [(1, "stops"), (3, "stops"), *((2, limits) for limits in LIMITS)])
-def test_every_step_that_meets_a_limit_is_redone_and_no_other(tmp_path, frame_skip, limits):
-    """
-    Exact only if each control step during which a joint limit is active (at the start or the end of any of
-    its physics steps) runs on the sub-env's own MjData; fast only if the others go through mujoco.rollout.
-    """
-    n_envs, n_steps = 4, 240
-    actions = bang_bang_actions(n_steps, n_envs, seed=3)
-    actions[:, -1] = 0.0  # the last sub-env hangs still at the centre of the track
-    xml = cartpole_variant(tmp_path, *LIMITS[limits])
-    env_kwargs = dict(frame_skip=frame_skip, reset_noise_scale=0.1, xml_file=xml)
-    venv = RolloutVecEnv(ENV_ID, n_envs, max_episode_steps=10_000, env_kwargs=env_kwargs)
-    venv.seed(4)
-    venv.reset()
-    model = venv.model
-    single = [gym.make(ENV_ID, max_episode_steps=10_000, **env_kwargs) for _ in range(n_envs)]
-    for index, env in enumerate(single):
-        env.reset(seed=4 + index)
-    redone_steps = needed_steps = 0
-    for action in actions:
-        venv.step_arrays(action)
-        for index, env in enumerate(single):
-            data = env.unwrapped.data
-            data.ctrl[:] = np.clip(action[index], -1, 1)
-            states = [(data.qpos.copy(), data.qvel.copy())]
-            for _ in range(frame_skip):
-                mujoco.mj_step(model, data)
-                states.append((data.qpos.copy(), data.qvel.copy()))
-            np.testing.assert_array_equal(venv._states[index, 1:3], data.qpos, err_msg=f"sub-env {index}")
-            needed = any(limit_active(model, qpos, qvel) for qpos, qvel in states)
-            needed_steps += needed
-            redone_steps += venv._data_current[index]
-            if needed:
-                assert venv._data_current[index], "a step that met a limit went through mujoco.rollout"
-        assert not venv._data_current[-1], "a sub-env far from the limits was stepped on its own MjData"
-        # The flag for the next step is the verdict on the state the batch now holds.
-        np.testing.assert_array_equal(venv._start_near_limit, venv._near_limit(venv._states))
-    assert needed_steps > 10 and redone_steps < 3 * needed_steps
-
-
 def test_stops_off_centre_and_a_start_next_to_one_stay_exact(tmp_path):
-    """Asymmetric stops, the cart starting a millimetre from one: the first step after every reset is redone."""
+    """Asymmetric stops, the cart starting a millimetre from one: the stop is active from the first step on."""
     xml = cartpole_variant(tmp_path, SLIDER_LIMIT, 'limited="true" range="-0.001 1.5"')
     actions = bang_bang_actions(120, 3, seed=5)
     venv = RolloutVecEnv(ENV_ID, 3, max_episode_steps=25, env_kwargs=dict(xml_file=xml))
     batched = batched_trajectories(venv, actions, seed=6)
     assert_same_trajectories(batched, single_env_trajectories(actions, 6, max_episode_steps=25, xml_file=xml))
     assert sum(entry[3] is True for entry in batched[0]) == 4
-
-
-def test_a_model_without_joint_limits_goes_through_mujoco_rollout_only(tmp_path):
-    xml = cartpole_variant(tmp_path, SLIDER_LIMIT, 'limited="false" range="-2 2"')
-    actions = bang_bang_actions(150, 3, seed=6)
-    venv = RolloutVecEnv(ENV_ID, 3, env_kwargs=dict(xml_file=xml))
-    batched = batched_trajectories(venv, actions, seed=1)
-    assert_same_trajectories(batched, single_env_trajectories(actions, 1, xml_file=xml))
-    assert np.abs([entry[0][0] for entry in batched[0]]).max() > 2.0, "no stop holds the cart"
-    assert not venv._data_current.any()
 
 
 CONSTRAINTS = {
@@ -475,39 +360,206 @@ CONSTRAINTS = {
         "</worldbody>",
         '</worldbody><tendon><fixed limited="true" range="-1 1"><joint joint="slider" coef="1"/></fixed></tendon>',
     ),
-    "ball-joint limits": (
-        '<body name="pole">',
-        '<body name="bob" pos="0 0 1"><joint type="ball" limited="true" range="0 1"/>'
-        '<inertial pos="0 0 0" mass="0.1" diaginertia="1e-3 1e-3 1e-3"/></body><body name="pole">',
-    ),
 }
 
 
+def active_constraints(model: mujoco.MjModel, observations: np.ndarray) -> int:
+    """The reference: MuJoCo's own count of active constraint rows at cart-pole states ``(x, θ, ẋ, θ̇)``."""
+    data = mujoco.MjData(model)
+    count = 0
+    for observation in observations:
+        data.qpos[:2], data.qvel[:2] = observation[:2], observation[2:]
+        mujoco.mj_forward(model, data)
+        count += data.nefc
+    return count
+
+
+@pytest.mark.parametrize("n_threads", [1, 2])
 @pytest.mark.parametrize("source", CONSTRAINTS)
-def test_each_other_constraint_is_refused_by_name(tmp_path, source):
+def test_every_kind_of_constraint_is_stepped_as_the_single_env_steps_it(tmp_path, source, n_threads):
+    """The solver's warm start is part of each batch row: contacts, friction loss, equalities, limits alike."""
     xml = cartpole_variant(tmp_path, *CONSTRAINTS[source])
-    with pytest.raises(ValueError) as error:
-        RolloutVecEnv(ENV_ID, 2, env_kwargs=dict(xml_file=xml))
-    assert str(error.value) == (
-        f"RolloutVecEnv steps models whose only constraints are slide and hinge joint limits; {ENV_ID!r} has "
-        f"{source}, for which mujoco.rollout cannot carry the solver's warm start between control steps"
-    )
+    actions = bang_bang_actions(260, 3, seed=7)
+    venv = RolloutVecEnv(ENV_ID, 3, n_threads=n_threads, env_kwargs=dict(xml_file=xml, reset_noise_scale=0.2))
+    batched = batched_trajectories(venv, actions, seed=2)
+    assert_same_trajectories(batched, single_env_trajectories(actions, 2, xml_file=xml, reset_noise_scale=0.2))
+    # The test means something only if the constraint was active, beyond the end stops of the plain cart-pole.
+    plain = RolloutVecEnv(ENV_ID, 1).model
+    states = np.array([entry[0][:4] for entry in batched[0]])
+    assert active_constraints(venv.model, states) > active_constraints(plain, states) + 50
 
 
-def test_several_constraints_are_listed_together_and_inert_geoms_are_accepted(tmp_path):
-    xml = Path(cartpole_variant(tmp_path, *CONSTRAINTS["friction loss"])).read_text()
-    (tmp_path / "both.xml").write_text(xml.replace(*CONSTRAINTS["equality constraints"]))
-    with pytest.raises(ValueError, match=f"; {ENV_ID!r} has friction loss, equality constraints, for which"):
-        RolloutVecEnv(ENV_ID, 2, env_kwargs=dict(xml_file=str(tmp_path / "both.xml")))
-    # Geoms that can collide with nothing, or with contacts switched off, make no constraint.
-    one_sided = cartpole_variant(tmp_path, '<geom contype="0" conaffinity="0"/>', '<geom contype="1" conaffinity="0"/>')
-    no_contacts = Path(cartpole_variant(tmp_path, *CONSTRAINTS["contacts"])).read_text()
-    switched_off = no_contacts.replace(
-        'gravity="0 0 -9.81"/>', 'gravity="0 0 -9.81"><flag contact="disable"/></option>'
+BOX_XML = """
+<mujoco model="falling_box">
+  <option timestep="0.005"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="5 5 0.1"/>
+    <body name="box" pos="0 0 0.3">
+      <joint name="x" type="slide" axis="1 0 0"/>
+      <joint name="z" type="slide" axis="0 0 1"/>
+      <joint name="pitch" type="hinge" axis="0 1 0" frictionloss="0.02"/>
+      <geom type="box" size="0.1 0.1 0.1" mass="1"/>
+    </body>
+  </worldbody>
+  <actuator><motor joint="x" gear="20" ctrllimited="true" ctrlrange="-1 1"/></actuator>
+</mujoco>
+"""
+
+
+class FallingBoxEnv(MujocoEnv):
+    """
+    A box dropped onto a plane and pushed along it (contacts, friction loss), its task written once for arrays as
+    the project's envs write theirs; its single step is gymnasium's ``do_simulation`` (``mj_rnePostConstraint``
+    after the physics), and its task reads ``xpos`` and ``cfrc_ext``, which the batch must give as that leaves them.
+    With ``record_substeps`` it also reads the heights at every physics step (the batch then steps by rollouts);
+    ``push`` is the motor's force (N) at action 1.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"], "render_fps": 50}  # noqa: RUF012
+    step_fields = ("qpos", "qvel", "xpos", "cfrc_ext")
+
+    def __init__(self, xml_file: str, record_substeps: bool = False, push: float = 20.0, **kwargs):
+        observation_space = gym.spaces.Box(-np.inf, np.inf, (12,), np.float64)
+        super().__init__(xml_file, 4, observation_space=observation_space, **kwargs)
+        self.model.actuator_gear[0, 0] = push
+        self.substep_fields = ("qpos",) if record_substeps else ()
+
+    def step(self, action):
+        actions = np.asarray(action)[None]
+        before = data_fields(self.data, self.step_fields)
+        controls = self.batch_controls(actions)
+        instabilities = instability_count(self.data)
+        qpos = np.empty((1, self.frame_skip, self.model.nq))
+        if self.substep_fields:
+            self.data.ctrl[:] = controls[0]
+            for frame in range(self.frame_skip):
+                mujoco.mj_step(self.model, self.data)
+                qpos[0, frame] = self.data.qpos
+            mujoco.mj_rnePostConstraint(self.model, self.data)
+        else:
+            self.do_simulation(controls[0], self.frame_skip)
+        unstable = np.array([instability_count(self.data) > instabilities])
+        after = data_fields(self.data, self.step_fields)
+        substeps = {"qpos": qpos} if self.substep_fields else {}
+        step = PhysicsStep(actions, controls, before, after, substeps, unstable, [self.np_random])
+        result = self.batch_task_step(step, np.zeros((1, 0)))
+        info = {key: values[0].item() for key, values in result.infos.items()}
+        return self._get_obs(), result.rewards[0].item(), bool(result.terminated[0]), False, info
+
+    def reset_model(self):
+        noise = self.np_random.uniform(-0.1, 0.1, size=self.model.nq + self.model.nv)
+        self.set_state(self.init_qpos + noise[: self.model.nq], self.init_qvel + noise[self.model.nq :])
+        return self._get_obs()
+
+    def _get_obs(self):
+        return self.batch_observations(data_fields(self.data, self.step_fields), np.zeros((1, 0)))[0]
+
+    def initial_task_state(self):
+        return np.zeros(0)
+
+    def batch_controls(self, actions):
+        return np.asarray(actions, dtype=np.float64).reshape(len(actions), self.model.nu)
+
+    def batch_observations(self, physics, task_state):
+        return np.concatenate([physics["qpos"], physics["qvel"], physics["cfrc_ext"][:, 1]], axis=1)
+
+    def batch_task_step(self, step, task_state):
+        velocity = (step.after["xpos"][:, 1, 0] - step.before["xpos"][:, 1, 0]) / self.dt
+        contact_cost = 1e-3 * np.sum(np.square(step.after["cfrc_ext"][:, 1]), axis=1)
+        infos = {"x_velocity": velocity, "contact_cost": contact_cost, "physics_unstable": step.unstable}
+        if self.substep_fields:
+            infos["lowest"] = step.substeps["qpos"][:, :, 1].min(axis=1)
+        ends = np.zeros(len(velocity), dtype=bool)
+        return TaskStep(velocity - contact_cost, ends, ends, infos, task_state)
+
+
+@pytest.fixture
+def box_env_id(tmp_path, monkeypatch):
+    env_id = "sb3_wp/FallingBox-v0"
+    (tmp_path / "box.xml").write_text(BOX_XML)
+    spec = gym.envs.registration.EnvSpec(
+        env_id, entry_point=FallingBoxEnv, max_episode_steps=60, kwargs=dict(xml_file=str(tmp_path / "box.xml"))
     )
-    (tmp_path / "off.xml").write_text(switched_off)
-    for xml in (one_sided, str(tmp_path / "off.xml")):
-        assert RolloutVecEnv(ENV_ID, 2, env_kwargs=dict(xml_file=xml)).num_envs == 2
+    monkeypatch.setitem(gym.registry, env_id, spec)
+    return env_id
+
+
+@pytest.mark.parametrize("record_substeps", [False, True])
+@pytest.mark.parametrize("n_threads", [1, 2])
+def test_a_box_in_contact_with_its_post_constraint_forces_follows_the_single_env(
+    box_env_id, n_threads, record_substeps
+):
+    actions = np.random.default_rng(0).uniform(-1, 1, size=(130, 3, 1)).astype(np.float32)
+    env_kwargs = dict(record_substeps=record_substeps)
+    venv = RolloutVecEnv(box_env_id, 3, n_threads=n_threads, env_kwargs=env_kwargs)
+    assert venv.batch.persistent, "cfrc_ext needs each simulation's MjData"
+    batched = batched_trajectories(venv, actions, seed=4)
+    assert_same_trajectories(batched, single_env_trajectories(actions, 4, box_env_id, **env_kwargs))
+    # The box landed (contact forces on it) and episodes ended on the time limit.
+    assert np.abs([entry[0][6:] for entry in batched[0]]).max() > 1.0
+    assert sum(entry[3] is True for entry in batched[0]) == 2
+
+
+def test_a_blow_up_within_a_rollout_is_stepped_on_to_the_end_of_the_control_step(box_env_id):
+    """
+    MuJoCo resets a simulation that blows up and steps on; a rollout stops it there, so the rest of its control
+    step is stepped again (the box then falls from its reset height for the remaining physics steps).
+    """
+    actions = np.zeros((12, 2, 1), dtype=np.float32)
+    actions[4, 1] = 1.0
+    env_kwargs = dict(record_substeps=True, push=1e13)
+    batched = batched_trajectories(RolloutVecEnv(box_env_id, 2, env_kwargs=env_kwargs), actions, seed=0)
+    assert_same_trajectories(batched, single_env_trajectories(actions, 0, box_env_id, **env_kwargs))
+    assert [entry[4]["physics_unstable"] for entry in batched[1][1:]] == [False] * 4 + [True] + [False] * 7
+
+
+PLATE_ID = "sb3_wp/FlappingPlate-v0"
+#: A short plate trial: 2 heave periods of 100 control steps, the window opening after the first.
+PLATE_KWARGS = dict(n_periods=2, warmup_periods=1)
+
+
+@pytest.mark.parametrize("n_threads", [1, 2])
+def test_plate_sub_envs_follow_the_single_env_through_friction_loss_and_the_trial_end(n_threads):
+    assert RolloutVecEnv(PLATE_ID, 1, env_kwargs=PLATE_KWARGS).model.dof_frictionloss.max() > 0
+    actions = np.random.default_rng(1).uniform(-1.2, 1.2, size=(450, 3, 1)).astype(np.float32)
+    venv = RolloutVecEnv(PLATE_ID, 3, n_threads=n_threads, env_kwargs=PLATE_KWARGS)
+    batched = batched_trajectories(venv, actions, seed=8)
+    assert_same_trajectories(batched, single_env_trajectories(actions, 8, PLATE_ID, **PLATE_KWARGS))
+    ends = [entry for entry in batched[0] if entry[2] is True]
+    assert len(ends) == 2 and all(entry[1] > 0 and "measurement_factor" in entry[4] for entry in ends)
+    assert sum("efficiency" in entry[4] for entry in batched[0] if entry[4] is not None) == 2
+
+
+@pytest.mark.parametrize("env_id", [ENV_ID, PLATE_ID, "box"])
+def test_sb3_api_matches_dummy_vec_env_with_auto_reset(env_id, request):
+    if env_id == "box":
+        env_id = request.getfixturevalue("box_env_id")
+    env_kwargs = {ENV_ID: dict(reset_noise_scale=0.1), PLATE_ID: PLATE_KWARGS}.get(env_id, {})
+    ours = make_rollout_vec_env(env_id, N_ENVS, seed=3, n_threads=2, env_kwargs=env_kwargs)
+    theirs = make_vec_env(env_id, n_envs=N_ENVS, seed=3, env_kwargs=env_kwargs)
+    np.testing.assert_array_equal(ours.reset(), theirs.reset())
+    n_dones = 0
+    for action in bang_bang_actions(230, N_ENVS, seed=2):
+        obs, rewards, dones, infos = ours.step(action)
+        ref_obs, ref_rewards, ref_dones, ref_infos = theirs.step(action)
+        np.testing.assert_array_equal(obs, ref_obs)
+        np.testing.assert_array_equal(rewards, ref_rewards)
+        assert rewards.dtype == ref_rewards.dtype
+        np.testing.assert_array_equal(dones, ref_dones)
+        for info, ref_info in zip(infos, ref_infos, strict=True):
+            episode, ref_episode = info.pop("episode", None), ref_info.pop("episode", None)
+            assert info.keys() == ref_info.keys()
+            for key, value in ref_info.items():
+                np.testing.assert_array_equal(info[key], value)
+                assert type(info[key]) is type(value), key
+            assert (episode is None) == (ref_episode is None)
+            if episode is not None:
+                n_dones += 1
+                # VecMonitor sums the float32 rewards of the VecEnv, Monitor the float64 ones of the env.
+                assert episode["l"] == ref_episode["l"]
+                assert episode["r"] == pytest.approx(ref_episode["r"], abs=1e-4)
+                assert "terminal_observation" in info
+    assert n_dones >= N_ENVS
 
 
 class OptionsRecordingCartPole(CartPoleSwingUpEnv):
@@ -561,18 +613,26 @@ def test_indices_select_the_sub_envs_of_set_attr_env_method_and_env_is_wrapped()
 
 def test_the_constructor_keeps_what_it_is_given():
     venv = RolloutVecEnv(ENV_ID, 1, n_threads=3, max_episode_steps=1, env_kwargs=dict(render_mode="rgb_array"))
-    assert (venv.env_id, venv.num_envs, venv.n_threads, venv.pool_threads, venv.render_mode) == (
-        ENV_ID,
-        1,
-        3,
-        3,
-        "rgb_array",
-    )
+    assert (venv.env_id, venv.num_envs, venv.n_threads, venv.render_mode) == (ENV_ID, 1, 3, "rgb_array")
     venv.reset()
-    *_, truncated, _ = venv.step_arrays(np.zeros((1, 1), np.float32))
+    *_, truncated, _, _ = venv.step_arrays(np.zeros((1, 1), np.float32))
     assert truncated.tolist() == [True], "one-step episodes"
-    assert [RolloutVecEnv(ENV_ID, 2, n_threads=n).pool_threads for n in (None, 0, 1, 2)] == [0, 0, 0, 2]
-    assert RolloutVecEnv(ENV_ID, 2).n_threads == 0
+    # 0 and 1 both mean the calling thread (mujoco.batch.Batch's nthread=0 would mean every core).
+    assert [RolloutVecEnv(ENV_ID, 2, n_threads=n).batch.nthread for n in (0, 1, 2)] == [1, 1, 2]
+    assert not RolloutVecEnv(ENV_ID, 2).batch.persistent, "no field needs each simulation's MjData"
+
+
+def test_the_default_threads_follow_the_physics_work_of_a_batch_step(monkeypatch):
+    monkeypatch.setattr(os, "cpu_count", lambda: 6)
+    cartpole = RolloutVecEnv(ENV_ID, 1).model  # RK4, 2 degrees of freedom
+    cheetah = gym.make("HalfCheetah-v5").unwrapped.model  # Euler, 9 degrees of freedom
+    assert (physics_work(cartpole, 17, 2), physics_work(cheetah, 16, 5)) == (17 * 2 * 4 * 2, 16 * 5 * 9)
+    assert default_threads(cartpole, 17, 2) == 1 and RolloutVecEnv(ENV_ID, 17).n_threads == 1
+    assert default_threads(cheetah, 16, 5) == 6
+    assert default_threads(cartpole, POOL_WORK // 16 - 1, 2) == 1
+    assert default_threads(cartpole, POOL_WORK // 16, 2) == 6
+    monkeypatch.setattr(os, "cpu_count", lambda: None)
+    assert default_threads(cheetah, 16, 5) == 1
 
 
 @pytest.mark.parametrize(
@@ -585,11 +645,12 @@ def test_the_constructor_keeps_what_it_is_given():
         (dict(n_threads=2.0), "n_threads must be None or an integer >= 0, got 2.0"),
         (dict(max_episode_steps=True), "max_episode_steps must be None or an integer >= 1, got True"),
         (dict(max_episode_steps=5.0), "max_episode_steps must be None or an integer >= 1, got 5.0"),
+        (dict(env_id="Pendulum-v1"), "env_id must name a MuJoCo env, got 'Pendulum-v1' (PendulumEnv)"),
         (
-            dict(env_id="Pendulum-v1"),
+            dict(env_id="InvertedPendulum-v5"),
             (
-                "env_id must name a MuJoCo env whose task implements sb3_wp.envs.mujoco_batch.BatchTask, "
-                "got 'Pendulum-v1' (PendulumEnv)"
+                "env_id must name a MuJoCo env whose task implements sb3_wp.envs.mujoco_batch.BatchTask or is "
+                "registered with register_batch_task, got 'InvertedPendulum-v5' (InvertedPendulumEnv)"
             ),
         ),
     ],
@@ -647,40 +708,64 @@ def test_rollout_vector_env_keeps_what_it_is_given_and_seeds_as_gymnasium():
     np.testing.assert_array_equal(vector.single_action_space.sample(), single)
 
 
-def test_positions_and_velocities_read_qpos_and_qvel_out_of_a_state():
-    from sb3_wp.envs import FlappingPlateEnv
-    from sb3_wp.envs.mujoco_batch import ROLLOUT_STATE_SPEC as STATE_SPEC
-    from sb3_wp.envs.mujoco_batch import positions, state_size, velocities
-
-    model = FlappingPlateEnv().model  # its servo's filter adds an activation after qvel in the state
-    assert model.na > 0
-    data = mujoco.MjData(model)
-    rng = np.random.default_rng(0)
-    states = np.empty((2, 3, state_size(model)))
-    expected_qpos, expected_qvel = rng.normal(size=(2, 3, model.nq)), rng.normal(size=(2, 3, model.nv))
-    for index in np.ndindex(2, 3):
-        data.qpos[:], data.qvel[:], data.act[:] = expected_qpos[index], expected_qvel[index], rng.normal(size=model.na)
-        mujoco.mj_getState(model, data, states[index], STATE_SPEC)
-    np.testing.assert_array_equal(positions(model, states), expected_qpos)
-    np.testing.assert_array_equal(velocities(model, states), expected_qvel)
-
-
 def test_without_a_renderer_images_are_none_and_synced_data_shows_the_batch_state():
     venv = RolloutVecEnv(ENV_ID, 2, n_threads=2)
     venv.reset()
     for _ in range(5):
         venv.step_arrays(np.full((2, 1), 0.5, np.float32))
-    assert not venv._data_current.any(), "the steps went through mujoco.rollout"
     assert venv.get_images() == [None, None]
     env = venv._synced(1).unwrapped
-    np.testing.assert_array_equal(env.data.qpos, venv._states[1, 1:3])
-    np.testing.assert_array_equal(env.data.qvel, venv._states[1, 3:5])
+    np.testing.assert_array_equal(env.data.qpos, venv.batch.qpos[1])
+    np.testing.assert_array_equal(env.data.qvel, venv.batch.qvel[1])
+    assert env.data.qpos[0] > 0, "the cart was pushed away from the start"
     # mj_forward ran: the cart's body sits where the batch state puts it.
-    assert env.data.body("cart").xpos[0] == venv._states[1, 1]
+    assert env.data.body("cart").xpos[0] == venv.batch.qpos[1, 0]
     vector = RolloutVectorEnv(ENV_ID, 2)
     vector.reset(seed=0)
     assert vector.render() == (None, None)
-    assert venv._pool is not None
     venv.close()
-    assert venv._pool is None and venv._pool_data == []
     venv.close()  # closing twice is harmless
+
+
+class UnknownFieldTask:
+    """A task naming fields no batch gives: an arena array (its size changes from step to step) and a typo."""
+
+    frame_skip = 2
+    step_fields = ("qpos", "efc_force")
+    substep_fields = ("qpos", "cfrc_ext", "qvell")
+
+    def initial_task_state(self):
+        return np.zeros(0)
+
+    def batch_controls(self, actions):
+        return actions
+
+    def batch_observations(self, physics, task_state):
+        return physics["qpos"]
+
+    def batch_task_step(self, step, task_state):
+        raise AssertionError("never stepped")
+
+
+def test_a_registered_task_is_built_from_the_model_and_its_fields_are_checked(monkeypatch):
+    built = []
+
+    def factory(model, **env_kwargs):
+        built.append((model.nq, env_kwargs))
+        return UnknownFieldTask()
+
+    monkeypatch.setitem(BATCH_TASKS, "InvertedPendulum-v5", factory)
+    with pytest.raises(ValueError) as error:
+        RolloutVecEnv("InvertedPendulum-v5", 2, env_kwargs=dict(reset_noise_scale=0.1))
+    assert built == [(2, dict(reset_noise_scale=0.1))]
+    assert str(error.value) == (
+        "UnknownFieldTask.step_fields names 'efc_force'; accepted are the MjData fields of fixed size "
+        "(mujoco.batch.DATA_FIELDS)"
+    )
+    monkeypatch.setattr(UnknownFieldTask, "step_fields", ("qpos",))
+    with pytest.raises(ValueError) as error:
+        RolloutVecEnv("InvertedPendulum-v5", 2)
+    assert str(error.value) == (
+        "UnknownFieldTask.substep_fields names 'cfrc_ext', 'qvell'; accepted are the MjData fields of fixed size "
+        "(mujoco.batch.DATA_FIELDS) but cacc, cfrc_int and cfrc_ext"
+    )

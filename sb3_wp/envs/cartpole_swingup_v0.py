@@ -2,6 +2,7 @@ r"""Cart-pole swing-up in MuJoCo: the paper's Fig. 2, on the cart-pole of Tedrak
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -10,7 +11,7 @@ import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
 
-from sb3_wp.envs.mujoco_batch import TaskStep, instability_count
+from sb3_wp.envs.mujoco_batch import PhysicsStep, TaskStep, instability_count
 
 DEFAULT_XML = str(Path(__file__).parent / "assets" / "cartpole_swingup.xml")
 
@@ -156,7 +157,7 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
     The task (observation, reward, cost terms, success, truncation) is written once for arrays of sub-envs
     (:class:`~sb3_wp.envs.mujoco_batch.BatchTask`): :meth:`step` runs it on one, and
     :class:`~sb3_wp.envs.RolloutVecEnv` (``gym.make_vec(..., vectorization_mode="vector_entry_point")``)
-    on all sub-envs after one ``mujoco.rollout`` call, with the same results bit for bit.
+    on all sub-envs after one call of a ``mujoco.batch.Batch``, with the same results bit for bit.
 
     ``info["is_success"]`` is True once the pole has been within `upright_tolerance` of upright at every
     control step of the last `success_duration` seconds; at the end of an episode it says whether
@@ -262,15 +263,17 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
 
     def _advance(self, controls: np.ndarray) -> np.ndarray:
         """
-        One control step, a physics step at a time (as ``mj_step(nstep=frame_skip)`` does, bitwise).
+        One control step: the controls set once, then ``frame_skip`` physics steps (as ``mj_step(nstep=frame_skip)``
+        does, bitwise, and as the batch env steps).
 
         :param controls: the controls, from :meth:`batch_controls`
         :return: ``qpos`` after each physics step, shape ``(frame_skip, nq)``, so that a stop touched between
             two control steps is seen
         """
+        self.data.ctrl[:] = controls
         substep_qpos = np.empty((self.frame_skip, self.model.nq))
         for frame in range(self.frame_skip):
-            self._step_mujoco_simulation(controls, 1)
+            mujoco.mj_step(self.model, self.data)
             substep_qpos[frame] = self.data.qpos
         return substep_qpos
 
@@ -300,7 +303,7 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         return self._get_obs()
 
     def _get_obs(self) -> np.ndarray:
-        return self.batch_observations(self.data.qpos[None], self.data.qvel[None], None)[0]
+        return self.batch_observations({"qpos": self.data.qpos[None], "qvel": self.data.qvel[None]}, None)[0]
 
     # The task, for B sub-envs at once (sb3_wp.envs.mujoco_batch.BatchTask).
 
@@ -313,24 +316,18 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         # np.clip's own definition, without its Python wrapper's cost (this runs at every control step).
         return np.minimum(np.maximum(np.asarray(actions, dtype=np.float64).reshape(len(actions), 1), -1.0), 1.0)
 
-    def batch_observations(self, qpos: np.ndarray, qvel: np.ndarray, task_state: np.ndarray) -> np.ndarray:
+    def batch_observations(self, physics: Mapping[str, np.ndarray], task_state: np.ndarray) -> np.ndarray:
         """:return: ``(x, θ, ẋ, θ̇)`` per sub-env, with ``θ`` wrapped to ``[0, 2π)``"""
+        qpos, qvel = physics["qpos"], physics["qvel"]
         observations = np.concatenate([qpos, qvel], axis=1)
         observations[:, 1] = qpos[:, 1] % (2 * np.pi)
         return observations
 
-    def batch_task_step(
-        self,
-        qpos: np.ndarray,
-        qvel: np.ndarray,
-        controls: np.ndarray,
-        unstable: np.ndarray,
-        task_state: np.ndarray,
-        substep_qpos: np.ndarray,
-    ) -> TaskStep:
+    def batch_task_step(self, step: PhysicsStep, task_state: np.ndarray) -> TaskStep:
         """The cost terms, ``is_success``, end-stop contact and the truncation on instability (class docstring)."""
+        qpos, controls, unstable = step.after["qpos"], step.controls, step.unstable
         rewards, costs, upright_steps, is_success = self.task_terms(qpos[:, 0], qpos[:, 1], controls[:, 0], task_state)
-        touching = touching_stop(substep_qpos[:, :, 0], self.physics.stop_position()).any(axis=1)
+        touching = touching_stop(step.substeps["qpos"][:, :, 0], self.physics.stop_position()).any(axis=1)
         infos = {**costs, "is_success": is_success, "physics_unstable": unstable, "touching_stop": touching}
         return TaskStep(rewards, np.zeros(len(rewards), dtype=bool), unstable, infos, upright_steps)
 

@@ -8,7 +8,7 @@ import numpy as np
 from gymnasium import utils
 
 from sb3_wp.envs.cartpole_swingup_v0 import CartPoleSwingUpEnv
-from sb3_wp.envs.mujoco_batch import TaskStep
+from sb3_wp.envs.mujoco_batch import PhysicsStep, TaskStep
 
 #: Control steps of the registered episode (4 s at 50 Hz), which the charge for the time left assumes.
 EPISODE_STEPS = 200
@@ -126,26 +126,18 @@ class CartPoleSwingUpV1Env(CartPoleSwingUpEnv):
         """:return: v0's state (control steps upright in a row) and the control steps taken, both 0"""
         return np.zeros(2, dtype=np.int64)
 
-    def batch_task_step(
-        self,
-        qpos: np.ndarray,
-        qvel: np.ndarray,
-        controls: np.ndarray,
-        unstable: np.ndarray,
-        task_state: np.ndarray,
-        substep_qpos: np.ndarray,
-    ) -> TaskStep:
+    def batch_task_step(self, step: PhysicsStep, task_state: np.ndarray) -> TaskStep:
         """v0's step, ended with the charge for the time left where the cart touched a stop."""
-        step = super().batch_task_step(qpos, qvel, controls, unstable, task_state[:, 0], substep_qpos)
+        v0_step = super().batch_task_step(step, task_state[:, 0])
         steps_taken = task_state[:, 1] + 1
-        touched = step.infos["touching_stop"]
-        rewards, charges = self.stop_rule(step.rewards, touched, steps_taken)
+        touched = v0_step.infos["touching_stop"]
+        rewards, charges = self.stop_rule(v0_step.rewards, touched, steps_taken)
         return TaskStep(
             rewards=rewards,
-            terminated=step.terminated | touched,
-            truncated=step.truncated,
-            infos={**step.infos, "cost_stop": charges},
-            task_state=np.stack([step.task_state, steps_taken], axis=1),
+            terminated=v0_step.terminated | touched,
+            truncated=v0_step.truncated,
+            infos={**v0_step.infos, "cost_stop": charges},
+            task_state=np.stack([v0_step.task_state, steps_taken], axis=1),
         )
 
 

@@ -3,7 +3,7 @@ r"""A heaving plate in water, free to spin: the system of the paper's Fig. 4, dr
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -13,6 +13,8 @@ import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco.mujoco_env import MujocoEnv
 from gymnasium.utils import seeding
+
+from sb3_wp.envs.mujoco_batch import PhysicsStep, TaskStep, data_fields
 
 ASSET = Path(__file__).parent / "assets" / "flapping_plate.xml"
 
@@ -140,6 +142,9 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
 
     # render_fps depends on frame_skip, so each instance adds it to its own copy.
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
+    step_fields: ClassVar[tuple[str, ...]] = ("qpos", "qvel")
+    #: The heave servo's force and velocity at every physics step, for the energy.
+    substep_fields: ClassVar[tuple[str, ...]] = ("sensordata",)
 
     def __init__(
         self,
@@ -221,9 +226,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         self._spin_rate = self.model.joint("spin").dofadr[0]
         self._rollout: mujoco.rollout.Rollout | None = None
         self._rollout_data: list[mujoco.MjData] = []
-        self._step_index = 0
-        self._energy = 0.0
-        self._window_start_angle = 0.0
+        self._task_state = self.initial_task_state()
 
     # Physics: what the rig measures.
 
@@ -251,7 +254,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         return self._clock_table[np.asarray(step_index) % self.steps_per_period]
 
     def _get_obs(self) -> np.ndarray:
-        return np.array([*self._clock(self._step_index), self.spin_rate()])
+        return self.batch_observations(data_fields(self.data, self.step_fields), self._task_state[None])[0]
 
     def clock_observations(self) -> np.ndarray:
         """
@@ -267,13 +270,13 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         magnitude = self.np_random.uniform(low, high)
         return float(magnitude if self.np_random.random() < 0.5 else -magnitude)
 
-    def _measurement_factor(self) -> float:
+    def _measurement_factor(self, generator: np.random.Generator) -> float:
         # One draw per episode, at its end, whatever the score (so the draw order does not depend on
         # the physics); none when the noise is off, so that noise-free episodes leave the generator
         # untouched.
         if self.noise_std == 0:
             return 1.0
-        return float(np.exp(self.noise_std * self.np_random.standard_normal() - 0.5 * self.noise_std**2))
+        return float(np.exp(self.noise_std * generator.standard_normal() - 0.5 * self.noise_std**2))
 
     @staticmethod
     def efficiency(displacement: float | np.ndarray, energy: float | np.ndarray) -> float | np.ndarray:
@@ -292,41 +295,71 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
         qvel = self.init_qvel.copy()
         qvel[self._spin_rate] = self._initial_spin()
         self.set_state(self.init_qpos.copy(), qvel)
-        self._step_index = 0
-        self._energy = 0.0
-        self._window_start_angle = self.spin_angle()
+        self._task_state = self.initial_task_state()
         return self._get_obs()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
-        heave_target = self.amplitude * np.clip(np.asarray(action, dtype=np.float64).reshape(-1)[0], -1.0, 1.0)
-        self.data.ctrl[0] = heave_target
-        power = np.empty(self.frame_skip)
+        actions = np.asarray(action).reshape(1, 1)
+        before = data_fields(self.data, self.step_fields)
+        controls = self.batch_controls(actions)
+        self.data.ctrl[:] = controls[0]
+        sensordata = np.empty((1, self.frame_skip, self.model.nsensordata))
         for substep in range(self.frame_skip):
             mujoco.mj_step(self.model, self.data)
-            # Sensors are evaluated at the start of each physics step, with that step's control.
-            power[substep] = self.heave_power()
-        self._step_index += 1
-        if self._step_index > self.warmup_steps:
-            self._energy += self.physics_dt * float(np.maximum(power, 0.0).sum())
-        if self._step_index == self.warmup_steps:
-            self._window_start_angle = self.spin_angle()
-        displacement = self.spin_angle() - self._window_start_angle if self._step_index > self.warmup_steps else 0.0
-        terminated = self._step_index >= self.episode_steps
-        info = {
-            "spin_rate": self.spin_rate(),
-            "heave_power": float(power.mean()),
-            "energy": self._energy,
-            "displacement": displacement,
-        }
-        reward = 0.0
-        if terminated:
-            factor = self._measurement_factor()
-            reward = factor * self.efficiency(displacement, self._energy)
-            info["measurement_factor"] = factor
-            info["efficiency"] = reward
+            sensordata[0, substep] = self.data.sensordata
+        after = data_fields(self.data, self.step_fields)
+        step = PhysicsStep(
+            actions, controls, before, after, {"sensordata": sensordata}, np.zeros(1, bool), [self.np_random]
+        )
+        result = self.batch_task_step(step, self._task_state[None])
+        self._task_state = result.task_state[0]
+        info = {key: values[0].item() for key, values in result.infos.items() if result.info_masks.get(key, [True])[0]}
         if self.render_mode == "human":
             self.render()
-        return self._get_obs(), reward, terminated, False, info
+        return self._get_obs(), result.rewards[0].item(), bool(result.terminated[0]), False, info
+
+    # The task, for B sub-envs at once (sb3_wp.envs.mujoco_batch.BatchTask).
+
+    def initial_task_state(self) -> np.ndarray:
+        """:return: control steps taken, heave energy in the window (J) and the spin angle where the window opens"""
+        return np.array([0.0, 0.0, self.init_qpos[self._spin_angle]])
+
+    def batch_controls(self, actions: np.ndarray) -> np.ndarray:
+        """:return: the servo targets, ``amplitude × action`` clipped to ``[-1, 1]``, shape ``(B, 1)``"""
+        return self.amplitude * np.clip(np.asarray(actions, dtype=np.float64).reshape(len(actions), 1), -1.0, 1.0)
+
+    def batch_observations(self, physics: Mapping[str, np.ndarray], task_state: np.ndarray) -> np.ndarray:
+        """:return: the heave phase of the step and the spin rate, shape ``(B, 3)``"""
+        clock = self._clock(task_state[:, 0].astype(np.int64))
+        return np.concatenate([clock, physics["qvel"][:, self._spin_rate, None]], axis=1)
+
+    def batch_task_step(self, step: PhysicsStep, task_state: np.ndarray) -> TaskStep:
+        """The spin, the heave energy in the window and, at the end of the trial, the efficiency (class docstring)."""
+        step_index, energy, window_start = task_state[:, 0] + 1, task_state[:, 1], task_state[:, 2]
+        sensordata = step.substeps["sensordata"]
+        # Sensors are evaluated at the start of each physics step, with that step's control.
+        power = sensordata[:, :, self._heave_force] * sensordata[:, :, self._heave_velocity]
+        in_window = step_index > self.warmup_steps
+        energy = np.where(in_window, energy + self.physics_dt * np.maximum(power, 0.0).sum(axis=1), energy)
+        angle = step.after["qpos"][:, self._spin_angle]
+        window_start = np.where(step_index == self.warmup_steps, angle, window_start)
+        displacement = np.where(in_window, angle - window_start, 0.0)
+        terminated = step_index >= self.episode_steps
+        factors = np.ones(len(step_index))
+        for index in np.flatnonzero(terminated):
+            factors[index] = self._measurement_factor(step.generators[index])
+        rewards = np.where(terminated, factors * self.efficiency(displacement, energy), 0.0)
+        infos = {
+            "spin_rate": step.after["qvel"][:, self._spin_rate],
+            "heave_power": power.mean(axis=1),
+            "energy": energy,
+            "displacement": displacement,
+            "measurement_factor": factors,
+            "efficiency": rewards,
+        }
+        ends = {"measurement_factor": terminated, "efficiency": terminated}
+        task_state = np.stack([step_index, energy, window_start], axis=1)
+        return TaskStep(rewards, terminated, np.zeros(len(rewards), bool), infos, task_state, ends)
 
     # Open-loop simulation in C threads.
 
@@ -370,7 +403,7 @@ class FlappingPlateEnv(MujocoEnv, utils.EzPickle):
                 self._np_random, self._np_random_seed = seeding.np_random(int(episode_seeds[episode]))
             scratch.qvel[self._spin_rate] = self._initial_spin()
             mujoco.mj_getState(self.model, scratch, initial_state[episode], state_spec)
-            factors[episode] = self._measurement_factor()
+            factors[episode] = self._measurement_factor(self.np_random)
         states, sensordata = self._rollout_pool().rollout(
             self.model,
             self._rollout_data,

@@ -22,6 +22,7 @@ Registering the env with ``vector_entry_point=functools.partial(RolloutVectorEnv
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
+from types import MappingProxyType
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import gymnasium as gym
@@ -52,15 +53,16 @@ def check_fields(task: Any) -> None:
     """Refuse a task whose :attr:`~BatchTask.step_fields` or :attr:`~BatchTask.substep_fields` a batch cannot give."""
     owner = type(task).__name__
     for attribute, accepted in (
-        ("step_fields", mujoco.batch.DATA_FIELDS | RNE_POST_CONSTRAINT_FIELDS),
-        ("substep_fields", mujoco.batch.DATA_FIELDS),
+        ("step_fields", mujoco.batch.DATA_FIELDS),
+        # mj_rnePostConstraint runs once after a control step, as gymnasium's MujocoEnv runs it.
+        ("substep_fields", mujoco.batch.DATA_FIELDS - RNE_POST_CONSTRAINT_FIELDS),
     ):
         unknown = [name for name in getattr(task, attribute) if name not in accepted]
         if unknown:
-            after_step = ", and cacc, cfrc_int, cfrc_ext" if attribute == "step_fields" else ""
+            but = "" if attribute == "step_fields" else " but cacc, cfrc_int and cfrc_ext"
             raise ValueError(
                 f"{owner}.{attribute} names {', '.join(map(repr, unknown))}; accepted are the MjData fields of "
-                f"fixed size (mujoco.batch.DATA_FIELDS){after_step}"
+                f"fixed size (mujoco.batch.DATA_FIELDS){but}"
             )
 
 
@@ -107,6 +109,8 @@ class TaskStep(NamedTuple):
     :param truncated: shape ``(B,)``, bool (the time limit excluded: the vector env or ``TimeLimit`` adds it)
     :param infos: per-step ``info`` entries, each an array of shape ``(B,)``
     :param task_state: the task's state after the step, shape ``(B, *initial_task_state().shape)``
+    :param info_masks: for ``info`` entries that only some steps report (e.g. at the end of an episode), where
+        each is present, shape ``(B,)``, bool; entries not named here are in every sub-env's ``info``
     """
 
     rewards: np.ndarray
@@ -114,6 +118,7 @@ class TaskStep(NamedTuple):
     truncated: np.ndarray
     infos: dict[str, np.ndarray]
     task_state: np.ndarray
+    info_masks: Mapping[str, np.ndarray] = MappingProxyType({})
 
 
 @runtime_checkable
@@ -191,22 +196,3 @@ def batch_task(env_id: str, env: gym.Env, env_kwargs: Mapping[str, Any]) -> Batc
         )
     check_fields(task)
     return task
-
-
-#: The state ``mujoco.rollout`` takes and returns: time, qpos, qvel, act, then the rest.
-ROLLOUT_STATE_SPEC = mujoco.mjtState.mjSTATE_FULLPHYSICS
-
-
-def state_size(model: mujoco.MjModel) -> int:
-    """:return: the length of a :data:`ROLLOUT_STATE_SPEC` state vector"""
-    return mujoco.mj_stateSize(model, ROLLOUT_STATE_SPEC)
-
-
-def positions(model: mujoco.MjModel, states: np.ndarray) -> np.ndarray:
-    """:return: the ``qpos`` part of :data:`ROLLOUT_STATE_SPEC` states (a view), shape ``(..., nq)``"""
-    return states[..., 1 : 1 + model.nq]
-
-
-def velocities(model: mujoco.MjModel, states: np.ndarray) -> np.ndarray:
-    """:return: the ``qvel`` part of :data:`ROLLOUT_STATE_SPEC` states (a view), shape ``(..., nv)``"""
-    return states[..., 1 + model.nq : 1 + model.nq + model.nv]

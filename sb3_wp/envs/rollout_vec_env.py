@@ -1,4 +1,4 @@
-"""All sub-envs of a MuJoCo env advanced by one ``mujoco.rollout`` call per control step, as an SB3 ``VecEnv``.
+"""All sub-envs of a MuJoCo env advanced by one persistent ``mujoco.batch.Batch``, as an SB3 ``VecEnv``.
 
 :class:`RolloutVecEnv` is the SB3 ``VecEnv`` (what SB3, rl_zoo3 and weight perturbation train on);
 :class:`RolloutVectorEnv` presents the same batch through gymnasium's ``VectorEnv`` API and is what
@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 
 import gymnasium as gym
 import mujoco
-import mujoco.rollout
+import mujoco.batch
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -22,43 +22,81 @@ from stable_baselines3.common.env_util import is_wrapped
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
-from sb3_wp.envs.mujoco_batch import ROLLOUT_STATE_SPEC as STATE_SPEC
-from sb3_wp.envs.mujoco_batch import BatchTask, instability_count, positions, state_size, velocities
+from sb3_wp.envs.mujoco_batch import (
+    INSTABILITY_WARNINGS,
+    RNE_POST_CONSTRAINT_FIELDS,
+    STATE_SPEC,
+    BatchTask,
+    PhysicsStep,
+    batch_task,
+)
 
-#: Slack, as a fraction of a joint's range, in deciding whether its limit may be active during a physics step.
-_LIMIT_SLACK = 0.01
+#: Physics work of one batch step, in degree-of-freedom force evaluations (see :func:`physics_work`), from which
+#: a thread pool pays off: above 17 cart-poles' (272), at most 16 HalfCheetahs' (720).
+POOL_WORK = 512
+
+
+def physics_work(model: mujoco.MjModel, num_envs: int, frame_skip: int) -> int:
+    """
+    The physics of one control step of a batch, counted from the model alone: simulations × physics steps ×
+    force evaluations per physics step (4 for RK4, 1 for the Euler and implicit integrators) × degrees of freedom.
+
+    :param model: the model
+    :param num_envs: simulations in the batch
+    :param frame_skip: physics steps per control step
+    :return: the work, in degree-of-freedom force evaluations
+    """
+    evaluations = 4 if model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4 else 1
+    return num_envs * frame_skip * evaluations * model.nv
+
+
+def default_threads(model: mujoco.MjModel, num_envs: int, frame_skip: int) -> int:
+    """
+    The threads :class:`RolloutVecEnv` steps on when not told: the calling thread alone where a batch step is
+    cheap, every core where it is costly (:data:`POOL_WORK`). Handing a call out to a pool and waking its threads
+    costs some microseconds per call, which only a batch step with enough physics in it repays. A rule of the
+    model's size and the batch rather than a timing, so that nothing depends on the machine's load (the
+    trajectories are bitwise the same at any thread count; only the speed depends on it).
+
+    :param model: the model
+    :param num_envs: simulations in the batch
+    :param frame_skip: physics steps per control step
+    :return: 1 (the calling thread) or the number of cores
+    """
+    if physics_work(model, num_envs, frame_skip) >= POOL_WORK:
+        return os.cpu_count() or 1
+    return 1
 
 
 class RolloutVecEnv(VecEnv):
     """
-    ``num_envs`` copies of a registered MuJoCo env, their physics advanced together by ``mujoco.rollout`` on a
-    persistent pool of ``n_threads`` C threads, their task (observation, reward, cost terms, ``is_success``,
-    truncation, instability flag) computed in numpy by the env's own array code
-    (:class:`~sb3_wp.envs.mujoco_batch.BatchTask`).
+    ``num_envs`` copies of a registered MuJoCo env, their physics advanced together by one persistent
+    ``mujoco.batch.Batch`` (each sub-env a row of ``mjSTATE_INTEGRATION`` state, the solver's warm start included,
+    stepped on ``n_threads`` C threads), their task (observation, reward, cost terms, ``is_success``, episode end)
+    computed in numpy by the task's array code (:class:`~sb3_wp.envs.mujoco_batch.BatchTask`).
 
-    It behaves as SB3's ``DummyVecEnv`` over ``gym.make(env_id)`` does, bit for bit: each sub-env's
-    observations, rewards, infos and episode ends equal those of the single env for the same seed and
-    actions, with auto-reset (``terminal_observation`` and ``TimeLimit.truncated`` in ``infos``) and the
-    seeds of :meth:`seed` used at the next :meth:`reset`. Resets run the sub-env's own ``reset``.
-
-    Two cases need more than ``mujoco.rollout``, and are stepped exactly as the single env steps them,
-    on the sub-env's own ``MjData``: a step that may touch a joint limit (the constraint solver starts
-    from the previous step's accelerations, which ``mujoco.rollout`` neither returns nor keeps across
-    calls), and a step during which MuJoCo warned (it stops a rollout at the first warning). Both are
-    detected from the states the rollout returns; models with other constraints (contacts, friction
-    loss, equalities, tendon limits) are refused.
+    It behaves as SB3's ``DummyVecEnv`` over ``gym.make(env_id)`` does, bit for bit and for any model (contacts,
+    friction loss, equality constraints included): each sub-env's observations, rewards, infos and episode ends
+    equal those of the single env for the same seed and actions, with auto-reset (``terminal_observation`` and
+    ``TimeLimit.truncated`` in ``infos``) and the seeds of :meth:`seed` used at the next :meth:`reset`. A reset
+    runs the sub-env's own ``reset`` (its own random draws), then copies its state and MuJoCo's warning counters
+    into the sub-env's row. A control step is one ``Batch.step(nstep=frame_skip)`` call, or one
+    ``Batch.rollout`` where the task reads every physics step; a simulation that MuJoCo warned about during a
+    rollout (which stops it there) is stepped again from the start of the control step one physics step at a time.
 
     Episode statistics (``info["episode"]``) come from SB3's ``VecMonitor`` on top (see
     :func:`make_rollout_vec_env`); ``VecNormalize`` goes on top of that, as usual. ``get_attr``,
-    ``set_attr`` and ``env_method`` reach the sub-env objects, as with ``DummyVecEnv``; the task code of
-    sub-env 0 serves all sub-envs, so a task parameter changed with ``set_attr`` must be changed on all.
+    ``set_attr`` and ``env_method`` reach the sub-env objects, as with ``DummyVecEnv``, but their ``MjData``
+    holds the batch state only right after a reset or a render. The task code of sub-env 0 serves all sub-envs,
+    so a task parameter changed with ``set_attr`` must be changed on all; the batch simulates sub-env 0's model
+    as it was at construction.
 
-    :param env_id: a registered env whose unwrapped env is a ``MujocoEnv`` implementing ``BatchTask``
+    :param env_id: a registered MuJoCo env that is its own ``BatchTask`` or has one registered with
+        :func:`~sb3_wp.envs.mujoco_batch.register_batch_task`
     :param num_envs: number of sub-envs
-    :param n_threads: threads of the rollout pool; None (the default), 0 or 1: no pool, the physics runs on the
-        calling thread. A pool pays off only when a control step's physics outweighs handing it out and waking
-        the threads: 17 cart-poles step 1.35x faster on the calling thread than on a 2-thread pool of a 2-core
-        machine (docs/BENCHMARKS.md), and even back-to-back bare rollout calls gain at most 1.1x from it
+    :param n_threads: threads of the batch, the calling thread included; 0 or 1: the calling thread alone; None
+        (the default): :func:`default_threads`, the calling thread where a batch step is cheap (17 cart-poles:
+        a 2-thread batch stepped them 0.74x as fast on a 2-core machine) and every core where it is costly
     :param max_episode_steps: time limit (default: the registered one; None there means no limit)
     :param env_kwargs: keyword arguments of ``gym.make`` for every sub-env
     """
@@ -86,162 +124,97 @@ class RolloutVecEnv(VecEnv):
         self.env_id = env_id
         self.env_kwargs = dict(env_kwargs or {})
         self.envs = [gym.make(env_id, **self.env_kwargs) for _ in range(num_envs)]
-        task = self.envs[0].unwrapped
-        if not isinstance(task, BatchTask) or not hasattr(task, "model"):
-            raise ValueError(
-                f"env_id must name a MuJoCo env whose task implements sb3_wp.envs.mujoco_batch.BatchTask, "
-                f"got {env_id!r} ({type(task).__name__})"
-            )
-        _check_constraints(task.model, env_id)
-        super().__init__(num_envs, task.observation_space, task.action_space)
-        self.render_mode = task.render_mode
+        self.task: BatchTask = batch_task(env_id, self.envs[0], self.env_kwargs)
+        unwrapped = self.envs[0].unwrapped
+        super().__init__(num_envs, unwrapped.observation_space, unwrapped.action_space)
+        self.render_mode = unwrapped.render_mode
         spec_limit = self.envs[0].spec.max_episode_steps if self.envs[0].spec is not None else None
         self.max_episode_steps = spec_limit if max_episode_steps is None else int(max_episode_steps)
-        self.n_threads = 0 if n_threads is None else int(n_threads)
-        # Rollout(nthread=1) would hand every call to one worker thread: slower than the calling thread, and no
-        # more parallel (mujoco.rollout.rollout itself runs on the calling thread below 2 threads).
-        #: Worker threads of the rollout pool; 0: the physics runs on the calling thread.
-        self.pool_threads = self.n_threads if self.n_threads > 1 else 0
-        self.task: BatchTask = task
-        self.model: mujoco.MjModel = task.model
-        self.frame_skip = int(task.frame_skip)
-
-        model = self.model
-        self._states = np.zeros((num_envs, state_size(model)))
-        # Start and controls of the last step, to redo it on a sub-env's own MjData when the next step needs that.
-        self._previous_states = np.zeros_like(self._states)
-        self._previous_controls = np.zeros((num_envs, model.nu))
-        self._rollout_controls = np.zeros((num_envs, self.frame_skip, model.nu))
-        self._rollout_states = np.zeros((num_envs, self.frame_skip, self._states.shape[1]))
-        self._rollout_sensordata = np.zeros((num_envs, self.frame_skip, model.nsensordata))
-        # True where the sub-env's own MjData holds exactly the batch state, solver warm start included.
-        self._data_current = np.zeros(num_envs, dtype=bool)
-        self._task_states = np.stack([task.initial_task_state() for _ in range(num_envs)])
+        self.model: mujoco.MjModel = unwrapped.model
+        self.frame_skip = int(self.task.frame_skip)
+        self.n_threads = default_threads(self.model, num_envs, self.frame_skip) if n_threads is None else int(n_threads)
+        self._step_fields = tuple(self.task.step_fields)
+        self._substep_fields = tuple(self.task.substep_fields)
+        # Fields mj_step leaves stale: each simulation's MjData is kept (a persistent batch) to complete them.
+        self._post_constraint_fields = tuple(name for name in self._step_fields if name in RNE_POST_CONSTRAINT_FIELDS)
+        #: The task's step fields at each sub-env's current state, ``(num_envs, *field_shape)`` each.
+        self.physics = {name: _rows(unwrapped.data, name, (num_envs,)) for name in self._step_fields}
+        self._task_states = np.stack([self.task.initial_task_state() for _ in range(num_envs)])
         self._elapsed_steps = np.zeros(num_envs, dtype=np.int64)
         self._actions = np.zeros((num_envs, *self.action_space.shape), dtype=self.action_space.dtype)
-        self._limited = np.flatnonzero(
-            model.jnt_limited.astype(bool)
-            & np.isin(model.jnt_type, (mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE))
-        )
-        # Columns of the limited joints' positions, then of their velocities, in a state row (time comes first).
-        self._limit_columns = np.concatenate(
-            [1 + model.jnt_qposadr[self._limited], 1 + model.nq + model.jnt_dofadr[self._limited]]
-        )
-        low = model.jnt_range[self._limited, 0] + model.jnt_margin[self._limited]
-        high = model.jnt_range[self._limited, 1] - model.jnt_margin[self._limited]
-        self._limit_center = (low + high) / 2
-        self._limit_half_width = (high - low) / 2 - _LIMIT_SLACK * (high - low)
-        self._start_near_limit = np.zeros(num_envs, dtype=bool)
-        self._models = [model] * num_envs
-        #: Sub-envs per task of the rollout pool: one task per thread. mujoco.rollout's default (a tenth of that)
-        #: suits long open-loop rollouts; for one control step, handing out a task costs more than the physics in it.
-        self.chunk_size = max(1, -(-num_envs // max(1, self.pool_threads)))
-        self._pool: mujoco.rollout.Rollout | None = None
-        self._pool_data: list[mujoco.MjData] = []
+        self._build_batch()
 
     # Physics.
 
-    def _rollout(self) -> mujoco.rollout.Rollout:
-        if self._pool is None:
-            self._pool = mujoco.rollout.Rollout(nthread=self.pool_threads)
-            self._pool_data = [mujoco.MjData(self.model) for _ in range(max(1, self.pool_threads))]
-        return self._pool
+    def _build_batch(self) -> None:
+        self.batch = mujoco.batch.Batch(
+            self.model, self.num_envs, nthread=max(1, self.n_threads), persistent=bool(self._post_constraint_fields)
+        )
+        self._controls = self.batch.bind("ctrl")
+        self._bound = {
+            name: self.batch.bind(name) for name in self._step_fields if name not in RNE_POST_CONSTRAINT_FIELDS
+        }
+        data = self.envs[0].unwrapped.data
+        self._substep_records = {
+            name: _rows(data, name, (self.num_envs, self.frame_skip)) for name in self._substep_fields
+        }
+        self._scratch = mujoco.MjData(self.model) if self._post_constraint_fields else None
 
-    def _advance(self, controls: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _instabilities(self) -> np.ndarray:
+        """:return: per sub-env, how often MuJoCo found a bad position, velocity or acceleration (as one env counts)"""
+        return self.batch.warning[:, INSTABILITY_WARNINGS, 1].sum(axis=1)
+
+    def _advance(self, controls: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """
         Advance every sub-env by one control step.
 
-        :return: where MuJoCo reported an instability, shape ``(num_envs,)``, and ``qpos`` after each physics
-            step, shape ``(num_envs, frame_skip, nq)``
+        :return: where MuJoCo reported an instability, shape ``(num_envs,)``, and the task's substep fields after
+            each physics step, ``(num_envs, frame_skip, *field_shape)`` each
         """
-        start = self._states.copy()
-        self._rollout_controls[:] = controls[:, None, :]
-        # No warm start: a step the rollout keeps meets no constraint, so the solver never runs.
-        self._rollout().rollout(
-            self._models,
-            self._pool_data,
-            self._states,
-            self._rollout_controls,
-            skip_checks=True,
-            nstep=self.frame_skip,
-            state=self._rollout_states,
-            sensordata=self._rollout_sensordata,
-            chunk_size=self.chunk_size,
-        )
-        states = self._rollout_states
-        expected_time = start[:, 0]
-        for _ in range(self.frame_skip):
-            expected_time = expected_time + self.model.opt.timestep
-        # A warning stops the rollout or resets the data: either way the clock is off.
-        redo = states[:, -1, 0] != expected_time
-        # The last state's verdict is about the next step's first physics step.
-        near_limit = self._near_limit(states)
-        # logical_or.reduce: ndarray.any's Python wrapper costs more than the reduction, at every step.
-        redo |= self._start_near_limit | np.logical_or.reduce(near_limit[:, :-1], axis=1)
-        self._start_near_limit = near_limit[:, -1]
-        self._states[:] = states[:, -1]
-        substep_qpos = positions(self.model, states).copy()
-        unstable = np.zeros(self.num_envs, dtype=bool)
-        self._data_current &= redo
-        redone = redo.nonzero()[0]
-        for index in redone:
-            unstable[index] = self._step_own_data(index, controls[index], substep_qpos[index])
-        if len(redone):
-            self._start_near_limit[redone] = self._near_limit(self._states[redone])
-        self._previous_states, self._previous_controls = start, controls
-        return unstable, substep_qpos
+        batch = self.batch
+        self._controls[:] = controls
+        instabilities = self._instabilities()
+        if not self._substep_fields:
+            batch.step(nstep=self.frame_skip)
+        else:
+            start, warnings = batch.state.copy(), batch.warning.copy()
+            batch.rollout(self.frame_skip, record=self._substep_fields, out=self._substep_records)
+            # A rollout stops a simulation at a warning; the single env carries on after it.
+            warned = np.flatnonzero(np.logical_or.reduce(batch.warning != warnings, axis=(1, 2)))
+            if len(warned):
+                batch.state[warned], batch.warning[warned] = start[warned], warnings[warned]
+                for frame in range(self.frame_skip):
+                    batch.step(warned)
+                    for name, records in self._substep_records.items():
+                        records[warned, frame] = batch.bind(name)[warned]
+        return self._instabilities() > instabilities, self._substep_records
 
-    def _near_limit(self, states: np.ndarray) -> np.ndarray:
-        """
-        Whether a joint limit may be active during the physics step that starts at each state.
-
-        The step's Runge-Kutta stages sample positions up to about ``timestep × |velocity|`` away from the
-        state; a slack of 1 % of the joint's range covers the change of velocity within the step.
-
-        :param states: shape ``(..., nstate)``
-        :return: shape ``(...)``
-        """
-        if not len(self._limited):
-            return np.zeros(states.shape[:-1], dtype=bool)
-        limits = states[..., self._limit_columns]
-        n_limited = len(self._limited)
-        reach = np.abs(limits[..., :n_limited] - self._limit_center)
-        reach += np.abs(limits[..., n_limited:]) * self.model.opt.timestep
-        return np.logical_or.reduce(reach >= self._limit_half_width, axis=-1)
-
-    def _step_own_data(self, index: int, controls: np.ndarray, substep_qpos: np.ndarray) -> bool:
-        """
-        Step sub-env ``index`` from the start of this control step as its single env would, on its own ``MjData``.
-
-        :param substep_qpos: filled with ``qpos`` after each physics step, shape ``(frame_skip, nq)``
-        :return: whether MuJoCo reported an instability
-        """
-        model, data = self.model, self.envs[index].unwrapped.data
-        if not self._data_current[index]:
-            # The previous step met no limit, so its result did not depend on the solver's warm start;
-            # redoing it leaves the warm start this step starts from.
-            mujoco.mj_setState(model, data, self._previous_states[index], STATE_SPEC)
-            data.ctrl[:] = self._previous_controls[index]
-            mujoco.mj_step(model, data, nstep=self.frame_skip)
-        before = instability_count(data)
-        data.ctrl[:] = controls
-        for frame in range(self.frame_skip):
-            mujoco.mj_step(model, data)
-            substep_qpos[frame] = data.qpos
-        mujoco.mj_getState(model, data, self._states[index], STATE_SPEC)
-        self._data_current[index] = True
-        return instability_count(data) > before
+    def _read_physics(self) -> dict[str, np.ndarray]:
+        """:return: a copy of the task's step fields after a step, as each sub-env's single ``MjData`` holds them"""
+        physics = {name: bound.copy() for name, bound in self._bound.items()}
+        if self._post_constraint_fields:
+            completed = {name: np.empty_like(self.physics[name]) for name in self._post_constraint_fields}
+            for index in range(self.num_envs):
+                # As gymnasium's MujocoEnv after mj_step.
+                self.batch.get_data(index, self._scratch)
+                mujoco.mj_rnePostConstraint(self.model, self._scratch)
+                for name, values in completed.items():
+                    values[index] = getattr(self._scratch, name)
+            physics.update(completed)
+        return physics
 
     def _reset_sub_env(
         self, index: int, seed: int | None = None, options: dict | None = None
     ) -> tuple[np.ndarray, dict]:
         obs, info = self.envs[index].reset(seed=seed, options=options)
-        env = self.envs[index].unwrapped
-        mujoco.mj_getState(self.model, env.data, self._states[index], STATE_SPEC)
-        self._data_current[index] = True
+        data = self.envs[index].unwrapped.data
+        mujoco.mj_getState(self.model, data, self.batch.state[index], STATE_SPEC)
+        self.batch.warning[index, :, 0] = data.warning.lastinfo
+        self.batch.warning[index, :, 1] = data.warning.number
+        for name, values in self.physics.items():
+            values[index] = getattr(data, name)
         self._task_states[index] = self.task.initial_task_state()
         self._elapsed_steps[index] = 0
-        self._start_near_limit[index] = self._near_limit(self._states[index])
         return obs, info
 
     # SB3 VecEnv API.
@@ -259,12 +232,15 @@ class RolloutVecEnv(VecEnv):
         self._actions = np.asarray(actions)
 
     def step_wait(self) -> VecEnvStepReturn:
-        observations, rewards, terminated, truncated, columns = self.step_arrays(self._actions)
+        observations, rewards, terminated, truncated, columns, masks = self.step_arrays(self._actions)
         dones = terminated | truncated
         # As DummyVecEnv over gymnasium's TimeLimit reports it, in every info.
         columns["TimeLimit.truncated"] = truncated & ~terminated
         keys = list(columns)
         infos = [dict(zip(keys, values)) for values in zip(*[column.tolist() for column in columns.values()])]
+        for key, present in masks.items():
+            for index in np.flatnonzero(~present):
+                del infos[index][key]
         for index in dones.nonzero()[0]:
             infos[index]["terminal_observation"] = observations[index].copy()
             observations[index], self.reset_infos[index] = self._reset_sub_env(index)
@@ -273,31 +249,32 @@ class RolloutVecEnv(VecEnv):
 
     def step_arrays(
         self, actions: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, np.ndarray], dict[str, np.ndarray]]:
         """
         One control step of every sub-env, without auto-reset.
 
         :param actions: shape ``(num_envs, *action_shape)``
-        :return: observations, rewards, terminated, truncated
-            (time limit included) and the task's ``info`` entries, one array of shape ``(num_envs,)`` each
+        :return: observations, rewards, terminated, truncated (time limit included), the task's ``info`` entries,
+            one array of shape ``(num_envs,)`` each, and where the entries that not every step reports are present
+            (:attr:`~sb3_wp.envs.mujoco_batch.TaskStep.info_masks`)
         """
         actions = np.asarray(actions).reshape(self.num_envs, *self.action_space.shape)
         controls = self.task.batch_controls(actions)
-        unstable, substep_qpos = self._advance(controls)
-        qpos, qvel = positions(self.model, self._states), velocities(self.model, self._states)
-        result = self.task.batch_task_step(qpos, qvel, controls, unstable, self._task_states, substep_qpos)
+        before = self.physics
+        unstable, substeps = self._advance(controls)
+        self.physics = self._read_physics()
+        generators = [env.unwrapped.np_random for env in self.envs]
+        step = PhysicsStep(actions, controls, before, self.physics, substeps, unstable, generators)
+        result = self.task.batch_task_step(step, self._task_states)
         self._task_states = result.task_state
         self._elapsed_steps += 1
         truncated = result.truncated.copy()
         if self.max_episode_steps is not None:
             truncated |= self._elapsed_steps >= self.max_episode_steps
-        observations = self.task.batch_observations(qpos, qvel, self._task_states)
-        return observations, result.rewards, result.terminated, truncated, dict(result.infos)
+        observations = self.task.batch_observations(self.physics, self._task_states)
+        return observations, result.rewards, result.terminated, truncated, dict(result.infos), dict(result.info_masks)
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.close()
-            self._pool, self._pool_data = None, []
         for env in self.envs:
             env.close()
 
@@ -316,9 +293,8 @@ class RolloutVecEnv(VecEnv):
     def _synced(self, index: int) -> gym.Env:
         """:return: sub-env ``index`` with its ``MjData`` showing the batch state (for rendering)"""
         env = self.envs[index]
-        if not self._data_current[index]:
-            mujoco.mj_setState(self.model, env.unwrapped.data, self._states[index], STATE_SPEC)
-            mujoco.mj_forward(self.model, env.unwrapped.data)
+        mujoco.mj_setState(self.model, env.unwrapped.data, self.batch.state[index], STATE_SPEC)
+        mujoco.mj_forward(self.model, env.unwrapped.data)
         return env
 
     def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
@@ -341,34 +317,24 @@ class RolloutVecEnv(VecEnv):
         return [is_wrapped(self.envs[index], wrapper_class) for index in self._get_indices(indices)]
 
     def __getstate__(self) -> dict[str, Any]:
-        # The C thread pool and its per-thread data are rebuilt on first use after unpickling.
+        # The batch (C memory, threads) is rebuilt on unpickling, from its states and warning counters.
         state = self.__dict__.copy()
-        state.update(_pool=None, _pool_data=[])
+        for name in ("batch", "_controls", "_bound", "_substep_records", "_scratch"):
+            del state[name]
+        state.update(_batch_state=self.batch.state.copy(), _batch_warning=self.batch.warning.copy())
         return state
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        batch_state, batch_warning = state.pop("_batch_state"), state.pop("_batch_warning")
+        self.__dict__.update(state)
+        self._build_batch()
+        self.batch.state[:], self.batch.warning[:] = batch_state, batch_warning
 
-def _check_constraints(model: mujoco.MjModel, env_id: str) -> None:
-    """Refuse models whose constraint solver would need a warm start at every step (see :class:`RolloutVecEnv`)."""
-    collides = not (model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_CONTACT) and bool(
-        np.any(model.geom_contype) and np.any(model.geom_conaffinity)
-    )
-    ball_or_free_limits = np.any(
-        model.jnt_limited.astype(bool)
-        & ~np.isin(model.jnt_type, (mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE))
-    )
-    sources = {
-        "contacts": collides,
-        "friction loss": bool(np.any(model.dof_frictionloss > 0)),
-        "equality constraints": model.neq > 0,
-        "tendon limits": bool(np.any(model.tendon_limited)),
-        "ball-joint limits": bool(ball_or_free_limits),
-    }
-    found = [name for name, present in sources.items() if present]
-    if found:
-        raise ValueError(
-            f"RolloutVecEnv steps models whose only constraints are slide and hinge joint limits; {env_id!r} has "
-            f"{', '.join(found)}, for which mujoco.rollout cannot carry the solver's warm start between control steps"
-        )
+
+def _rows(data: mujoco.MjData, name: str, leading: tuple[int, ...]) -> np.ndarray:
+    """:return: zeros for the values of ``MjData`` field ``name`` at each index of ``leading``, in its dtype"""
+    field = np.asarray(getattr(data, name))
+    return np.zeros((*leading, *field.shape), dtype=field.dtype)
 
 
 def make_rollout_vec_env(
@@ -384,10 +350,10 @@ def make_rollout_vec_env(
     The batched counterpart of SB3's ``make_vec_env``: a :class:`RolloutVecEnv` under a ``VecMonitor``, seeded
     as ``make_vec_env`` seeds (sub-env ``i`` gets ``seed + i`` at the first reset).
 
-    :param env_id: a registered MuJoCo env implementing ``BatchTask``
+    :param env_id: a registered MuJoCo env with a ``BatchTask`` (see :class:`RolloutVecEnv`)
     :param n_envs: number of sub-envs
     :param seed: seed of the first reset, or None
-    :param n_threads: threads of the rollout pool (default: none, the calling thread; see :class:`RolloutVecEnv`)
+    :param n_threads: threads of the batch (default: :func:`default_threads`; see :class:`RolloutVecEnv`)
     :param env_kwargs: keyword arguments of ``gym.make`` for every sub-env
     :param monitor_dir: folder of the ``VecMonitor`` log file, or None for no file
     :param monitor_kwargs: keyword arguments of ``VecMonitor`` (e.g. ``info_keywords``)
@@ -412,9 +378,9 @@ class RolloutVectorEnv(VectorEnv):
     observation starts the next episode, and ``infos["final_obs"]`` / ``infos["final_info"]`` hold the
     last ones where ``infos["_final_obs"]`` is True. The task's ``info`` entries are arrays over sub-envs.
 
-    :param env_id: a registered MuJoCo env implementing ``BatchTask``
+    :param env_id: a registered MuJoCo env with a ``BatchTask`` (see :class:`RolloutVecEnv`)
     :param num_envs: number of sub-envs
-    :param n_threads: threads of the rollout pool (default: none, the calling thread; see :class:`RolloutVecEnv`)
+    :param n_threads: threads of the batch (default: :func:`default_threads`; see :class:`RolloutVecEnv`)
     :param max_episode_steps: time limit (default: the registered one)
     :param env_kwargs: keyword arguments of ``gym.make`` for every sub-env
     """
@@ -456,17 +422,19 @@ class RolloutVectorEnv(VectorEnv):
         return observations, {}
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        observations, rewards, terminated, truncated, columns = self.vec_env.step_arrays(actions)
+        observations, rewards, terminated, truncated, columns, masks = self.vec_env.step_arrays(actions)
         done = terminated | truncated
+        present = {key: masks.get(key, np.ones(self.num_envs, dtype=bool)) for key in columns}
         # As gymnasium's SAME_STEP vector envs: a finished sub-env's step info moves to final_info, and its
         # top-level info is that of the reset (empty).
-        infos = _masked(columns, ~done)
+        infos = _masked(columns, {key: mask & ~done for key, mask in present.items()})
         if done.any():
             final_obs = np.full(self.num_envs, None, dtype=object)
             for index in np.flatnonzero(done):
                 final_obs[index] = observations[index].copy()
                 observations[index], _ = self.vec_env._reset_sub_env(index)
-            infos.update(final_obs=final_obs, _final_obs=done, final_info=_masked(columns, done), _final_info=done)
+            final_info = _masked(columns, {key: mask & done for key, mask in present.items()})
+            infos.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
         return observations, rewards, terminated, truncated, infos
 
     def render(self) -> tuple[Any, ...] | None:
@@ -476,11 +444,14 @@ class RolloutVectorEnv(VectorEnv):
         self.vec_env.close()
 
 
-def _masked(columns: dict[str, np.ndarray], present: np.ndarray) -> dict[str, Any]:
-    """Per-key arrays over sub-envs as gymnasium's vector ``infos`` hold them, each with its ``_key`` mask."""
-    if not present.any():
-        return {}
+def _masked(columns: dict[str, np.ndarray], present: dict[str, np.ndarray]) -> dict[str, Any]:
+    """
+    Per-key arrays over sub-envs as gymnasium's vector ``infos`` hold them: zero where absent, with a ``_key`` mask,
+    and only the keys some sub-env reports.
+    """
     infos: dict[str, Any] = {}
     for key, column in columns.items():
-        infos[key], infos[f"_{key}"] = column, present
+        mask = present[key]
+        if mask.any():
+            infos[key], infos[f"_{key}"] = np.where(mask, column, np.zeros((), column.dtype)), mask
     return infos
