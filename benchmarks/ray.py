@@ -38,7 +38,7 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from benchmarks.common import ROOT, integer_at_least, interleaved, machine, median, update_doc_section, write_json
 from sb3_wp import WeightPerturbation
-from sb3_wp.evaluation.base import replay_episodes
+from sb3_wp.evaluation.base import queue_clock, replay_episodes
 from sb3_wp.evaluation.ray_workers import RayEvaluator, job_seeds
 from sb3_wp.experiments.plate import PLATE_CONFIG
 from sb3_wp.experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
@@ -127,7 +127,8 @@ def driver_seconds(model: WeightPerturbation, n_candidates: int) -> dict[str, fl
         model._update_info_buffer(step_locals["infos"], step_locals["dones"])
         return True
 
-    replay_episodes(on_step, returns, np.ones(n_candidates, dtype=np.int64), infos, np.zeros((n_candidates, 1)))
+    one_step_each = queue_clock(np.ones(n_candidates, dtype=np.int64), n_candidates, count_idle=True)
+    replay_episodes(on_step, one_step_each, returns, infos, np.zeros((n_candidates, 1)))
     updated = time.perf_counter()
     del candidates
     return {

@@ -282,7 +282,10 @@ class WeightPerturbation(BaseAlgorithm):
 
         :param candidates: parameter vectors, shape ``(K, n_params)``
         :param n_episodes: episodes per candidate (default ``n_eval_episodes``)
-        :param callback: if given, its ``on_step`` runs after every vector step and may stop the evaluation
+        :param callback: if given, its ``on_step`` runs after every vector step and may stop the evaluation; on
+            back-ends that simulate whole episodes at once (open loop, Ray), once per vector step of the equivalent
+            step-by-step loop, after the batch (:func:`~sb3_wp.evaluation.base.replay_episodes`), so that
+            ``n_calls`` and ``num_timesteps`` advance together as on SB3's own loop
         :return: the evaluation, or None if the callback stopped it
         """
         if self.evaluator is None:
@@ -293,7 +296,7 @@ class WeightPerturbation(BaseAlgorithm):
             if self.normalize_observations and not self.evaluator.reports_every_step:
                 raise ValueError(
                     f"normalize_observations=True needs every state the candidates visit; "
-                    f"{type(self.evaluator).__name__} reports finished episodes only"
+                    f"{type(self.evaluator).__name__} replays whole episodes, with their final observations only"
                 )
 
         def on_step(n_env_steps: int, step_locals: dict[str, Any]) -> bool:

@@ -22,7 +22,7 @@ from sb3_wp.evaluation import (
     check_evaluator_kwargs,
     resolve_evaluator,
 )
-from sb3_wp.evaluation.base import replay_episodes
+from sb3_wp.evaluation.base import EpisodeRecorder, merge_clocks, queue_clock, replay_episodes
 from sb3_wp.evaluation.open_loop import find_monitor
 from sb3_wp.policies import SplinePolicy, smoothed_square_wave
 from tests.conftest import DriftEnv
@@ -126,29 +126,114 @@ def test_each_job_plays_the_episode_of_its_own_seed_on_any_sub_env():
         np.testing.assert_allclose(evaluation.episode_returns, expected, rtol=1e-5)
 
 
-def test_batched_episodes_are_replayed_in_job_order_with_the_idle_steps_last():
-    calls = []
+class StepLog:
+    """A hook that keeps every call: env steps, ``jobs``, ``dones``, ``rewards`` and ``infos``."""
 
-    def hook(n_env_steps, step_locals):
-        calls.append((n_env_steps, step_locals))
-        return True
+    def __init__(self, stop_at: int | None = None) -> None:
+        self.stop_at = stop_at
+        self.counts, self.jobs, self.dones, self.rewards, self.infos = [], [], [], [], []
 
-    returns, lengths = np.array([1.0, -2.0, 3.5]), np.array([3, 5, 2])
-    infos = [{"episode": {"r": r, "l": n}} for r, n in zip(returns, lengths, strict=True)]
-    final_observations = np.arange(6.0).reshape(3, 2)
-    assert replay_episodes(hook, returns, lengths, infos, final_observations, extra_steps=4)
-    assert [n for n, _ in calls] == [3, 5, 2 + 4]
-    for job, (_, step_locals) in enumerate(calls):
-        assert step_locals["jobs"].tolist() == [job]
-        assert step_locals["dones"].tolist() == [True]
-        assert step_locals["rewards"].tolist() == [returns[job]]
-        assert step_locals["infos"] == [infos[job]]
-        np.testing.assert_array_equal(step_locals["new_obs"], final_observations[job : job + 1])
+    def __call__(self, n_env_steps, step_locals) -> bool:
+        self.counts.append(n_env_steps)
+        self.jobs.append(step_locals["jobs"].copy())
+        self.dones.append(step_locals["dones"].copy())
+        self.rewards.append(np.array(step_locals["rewards"], dtype=np.float64))
+        self.infos.append(step_locals["infos"])
+        return len(self.counts) != self.stop_at
+
+
+@pytest.fixture(scope="module")
+def drift_run():
+    """The VecEnv loop on DriftEnv, whose episodes end when |x| > 2: sub-envs finish out of step, some idle."""
+    n_candidates, n_episodes, n_envs = 5, 2, 3
+    env = make_vec_env(DriftEnv, n_envs=n_envs)
+    model = WeightPerturbation("LinearPolicy", env, seed=0)
+    candidates = 0.8 * th.randn(n_candidates, model.policy.n_params, generator=th.Generator().manual_seed(2))
+    log = StepLog()
+    evaluation = VecEnvEvaluator(env, model.policy).evaluate(candidates, n_episodes, log)
+    lengths = evaluation.episode_lengths.T.ravel()  # job order
+    assert len(np.unique(lengths)) > 1
+    jobs = np.stack(log.jobs)
+    assert (jobs == -1).any()  # some sub-envs idle
+    return log, evaluation, n_envs
+
+
+def test_the_queue_clock_is_the_clock_of_the_vec_env_loop(drift_run):
+    log, evaluation, n_envs = drift_run
+    lengths = evaluation.episode_lengths.T.ravel()
+    jobs, dones = np.stack(log.jobs), np.stack(log.dones)
+    clock = queue_clock(lengths, n_envs, count_idle=True)
+    assert clock.step_counts.tolist() == log.counts
+    assert clock.n_envs == n_envs and clock.n_steps == evaluation.n_steps
+    # Where and when the loop ended each job's episode.
+    for job in range(len(lengths)):
+        (step,), (env_index,) = np.nonzero((jobs == job) & dones)
+        assert (clock.end_steps[job], clock.env_indices[job]) == (step + 1, env_index)
+    # Without the idle sub-envs: the sub-envs that ran a job at each step, the episodes' steps in all.
+    busy = queue_clock(lengths, n_envs, count_idle=False)
+    assert busy.step_counts.tolist() == np.count_nonzero(jobs >= 0, axis=1).tolist()
+    assert busy.n_steps == lengths.sum()
+    np.testing.assert_array_equal(busy.end_steps, clock.end_steps)
+
+
+def test_the_recorded_clock_is_the_loops(drift_run):
+    _, evaluation, n_envs = drift_run
+    env = make_vec_env(DriftEnv, n_envs=n_envs)
+    model = WeightPerturbation("LinearPolicy", env, seed=0)
+    candidates = 0.8 * th.randn(5, model.policy.n_params, generator=th.Generator().manual_seed(2))
+    recorder = EpisodeRecorder(10, env.observation_space.shape)
+    VecEnvEvaluator(env, model.policy).evaluate(candidates, 2, recorder)
+    clock, expected = recorder.clock(), queue_clock(evaluation.episode_lengths.T.ravel(), n_envs, count_idle=True)
+    for field in ("step_counts", "end_steps", "env_indices"):
+        np.testing.assert_array_equal(getattr(clock, field), getattr(expected, field))
+    assert clock.n_envs == n_envs
+    assert [info["episode"]["l"] for info in recorder.infos] == evaluation.episode_lengths.T.ravel().tolist()
+    np.testing.assert_array_equal(
+        recorder.final_observations, [info["terminal_observation"] for info in recorder.infos]
+    )
+
+
+def test_a_replay_reports_the_loops_steps_and_each_job_once_at_its_last(drift_run):
+    log, evaluation, n_envs = drift_run
+    lengths, returns = evaluation.episode_lengths.T.ravel(), evaluation.episode_returns.T.ravel()
+    jobs, dones = np.stack(log.jobs), np.stack(log.dones)
+    job_dones = dones & (jobs >= 0)
+    infos = [log.infos[step][env_index] for step, env_index in zip(*np.nonzero(job_dones), strict=True)]
+    infos = [infos[order] for order in np.argsort(jobs[job_dones], kind="stable")]  # job order
+    final_observations = np.array([info["terminal_observation"] for info in infos])
+    replay = StepLog()
+    assert replay_episodes(replay, queue_clock(lengths, n_envs, True), returns, infos, final_observations)
+    assert replay.counts == log.counts
+    np.testing.assert_array_equal(np.stack(replay.jobs), jobs)
+    # Each job's episode once, where and when the loop ended it; the idle sub-envs' episodes are not reported.
+    np.testing.assert_array_equal(np.stack(replay.dones), job_dones)
+    for step, env_index in zip(*np.nonzero(job_dones), strict=True):
+        assert replay.infos[step][env_index] is log.infos[step][env_index]
+    # The rewards of a job sum to its return, as the loop's do.
+    replay_rewards, loop_rewards = np.stack(replay.rewards), np.stack(log.rewards)
+    for job in range(len(lengths)):
+        running = jobs == job
+        assert replay_rewards[running].sum() == pytest.approx(loop_rewards[running].sum(), rel=1e-6)
+        assert replay_rewards[running].sum() == returns[job]
     # A hook that says stop is not called again.
-    calls.clear()
-    assert not replay_episodes(lambda n, step_locals: calls.append(n) or len(calls) < 2, returns, lengths, infos,
-                               final_observations)  # fmt: skip
-    assert calls == [3, 5]
+    stopped = StepLog(stop_at=4)
+    assert not replay_episodes(stopped, queue_clock(lengths, n_envs, True), returns, infos, final_observations)
+    assert len(stopped.counts) == 4
+
+
+def test_clocks_side_by_side_step_as_one_vec_env_with_all_their_sub_envs():
+    # Two blocks of 4 equal episodes, each on 2 sub-envs: the loop of 4 sub-envs on the 8 episodes.
+    block = queue_clock(np.full(4, 5), 2, count_idle=True)
+    merged = merge_clocks([block, block])
+    local = queue_clock(np.full(8, 5), 4, count_idle=True)
+    np.testing.assert_array_equal(merged.step_counts, local.step_counts)
+    assert merged.n_envs == 4 and merged.env_indices.tolist() == [0, 1, 0, 1, 2, 3, 2, 3]
+    np.testing.assert_array_equal(np.sort(merged.end_steps), np.sort(local.end_steps))
+    # Blocks of different lengths: a step counts the sub-envs of the blocks still running.
+    short = queue_clock(np.full(1, 3), 2, count_idle=True)
+    merged = merge_clocks([block, short])
+    assert merged.step_counts.tolist() == [4] * 3 + [2] * 7 and merged.n_steps == block.n_steps + short.n_steps
+    assert merged.env_indices.tolist() == [0, 1, 0, 1, 2] and merged.end_steps.tolist() == [5, 5, 10, 10, 3]
 
 
 PLATE = "sb3_wp/FlappingPlate-v0"
@@ -183,8 +268,9 @@ def test_open_loop_episodes_are_booked_into_the_monitor_as_it_books_stepped_ones
     written = [float(row["t"]) for row in rows]
     assert all(0 < t == round(t, 6) for t in written) and written == sorted(written)
     assert len(load_results(str(tmp_path))) == 6
-    # The hook sees the Monitor's own entry, the one its file has.
-    for step_locals, row in zip(seen, rows, strict=True):
+    # The hook sees the Monitor's own entry, the one its file has, at the episode's last step.
+    reported = [step_locals for step_locals in seen if step_locals["dones"][0]]
+    for step_locals, row in zip(reported, rows, strict=True):
         assert step_locals["infos"][0]["episode"] == {"r": float(row["r"]), "l": 600, "t": float(row["t"])}
     assert written == [round(t, 6) for t in times]
 
@@ -196,7 +282,8 @@ def test_without_a_monitor_the_hook_sees_the_batchs_wall_clock():
     started = time.time()
     evaluation = evaluator.evaluate(_spline_candidates(2), 1, lambda n, step_locals: seen.append(step_locals) or True)
     wall = time.time() - started
-    for step_locals, episode_return in zip(seen, evaluation.episode_returns[:, 0], strict=True):
+    reported = [step_locals for step_locals in seen if step_locals["dones"][0]]
+    for step_locals, episode_return in zip(reported, evaluation.episode_returns[:, 0], strict=True):
         episode = step_locals["infos"][0]["episode"]
         assert episode["r"] == episode_return and episode["l"] == 600
         # Seconds the batch took, to the microsecond (its episodes ran in one call).
@@ -206,10 +293,14 @@ def test_without_a_monitor_the_hook_sees_the_batchs_wall_clock():
 def test_a_stop_leaves_the_unreported_episodes_out_of_the_monitor():
     env = make_vec_env(PLATE, n_envs=1)
     evaluator = OpenLoopEvaluator(env, SplinePolicy(env.observation_space, env.action_space))
-    calls = []
-    stop_at_the_second = lambda n, step_locals: calls.append(n) or len(calls) < 2  # noqa: E731
+    ends = []
+
+    def stop_at_the_second(n_env_steps, step_locals):
+        ends.extend(step_locals["jobs"][step_locals["dones"]].tolist())
+        return len(ends) < 2
+
     assert evaluator.evaluate(_spline_candidates(3), 1, stop_at_the_second) is None
-    assert len(env.envs[0].get_episode_rewards()) == 2
+    assert ends == [0, 1] and len(env.envs[0].get_episode_rewards()) == 2
 
 
 def test_without_a_monitor_in_this_process_nothing_is_booked():

@@ -123,7 +123,7 @@ def test_zoo_yaml_turns_it_on(tmp_path):
     assert model.normalize_observations and float(model.policy.observation_count) > 1000
 
 
-def test_evaluators_that_report_finished_episodes_only_are_refused():
+def test_evaluators_that_replay_whole_episodes_are_refused():
     from sb3_wp.evaluation import VecEnvEvaluator, resolve_evaluator
 
     assert not resolve_evaluator("open_loop").reports_every_step
@@ -134,7 +134,7 @@ def test_evaluators_that_report_finished_episodes_only_are_refused():
         reports_every_step = False
 
     model = normalized_model(evaluator=EpisodesOnly)
-    with pytest.raises(ValueError, match="EpisodesOnly reports finished episodes only"):
+    with pytest.raises(ValueError, match="EpisodesOnly replays whole episodes, with their final observations only"):
         model.learn(1)
     assert model.num_timesteps == 0
 

@@ -66,19 +66,26 @@ def test_fast_path_returns_equal_the_step_api(noise_std):
     assert fast.n_steps == slow.n_steps == 3 * 2 * 600
 
 
-def test_on_step_is_called_once_per_episode_with_its_steps():
+def test_on_step_is_called_at_every_step_of_the_step_api_with_each_episode_at_its_last():
     env = plate_env(0.0)
     policy = SplinePolicy(env.observation_space, env.action_space)
-    recorder = Recorder()
-    evaluation = OpenLoopEvaluator(env, policy).evaluate(candidates(2), 3, recorder, seed=0)
-    assert [n for n, _ in recorder.calls] == [600] * 6
-    episode_returns = [step_locals["infos"][0]["episode"]["r"] for _, step_locals in recorder.calls]
+    fast, slow = Recorder(), Recorder()
+    evaluation = OpenLoopEvaluator(env, policy).evaluate(candidates(2), 3, fast, seed=0)
+    VecEnvEvaluator(env, policy).evaluate(candidates(2), 3, slow, seed=0)
+    assert [n for n, _ in fast.calls] == [n for n, _ in slow.calls] == [1] * 6 * 600
+    ends = [step for step, (_, step_locals) in enumerate(fast.calls) if step_locals["dones"][0]]
+    assert ends == [step for step, (_, step_locals) in enumerate(slow.calls) if step_locals["dones"][0]]
+    episode_returns = [fast.calls[step][1]["infos"][0]["episode"]["r"] for step in ends]
     # Job order is episode-major, as in VecEnvEvaluator; the entries are the Monitor's, rounded as it rounds them.
     np.testing.assert_array_equal(np.reshape(episode_returns, (3, 2)).T, np.round(evaluation.episode_returns, 6))
-    for _, step_locals in recorder.calls:
-        assert step_locals["dones"].tolist() == [True]
-        assert step_locals["new_obs"].shape == (1, 3)
+    for step in ends:
+        step_locals = fast.calls[step][1]
+        assert step_locals["new_obs"].shape == (1, 3) and np.isfinite(step_locals["new_obs"]).all()
         assert round(step_locals["rewards"][0], 6) == step_locals["infos"][0]["episode"]["r"]
+        assert step_locals["jobs"].tolist() == slow.calls[step][1]["jobs"].tolist()
+    # The steps in between were not simulated one by one: nothing to report, no observation.
+    quiet = fast.calls[0][1]
+    assert quiet["infos"] == [{}] and quiet["rewards"].tolist() == [0.0] and np.isnan(quiet["new_obs"]).all()
 
 
 def test_a_callback_returning_false_stops_the_evaluation():

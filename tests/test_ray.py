@@ -223,16 +223,22 @@ def test_an_env_error_names_worker_and_candidate_and_the_model_stays_consistent(
 
 
 class Recorder(BaseCallback):
-    """Every ``on_step`` call's ``infos`` and every update's evaluation; returns False at call ``stop_at`` if given."""
+    """
+    The job and ``info`` of every episode reported as done, and every update's evaluation; returns False at call
+    ``stop_at`` if given.
+    """
 
     def __init__(self, stop_at: int | None = None) -> None:
         super().__init__()
         self.stop_at = stop_at
+        self.jobs: list[int] = []
         self.infos: list[dict] = []
         self.evaluations: list = []
 
     def _on_step(self) -> bool:
-        self.infos.extend(self.locals["infos"])
+        for env_index in np.flatnonzero(self.locals["dones"]):
+            self.jobs.append(int(self.locals["jobs"][env_index]))
+            self.infos.append(self.locals["infos"][env_index])
         return self.n_calls != self.stop_at
 
     def _on_rollout_end(self) -> None:
@@ -240,15 +246,17 @@ class Recorder(BaseCallback):
 
 
 def test_callbacks_see_one_monitor_episode_per_job_and_num_timesteps_counts_idle_steps(two_workers):
-    # Worker 0 runs jobs 0-2 on 2 envs (one idles for an episode), worker 1 jobs 3-4: 6 episodes' steps.
+    # Worker 0 runs jobs 0-2 on 2 envs (one idles for an episode), worker 1 jobs 3-4: 6 episodes' steps, on
+    # 2 x 2 sub-envs stepped side by side for one episode, then on worker 0's 2 for another.
     model = shared_model(two_workers)
     recorder = Recorder()
     model.learn(1, callback=recorder)
     assert model.num_timesteps == recorder.evaluations[0].n_steps == 6 * EPISODE_STEPS
-    assert recorder.n_calls == 5
+    assert recorder.n_calls == 2 * EPISODE_STEPS
+    assert recorder.jobs == [0, 1, 3, 4, 2]  # in the order their episodes ended
     assert [info["episode"]["l"] for info in recorder.infos] == [EPISODE_STEPS] * 5
     # Monitor rounds its returns to 6 decimals.
-    returns = recorder.evaluations[0].episode_returns[:, 0]
+    returns = recorder.evaluations[0].episode_returns[recorder.jobs, 0]
     assert [info["episode"]["r"] for info in recorder.infos] == [round(float(r), 6) for r in returns]
     assert [info["r"] for info in model.ep_info_buffer] == [info["episode"]["r"] for info in recorder.infos]
 
@@ -259,7 +267,7 @@ def test_a_callback_returning_false_stops_without_applying_the_update(two_worker
     steps = model.num_timesteps
     model.learn(10 * STEPS_PER_UPDATE, callback=Recorder(stop_at=3), reset_num_timesteps=False)
     assert model._n_updates == 1 and th.equal(model.policy.flat_parameters(), after_one)
-    assert model.num_timesteps == steps + 3 * EPISODE_STEPS
+    assert model.num_timesteps == steps + 3 * 2 * 2  # 3 vector steps of 2 workers' 2 envs
 
 
 def test_save_load_and_exact_resume(tmp_path):

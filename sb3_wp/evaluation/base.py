@@ -8,8 +8,9 @@ untouched.
 
 from __future__ import annotations
 
+import heapq
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -21,7 +22,9 @@ from sb3_wp.policies.base import PerturbablePolicy
 
 #: Called after every vector step with the number of env steps it took and the step's
 #: ``dones``, ``infos``, ``rewards``, ``new_obs`` and ``jobs`` (the job each sub-env ran during the step,
-#: -1 for an idle one); returning False stops the evaluation.
+#: -1 for an idle one); returning False stops the evaluation. Back-ends that simulate whole episodes at once
+#: call it after the batch, once per vector step of the loop that would have run them (:func:`replay_episodes`),
+#: so that SB3's callbacks count ``n_calls`` as on the step API.
 StepHook = Callable[[int, dict[str, Any]], bool]
 
 
@@ -53,8 +56,9 @@ class CandidateEvaluator(ABC):
     :param policy: the policy whose parameter vectors the candidates are
     """
 
-    #: Whether ``on_step`` sees every vector step (its ``new_obs`` the observations the policies act on),
-    #: rather than one call per finished episode.
+    #: Whether ``on_step``'s ``new_obs`` and ``rewards`` are those of every vector step (the observations the
+    #: policies act on), rather than replayed from whole episodes, which give each episode's final observation
+    #: and return only (:func:`replay_episodes`). Either way ``on_step`` is called once per vector step.
     reports_every_step: ClassVar[bool] = True
 
     def __init__(self, env: VecEnv, policy: PerturbablePolicy) -> None:
@@ -75,36 +79,193 @@ class CandidateEvaluator(ABC):
         """
 
 
+@dataclass(frozen=True)
+class StepClock:
+    """
+    The vector steps of an evaluation: the env steps each took, and where and when each episode ended.
+
+    A sub-env runs its jobs back to back from the first vector step, in the order in which they end.
+
+    :param step_counts: env steps of every vector step, shape ``(T,)``
+    :param end_steps: vector step (counted from 1) at which each job's episode ended, shape ``(J,)``
+    :param env_indices: sub-env each job ran on, shape ``(J,)``
+    :param n_envs: sub-envs stepped side by side
+    """
+
+    step_counts: np.ndarray
+    end_steps: np.ndarray
+    env_indices: np.ndarray
+    n_envs: int
+
+    @property
+    def n_steps(self) -> int:
+        """Env steps of all vector steps."""
+        return int(self.step_counts.sum())
+
+
+def queue_clock(episode_lengths: np.ndarray, n_envs: int, count_idle: bool) -> StepClock:
+    """
+    The clock of :class:`~sb3_wp.evaluation.VecEnvEvaluator`'s loop running episodes of these lengths on
+    ``n_envs`` sub-envs: job ``j < n_envs`` starts on sub-env ``j``, and a sub-env whose episode ends takes
+    the next pending job (sub-envs ending at the same step in index order).
+
+    :param episode_lengths: length of every job's episode, shape ``(J,)``
+    :param n_envs: sub-envs
+    :param count_idle: whether the sub-envs left without a job count their steps, as the loop counts them
+        (every vector step then takes ``n_envs`` env steps), or only the sub-envs running a job do (a back-end
+        that simulates the jobs alone, whose env steps are the episodes' lengths)
+    :return: the clock
+    """
+    lengths = np.asarray(episode_lengths, dtype=np.int64)
+    n_jobs = len(lengths)
+    end_steps = np.empty(n_jobs, dtype=np.int64)
+    env_indices = np.empty(n_jobs, dtype=np.int64)
+    job_of_env = list(range(min(n_envs, n_jobs)))
+    # (end step, sub-env): popped in the loop's order, sub-envs ending at one step in index order.
+    running = [(int(lengths[job]), job) for job in job_of_env]
+    heapq.heapify(running)
+    next_job = len(running)
+    while running:
+        end_step, env_index = heapq.heappop(running)
+        job = job_of_env[env_index]
+        end_steps[job], env_indices[job] = end_step, env_index
+        if next_job < n_jobs:
+            job_of_env[env_index] = next_job
+            heapq.heappush(running, (end_step + int(lengths[next_job]), env_index))
+            next_job += 1
+    n_vector_steps = int(end_steps.max(initial=0))
+    if count_idle:
+        step_counts = np.full(n_vector_steps, n_envs, dtype=np.int64)
+    else:
+        last_ends = np.zeros(n_envs, dtype=np.int64)
+        np.maximum.at(last_ends, env_indices, end_steps)
+        # Sub-envs still running a job at step s: those whose last episode ends at s or later.
+        steps = np.arange(1, n_vector_steps + 1)
+        step_counts = n_envs - np.searchsorted(np.sort(last_ends), steps, side="left")
+    return StepClock(step_counts, end_steps, env_indices, n_envs)
+
+
+def merge_clocks(clocks: Sequence[StepClock]) -> StepClock:
+    """
+    The clock of back-ends that ran side by side from the same start, each its own block of jobs (Ray's workers):
+    one VecEnv with all their sub-envs in order, whose vector step ``t`` takes the env steps of step ``t`` of
+    every clock still running.
+
+    :param clocks: the back-ends' clocks, in the order of their blocks of jobs
+    :return: the clock of all the jobs, in that order
+    """
+    step_counts = np.zeros(max(len(clock.step_counts) for clock in clocks), dtype=np.int64)
+    env_offset = 0
+    env_indices = []
+    for clock in clocks:
+        step_counts[: len(clock.step_counts)] += clock.step_counts
+        env_indices.append(clock.env_indices + env_offset)
+        env_offset += clock.n_envs
+    end_steps = np.concatenate([clock.end_steps for clock in clocks])
+    return StepClock(step_counts, end_steps, np.concatenate(env_indices), env_offset)
+
+
+class EpisodeRecorder:
+    """
+    A :data:`StepHook` that records what :func:`replay_episodes` needs of the steps it sees: their clock, and
+    every job's final ``info`` and observation (``info["terminal_observation"]`` where the VecEnv gives one).
+
+    :param n_jobs: jobs of the evaluation
+    :param observation_shape: shape of one observation
+    """
+
+    def __init__(self, n_jobs: int, observation_shape: tuple[int, ...]) -> None:
+        self.infos: list[dict[str, Any]] = [{} for _ in range(n_jobs)]
+        self.final_observations = np.zeros((n_jobs, *observation_shape))
+        self._step_counts: list[int] = []
+        self._end_steps = np.zeros(n_jobs, dtype=np.int64)
+        self._env_indices = np.zeros(n_jobs, dtype=np.int64)
+        self._n_envs = 0
+
+    def __call__(self, n_env_steps: int, step_locals: dict[str, Any]) -> bool:
+        self._step_counts.append(n_env_steps)
+        dones = step_locals["dones"]
+        self._n_envs = len(dones)
+        if not np.count_nonzero(dones):
+            return True
+        for env_index in np.flatnonzero(dones):
+            job = step_locals["jobs"][env_index]
+            if job >= 0:
+                info = step_locals["infos"][env_index]
+                self.infos[job] = info
+                self.final_observations[job] = info.get("terminal_observation", step_locals["new_obs"][env_index])
+                self._end_steps[job], self._env_indices[job] = len(self._step_counts), env_index
+        return True
+
+    def clock(self) -> StepClock:
+        """:return: the clock of the steps seen so far"""
+        return StepClock(
+            np.array(self._step_counts, dtype=np.int64), self._end_steps.copy(), self._env_indices.copy(), self._n_envs
+        )
+
+
 def replay_episodes(
     on_step: StepHook,
+    clock: StepClock,
     episode_returns: np.ndarray,
-    episode_lengths: np.ndarray,
     infos: list[dict[str, Any]],
     final_observations: np.ndarray,
-    extra_steps: int = 0,
 ) -> bool:
     """
-    Report episodes simulated as a batch to ``on_step``, once per episode in job order, as the step API
-    would report each at its last step: ``n_env_steps`` the episode's length, ``dones = [True]``,
-    ``rewards = [return]``, ``infos = [info]`` and ``new_obs`` the episode's final observation.
+    Report episodes simulated as a batch to ``on_step`` as the step API reports them: once per vector step
+    of ``clock``, with that step's env steps and ``clock.n_envs``-wide locals. An episode is reported once,
+    at its last step: ``dones`` True at its sub-env, its ``info`` (with a Monitor-style ``"episode"`` entry),
+    its return as that step's reward and its final observation as ``new_obs``. Elsewhere ``dones`` is False,
+    rewards 0, ``infos`` empty and ``new_obs`` NaN (the steps in between were not simulated one by one); the
+    episodes of sub-envs left idle are not reported. ``jobs`` is the job each sub-env runs (-1: none). Between
+    the steps at which episodes end, the locals are the same read-only arrays: no allocation per step.
 
     :param on_step: the hook
+    :param clock: the vector steps, and where and when each job's episode ended
     :param episode_returns: return of every job, shape ``(J,)``
-    :param episode_lengths: length of every job, shape ``(J,)``
     :param infos: final ``info`` of every job (with a Monitor-style ``"episode"`` entry)
     :param final_observations: final observation of every job, shape ``(J, *obs_shape)``
-    :param extra_steps: env steps outside the jobs (idle sub-envs), counted with the last episode
-    :return: False if ``on_step`` stopped at some episode, True otherwise
+    :return: False if ``on_step`` stopped at some step, True otherwise
     """
-    last = len(infos) - 1
-    for job, info in enumerate(infos):
-        step_locals = {
-            "dones": np.array([True]),
-            "infos": [info],
-            "rewards": np.array([episode_returns[job]]),
-            "new_obs": final_observations[job : job + 1],
-            "jobs": np.array([job]),
-        }
-        if not on_step(int(episode_lengths[job]) + (extra_steps if job == last else 0), step_locals):
+    n_envs = clock.n_envs
+    order = np.lexsort((clock.env_indices, clock.end_steps))
+    jobs_of_env: list[list[int]] = [[] for _ in range(n_envs)]
+    ending_at: dict[int, list[int]] = {}
+    for job in order.tolist():
+        jobs_of_env[clock.env_indices[job]].append(job)
+        ending_at.setdefault(int(clock.end_steps[job]), []).append(job)
+    next_of_env = [iter(env_jobs) for env_jobs in jobs_of_env]
+    jobs = _read_only(np.array([next(env_jobs, -1) for env_jobs in next_of_env]))
+    no_dones = _read_only(np.zeros(n_envs, dtype=bool))
+    no_rewards = _read_only(np.zeros(n_envs))
+    unknown_obs = _read_only(np.full((n_envs, *final_observations.shape[1:]), np.nan))
+    no_infos = [{} for _ in range(n_envs)]
+    quiet = {"dones": no_dones, "infos": no_infos, "rewards": no_rewards, "new_obs": unknown_obs, "jobs": jobs}
+    for step, n_env_steps in enumerate(clock.step_counts.tolist(), start=1):
+        ending = ending_at.get(step)
+        if ending is None:
+            if not on_step(n_env_steps, quiet):
+                return False
+            continue
+        env_indices = clock.env_indices[ending]
+        dones = np.zeros(n_envs, dtype=bool)
+        dones[env_indices] = True
+        rewards = np.zeros(n_envs)
+        rewards[env_indices] = episode_returns[ending]
+        new_obs = unknown_obs.copy()
+        new_obs[env_indices] = final_observations[ending]
+        step_infos: list[dict[str, Any]] = [{} for _ in range(n_envs)]
+        for job, env_index in zip(ending, env_indices.tolist(), strict=True):
+            step_infos[env_index] = infos[job]
+        step_locals = {"dones": dones, "infos": step_infos, "rewards": rewards, "new_obs": new_obs, "jobs": jobs}
+        if not on_step(n_env_steps, step_locals):
             return False
+        jobs = jobs.copy()
+        jobs[env_indices] = [next(next_of_env[env_index], -1) for env_index in env_indices.tolist()]
+        quiet["jobs"] = _read_only(jobs)
     return True
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array

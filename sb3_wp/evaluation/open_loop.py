@@ -27,7 +27,7 @@ import torch as th
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
-from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook, replay_episodes
+from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook, queue_clock, replay_episodes
 from sb3_wp.policies.base import PerturbablePolicy
 
 SIMULATE_METHOD = "simulate_actions"
@@ -100,12 +100,18 @@ class OpenLoopEvaluator(CandidateEvaluator):
     are then those of the step API, bit for bit up to summation order.
 
     Step counting: every episode counts its full length, ``K × n_episodes × episode_steps`` env steps
-    in all (no idle sub-envs). Once the batch has run, ``on_step`` is called once per episode, in job
-    order, with ``n_env_steps`` = the episode's length, ``dones = [True]``, the episode's final
-    observation and ``info`` (with a Monitor-style ``"episode"`` entry, so rollout statistics are
-    logged as with the step API) and ``rewards = [return]`` (:func:`~sb3_wp.evaluation.base.replay_episodes`).
-    A callback returning False stops the evaluation at that episode (the result is None), as it would
-    stop the step API at that step. The simulation runs past the sub-env's ``Monitor`` wrapper, so each
+    in all (no idle sub-envs). Once the batch has run, ``on_step`` is called once per vector step of
+    :class:`~sb3_wp.evaluation.VecEnvEvaluator`'s loop on the VecEnv's ``num_envs`` sub-envs running the
+    same episodes (:func:`~sb3_wp.evaluation.base.queue_clock`), each call with the env steps of the sub-envs
+    running an episode at that step: ``num_envs`` per call, as SB3's loop counts them, until the last episodes,
+    where the loop would idle sub-envs and this path counts no steps for them. SB3's callbacks
+    (``EvalCallback``, ``CheckpointCallback``, ``EveryNTimesteps``) thus fire at the env-step counts of the step
+    API whenever the episodes fill the sub-envs (always on one sub-env). An episode is reported at its last
+    step with ``dones`` True, its final observation and ``info`` (with a Monitor-style ``"episode"`` entry, so
+    rollout statistics are logged as with the step API) and its return as the reward
+    (:func:`~sb3_wp.evaluation.base.replay_episodes`). A callback returning False stops the evaluation at
+    that step (the result is None), as it would stop the step API. The simulation runs past the sub-env's
+    ``Monitor`` wrapper, so each
     episode is booked into it as it is reported (:func:`record_episode`): it appears in the Monitor's file
     (``*.monitor.csv``, read by ``sb3-wp plot -y train``) as a stepped episode would. With a
     ``SubprocVecEnv`` the Monitor lives in another process and the episodes are not in its file.
@@ -153,7 +159,7 @@ class OpenLoopEvaluator(CandidateEvaluator):
         """
         :param candidates: parameter vectors, shape ``(K, n_params)``
         :param n_episodes: episodes per candidate
-        :param on_step: hook called once per episode, after the batch has run
+        :param on_step: hook called once per vector step of the equivalent step-by-step loop, after the batch has run
         :param seed: if given, the env's generator is reseeded with it before the batch
         :param job_seeds: if given, one seed per job: job ``j`` draws its randomness as an episode
             started by ``reset(seed=job_seeds[j])`` would (passed on as ``simulate_actions(episode_seeds=...)``)
@@ -179,12 +185,14 @@ class OpenLoopEvaluator(CandidateEvaluator):
 
         def booked(n_env_steps: int, step_locals: dict) -> bool:
             # Booked as reported, so that a callback's stop leaves out of the Monitor what it leaves out of training.
-            info = step_locals["infos"][0]
-            if monitor is not None:
-                info["episode"] = record_episode(monitor, info["episode"]["r"], info["episode"]["l"], info)
+            if np.count_nonzero(step_locals["dones"]):
+                for env_index in np.flatnonzero(step_locals["dones"]):
+                    info = step_locals["infos"][env_index]
+                    info["episode"] = record_episode(monitor, info["episode"]["r"], info["episode"]["l"], info)
             return on_step(n_env_steps, step_locals)
 
-        if not replay_episodes(booked, returns, lengths, infos, final_observations):
+        clock = queue_clock(lengths, self.env.num_envs, count_idle=False)
+        if not replay_episodes(on_step if monitor is None else booked, clock, returns, infos, final_observations):
             return None
         episode_returns = returns.reshape(n_episodes, n_candidates).T
         episode_lengths = lengths.reshape(n_episodes, n_candidates).T

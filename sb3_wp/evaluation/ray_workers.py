@@ -37,7 +37,15 @@ from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
 from sb3_wp.envs.rollout_vec_env import RolloutVecEnv
-from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook, replay_episodes
+from sb3_wp.evaluation.base import (
+    CandidateEvaluator,
+    EpisodeRecorder,
+    Evaluation,
+    StepClock,
+    StepHook,
+    merge_clocks,
+    replay_episodes,
+)
 from sb3_wp.evaluation.open_loop import OpenLoopEvaluator, supports_open_loop
 from sb3_wp.evaluation.vec_env import VecEnvEvaluator
 from sb3_wp.policies.base import PerturbablePolicy
@@ -114,7 +122,8 @@ class WorkerResult:
     :param episode_lengths: shape ``(J,)``
     :param infos: every job's final ``info``, with Monitor's ``"episode"`` entry
     :param final_observations: shape ``(J, *obs_shape)``
-    :param n_steps: env steps taken, idle sub-envs' included
+    :param clock: the worker's vector steps (env steps taken, idle sub-envs' included) and where and when each
+        job's episode ended
     :param seconds: time spent evaluating, on the worker
     """
 
@@ -122,7 +131,7 @@ class WorkerResult:
     episode_lengths: np.ndarray
     infos: list[dict[str, Any]]
     final_observations: np.ndarray
-    n_steps: int
+    clock: StepClock
     seconds: float
 
 
@@ -166,22 +175,10 @@ class EvaluationWorker:
         :return: the jobs' episodes
         """
         start = time.perf_counter()
-        n_jobs = len(candidates)
-        infos: list[dict[str, Any]] = [{} for _ in range(n_jobs)]
-        final_observations = np.zeros((n_jobs, *self.env.observation_space.shape))
-
-        def record(n_env_steps: int, step_locals: dict[str, Any]) -> bool:
-            for env_index in np.flatnonzero(step_locals["dones"]):
-                job = step_locals["jobs"][env_index]
-                if job >= 0:
-                    info = step_locals["infos"][env_index]
-                    infos[job] = info
-                    final_observations[job] = info.get("terminal_observation", step_locals["new_obs"][env_index])
-            return True
-
+        recorder = EpisodeRecorder(len(candidates), self.env.observation_space.shape)
         params = th.tensor(candidates, dtype=self.policy.dtype, device=self.policy.device)
         try:
-            evaluation = self.evaluator.evaluate(params, 1, record, seed=seed, job_seeds=seeds)
+            evaluation = self.evaluator.evaluate(params, 1, recorder, seed=seed, job_seeds=seeds)
         except _EpisodeFailure as failure:
             jobs = {int(job_seed): job for job, job_seed in enumerate(seeds)}
             raise _JobFailure(jobs.get(failure.seed), failure.message) from None
@@ -191,9 +188,9 @@ class EvaluationWorker:
         return WorkerResult(
             evaluation.episode_returns[:, 0],
             evaluation.episode_lengths[:, 0],
-            infos,
-            final_observations,
-            evaluation.n_steps,
+            recorder.infos,
+            recorder.final_observations,
+            recorder.clock(),
             time.perf_counter() - start,
         )
 
@@ -209,13 +206,18 @@ class RayEvaluator(CandidateEvaluator):
     same bit for bit on any number of workers and envs per worker, and on a deterministic env they
     are those of :class:`~sb3_wp.evaluation.VecEnvEvaluator`.
 
-    Callbacks: once all workers have answered, ``on_step`` is called once per episode in job order,
-    as :class:`~sb3_wp.evaluation.OpenLoopEvaluator` calls it (``n_env_steps`` the episode's length,
-    ``dones = [True]``, the episode's final ``info`` with Monitor's ``"episode"`` entry); the steps of
-    sub-envs left idle at the end are counted with the last episode, so ``num_timesteps`` is the exact
-    number of env steps taken on all workers. Unlike the step-by-step local path, a callback cannot
-    stop an update half-way through its episodes (it can still reject the update, which is then not
-    applied), the episodes of idle sub-envs are not reported, and the workers' Monitors write no files.
+    Callbacks: once all workers have answered, ``on_step`` is called once per vector step of the workers'
+    loops run side by side, as one VecEnv with all their sub-envs would have stepped them
+    (:func:`~sb3_wp.evaluation.base.merge_clocks`): each call takes the env steps of that step on every worker
+    still running, ``num_workers × envs_per_worker`` while all run (the training env's ``n_envs`` when the
+    workers share it out evenly), idle sub-envs included, so ``num_timesteps`` is the exact number of env
+    steps taken on all workers and SB3's callbacks (``EvalCallback``, ``CheckpointCallback``,
+    ``EveryNTimesteps``) fire at the env-step counts of the local loop whenever the workers' blocks fill
+    their sub-envs as the local loop fills its. Each episode is reported once, at its last step, with its
+    final ``info`` (Monitor's ``"episode"`` entry), as :class:`~sb3_wp.evaluation.OpenLoopEvaluator` reports
+    its episodes (:func:`~sb3_wp.evaluation.base.replay_episodes`). Unlike the step-by-step local path, a
+    callback cannot stop an update half-way through its episodes (it can still reject the update, which is
+    then not applied), the episodes of idle sub-envs are not reported, and the workers' Monitors write no files.
 
     Faults: a worker whose process dies is restarted by Ray (``max_restarts``) and its call retried;
     the job seeds make the retried jobs give the results the lost ones would have. An env raising on
@@ -343,11 +345,11 @@ class RayEvaluator(CandidateEvaluator):
         lengths = np.concatenate([result.episode_lengths for result in results])
         infos = [info for result in results for info in result.infos]
         final_observations = np.concatenate([result.final_observations for result in results])
-        n_steps = sum(result.n_steps for result in results)
-        if not replay_episodes(on_step, returns, lengths, infos, final_observations, n_steps - int(lengths.sum())):
+        clock = merge_clocks([result.clock for result in results])
+        if not replay_episodes(on_step, clock, returns, infos, final_observations):
             return None
         return Evaluation(
-            returns.reshape(n_episodes, n_candidates).T, lengths.reshape(n_episodes, n_candidates).T, n_steps
+            returns.reshape(n_episodes, n_candidates).T, lengths.reshape(n_episodes, n_candidates).T, clock.n_steps
         )
 
     def _result(self, index: int, call: ray.ObjectRef, block: np.ndarray, n_candidates: int) -> WorkerResult:
