@@ -225,8 +225,8 @@ def wp_hyperparams_from_ars(ars_hyperparams: dict[str, Any]) -> dict[str, Any]:
     :param ars_hyperparams: an rl_zoo3 ARS entry (``learning_rate``, ``delta_std``, ``n_delta``, ``n_top``,
         ``alive_bonus_offset``, ``zero_policy``; sb3-contrib's defaults where absent; constants only, no schedules)
     :return: ``learning_rate``, ``noise``, ``noise_kwargs``, ``n_perturbations``, ``antithetic``, ``n_top``,
-        ``fitness_shaping`` and ``baseline`` for :class:`~sb3_wp.WeightPerturbation`, and an ``env_wrapper``
-        where the offset is not zero
+        ``fitness_shaping`` and ``baseline`` for :class:`~sb3_wp.WeightPerturbation`, and where the offset is not
+        zero an ``env_wrapper`` and ``vec_env: dummy``
     :raises ConfigError: on a schedule, a missing key, or ``zero_policy: false`` (weight perturbation's
         policies start from their ``initial_weight``)
     """
@@ -271,6 +271,9 @@ def wp_hyperparams_from_ars(ars_hyperparams: dict[str, Any]) -> dict[str, Any]:
         hyperparams["env_wrapper"] = [
             {"gymnasium.wrappers.TransformReward": {"func": functools.partial(operator.add, float(offset))}}
         ]
+        # A wrapper around each sub-env needs sub-envs of their own: DummyVecEnv (the batch env's trajectories are the
+        # same, so the entry's vec_env: batch changes nothing but the speed).
+        hyperparams["vec_env"] = "dummy"
     return hyperparams
 
 
