@@ -3,9 +3,11 @@
 import json
 import math
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
+from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_wp import WeightPerturbation
@@ -19,6 +21,7 @@ from sb3_wp.experiments.compare import (
     steps_to_threshold,
     summarize,
 )
+from sb3_wp.experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 
 BOWL = "sb3_wp/QuadraticBowl-v0"
 BUDGET = 200
@@ -75,6 +78,62 @@ def test_wp_trains_the_entry_as_it_stands(bowl_comparison, tmp_path):
     _, report = bowl_comparison
     (gaussian,) = [run for run in report["runs"] if run["variant"] == "wp-gaussian" and run["seed"] == 0]
     assert run["variant"] == "wp" and run["returns"] == gaussian["returns"]
+
+
+def deterministic_return(model: WeightPerturbation, env_id: str) -> float:
+    """The deterministic policy's episode from the env's fixed start, summed as SB3's Monitor sums and rounds it."""
+    env = gym.make(env_id)
+    obs, _ = env.reset(seed=0)
+    rewards, done = [], False
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        rewards.append(float(reward))
+        done = terminated or truncated
+    return round(sum(rewards), 6)
+
+
+class EvaluateAt(BaseCallback):
+    """Scores the model with :func:`deterministic_return` at given env-step counts, at the start and at the end."""
+
+    def __init__(self, env_id: str, steps: list[int]) -> None:
+        super().__init__()
+        self.env_id, self.wanted = env_id, set(steps)
+        self.steps: list[int] = []
+        self.returns: list[float] = []
+
+    def _evaluate(self) -> None:
+        self.steps.append(self.num_timesteps)
+        self.returns.append(deterministic_return(self.model, self.env_id))
+
+    def _on_training_start(self) -> None:
+        self._evaluate()
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps in self.wanted:
+            self._evaluate()
+        return True
+
+    def _on_training_end(self) -> None:
+        self._evaluate()
+
+
+@pytest.mark.parametrize("env_id", ["sb3_wp/CartPoleSwingUp-v0", "sb3_wp/CartPoleSwingUp-v1"])
+def test_wp_on_the_cartpoles_batch_env_is_a_plain_run_of_its_entry(env_id, tmp_path):
+    # The entry trains on the batch env through rl_zoo3; the reference is WeightPerturbation on gymnasium's envs in a
+    # DummyVecEnv, scored by its own episode loop. 10 100 steps: 3 updates of 17 × 200 steps on v0, the last one past
+    # the budget, so that the final evaluation is of the trained weights.
+    argv = ["--env", env_id, "--algos", "wp", "--seeds", "1", "--budget", "10100", "--n-evals", "3",
+            "--eval-episodes", "1", "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    (run,) = json.loads((tmp_path / f"compare_{env_id.replace('/', '-')}.json").read_text())["runs"]
+    config = {key: value for key, value in SWINGUP_CONFIG.items() if key not in ENV_KEYS}
+    env = make_vec_env(env_id, n_envs=SWINGUP_CONFIG["n_envs"], seed=0)
+    reference = EvaluateAt(env_id, run["steps"][1:-1])
+    WeightPerturbation(env=env, seed=0, **config).learn(10_100, callback=reference)
+    assert run["steps"] == reference.steps
+    assert run["returns"] == reference.returns
+    assert len(set(run["returns"])) > 2  # the weights moved between evaluations
 
 
 def test_seeds_differ(bowl_comparison):
