@@ -93,10 +93,13 @@ InvertedPendulum-v5:
 # --eval-episodes 3 --n-startup-trials 8 --seed 0 --num-threads 1 --no-optim-plots
 # --storage sqlite:///runs/tune/locomotion.db --study-name wp-ENV -f runs/tune/locomotion`
 # (TPE with median pruning; the sampler leaves policy, n_envs and normalize_observations to the entry).
+# vec_env: batch steps the sub-envs as one MuJoCo batch (sb3_wp.envs.make_batch_vec_env), each sub-env bitwise
+# gymnasium's env, so that the runs above train the same weights as on DummyVecEnv; `-params vec_env:"'dummy'"` gives DummyVecEnv.
 # Swimmer-v5: best of 16 trials (trial 13), mean evaluation return 199 after 3e5 steps; 13.6 min on the
 # 2-core machine, shared.
 Swimmer-v5:
   n_envs: 8
+  vec_env: batch
   n_timesteps: !!float 1e6
   policy: LinearPolicy
   normalize_observations: false
@@ -113,6 +116,7 @@ Swimmer-v5:
 # 2-core machine, shared.
 Hopper-v5:
   n_envs: 8
+  vec_env: batch
   n_timesteps: !!float 1e6
   policy: LinearPolicy
   normalize_observations: true
@@ -128,6 +132,7 @@ Hopper-v5:
 # start (return 0), the others diverged (down to -738).
 HalfCheetah-v5:
   n_envs: 8
+  vec_env: batch
   n_timesteps: !!float 1e6
   policy: LinearPolicy
   normalize_observations: true
@@ -144,6 +149,7 @@ HalfCheetah-v5:
 # 2-core machine, shared.
 Walker2d-v5:
   n_envs: 8
+  vec_env: batch
   n_timesteps: !!float 1e6
   policy: LinearPolicy
   normalize_observations: true
