@@ -31,8 +31,14 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, unwrap_vec_normalize, unwrap_vec_wrapper
 
 from sb3_wp.distributions import NOISE_REGISTRY
-from sb3_wp.experiments.figures import _jsonable, close_figure, new_figure, run_tasks
-from sb3_wp.experiments.reproduce import _int_at_least, _Parser, add_evaluator_argument, check_evaluator_and_workers
+from sb3_wp.experiments.figures import _jsonable, check_cluster, close_figure, new_figure, run_tasks
+from sb3_wp.experiments.reproduce import (
+    _int_at_least,
+    _Parser,
+    add_cluster_argument,
+    add_evaluator_argument,
+    check_evaluator_and_workers,
+)
 from sb3_wp.experiments.stats import mean_std
 from sb3_wp.zoo import (
     ALGO,
@@ -491,6 +497,7 @@ def compare(
     threshold: float | None = None,
     evaluator: str | None = None,
     resume: bool = False,
+    cluster: str | None = None,
 ) -> dict[str, Path]:
     """
     Train every variant for every seed, then write the curves (PNG), the table (markdown) and all numbers (JSON).
@@ -508,8 +515,11 @@ def compare(
     :param resume: keep every finished run's curve in ``out/results`` and read back those already there
         (same env, variant, seed, budget and evaluations), so a stopped comparison continues where it
         stopped; a run's zoo config is not part of the key, so change ``out`` after editing it
+    :param cluster: run every run as a Ray task there (``"local"``, ``"auto"`` or ``"HOST:PORT"``,
+        :func:`~sb3_wp.experiments.figures.run_tasks`); None: in ``workers`` local processes
     :return: the files written, by kind
     """
+    check_cluster(cluster, workers, evaluator)
     metric = metric_for(env_id, threshold)
     env_name = EnvironmentName(env_id)
     eval_every = max(1, budget // n_evals)
@@ -529,7 +539,7 @@ def compare(
     ]
     start = time.perf_counter()
     cache = out / "results" if resume else None
-    runs = run_tasks(train_and_evaluate, tasks, workers, desc=f"compare {env_id}", cache=cache)
+    runs = run_tasks(train_and_evaluate, tasks, workers, desc=f"compare {env_id}", cache=cache, cluster=cluster)
     wall_time = time.perf_counter() - start
     rows = summarize(runs, metric)
     paths = {
@@ -545,6 +555,7 @@ def compare(
         "budget": budget,
         "seeds": seeds,
         "workers": workers,
+        "cluster": cluster,
         "n_evals": n_evals,
         "n_eval_episodes": n_eval_episodes,
         "wall_time_s": round(wall_time, 1),
@@ -558,7 +569,7 @@ def compare(
 
 def main(argv: list[str] | None = None) -> int:
     """
-    ``sb3-wp compare --env ENV [--algos ...] [--seeds N] [--budget STEPS] [--out DIR] [--workers K]``.
+    ``sb3-wp compare --env ENV [--algos ...] [--seeds N] [--budget STEPS] [--out DIR] [--workers K] [--cluster C]``.
 
     :param argv: arguments after ``compare``
     :return: exit code
@@ -577,7 +588,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=_int_at_least(1), default=5, help="seeds per algorithm")
     parser.add_argument("--budget", type=_int_at_least(1), default=None, help="env steps per run (default: wp.yml's)")
     parser.add_argument("--out", type=Path, default=Path("runs/compare"), help="output folder")
-    parser.add_argument("--workers", type=_int_at_least(1), default=1, help="worker processes")
+    parser.add_argument(
+        "--workers",
+        type=_int_at_least(1),
+        default=1,
+        help="worker processes (with --cluster local: the CPUs of its Ray)",
+    )
     parser.add_argument("--n-evals", type=_int_at_least(1), default=10, help="evaluations per run, besides the first")
     parser.add_argument("--eval-episodes", type=_int_at_least(1), default=5, help="episodes per evaluation")
     parser.add_argument("--threshold", type=float, default=None, help="metric threshold for 'env steps to threshold'")
@@ -588,6 +604,7 @@ def main(argv: list[str] | None = None) -> int:
         "continues; use another OUT after editing a zoo config)",
     )
     add_evaluator_argument(parser)
+    add_cluster_argument(parser)
     args = parser.parse_args(argv)
     check_evaluator_and_workers(parser, args)
     try:
@@ -596,7 +613,7 @@ def main(argv: list[str] | None = None) -> int:
         start = time.perf_counter()
         paths = compare(
             args.env, args.algos, args.seeds, budget, args.out, args.workers, args.n_evals, args.eval_episodes,
-            args.threshold, args.evaluator, args.resume,
+            args.threshold, args.evaluator, args.resume, args.cluster,
         )  # fmt: skip
     except ConfigError as error:
         print(f"{parser.prog}: error: {error}", file=sys.stderr)

@@ -82,7 +82,7 @@ def fig1a(options: RunOptions) -> FigureResult:
         for matrix in CURVES
         for start, stop in chunks(n_runs, RUNS_PER_TASK)
     ]
-    outputs = run_tasks(fig1a_task, tasks, options.workers, desc="fig1a")
+    outputs = run_tasks(fig1a_task, tasks, options.workers, desc="fig1a", cluster=options.cluster)
 
     step_size = FIG1A["learning_rate"] * FIG1A["sigma"] ** 2
     rows, tolerance = [], 0.08 if options.quick else 0.03
@@ -197,7 +197,11 @@ def fig1b(options: RunOptions) -> FigureResult:
     n_points = 11 if options.quick else 21
     grid = np.linspace(0.0, FIG1B["total_variance"], n_points)
     rows = run_tasks(
-        fig1b_task, [dict(variance_1=float(x), n_updates=n_updates) for x in grid], options.workers, "fig1b"
+        fig1b_task,
+        [dict(variance_1=float(x), n_updates=n_updates) for x in grid],
+        options.workers,
+        "fig1b",
+        cluster=options.cluster,
     )
 
     tolerance = 0.08 if options.quick else 0.03

@@ -66,7 +66,7 @@ def fig2(options: RunOptions) -> FigureResult:
         for noise in NOISES
         for seed in range(n_seeds)
     ]
-    outputs = run_tasks(fig2_run, tasks, options.workers, desc="fig2")
+    outputs = run_tasks(fig2_run, tasks, options.workers, desc="fig2", cluster=options.cluster)
     runs = {
         noise: [out for task, out in zip(tasks, outputs, strict=True) if task["noise"] == noise] for noise in NOISES
     }

@@ -68,7 +68,7 @@ def _sweep(
         for v in noise_vars
         for r in radii
     ]
-    return run_tasks(radius_point, tasks, options.workers, desc=name)
+    return run_tasks(radius_point, tasks, options.workers, desc=name, cluster=options.cluster)
 
 
 def _exactness_check(rows: list[dict[str, float]], tolerance: float) -> Check:

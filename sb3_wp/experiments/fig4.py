@@ -135,7 +135,7 @@ def fig4(options: RunOptions) -> FigureResult:
         for noise in NOISES
         for seed in range(n_seeds)
     ]
-    outputs = run_tasks(fig4_run, tasks, options.workers, desc="fig4")
+    outputs = run_tasks(fig4_run, tasks, options.workers, desc="fig4", cluster=options.cluster)
     returns = {
         noise: np.stack([out for task, out in zip(tasks, outputs, strict=True) if task["noise"] == noise])
         for noise in NOISES

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import csv
 import hashlib
+import importlib.util
 import json
 import os
 import platform
-from collections.abc import Callable, Sequence
+import re
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import closing
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -36,6 +39,8 @@ class RunOptions:
         (fig2, fig4), e.g. ``"ray"``; None: the default one
     :param run_cache: folder where a long study (reshape-grid) keeps each finished run, so that it resumes
         where it stopped; None: keep nothing
+    :param cluster: run the figure's tasks as Ray tasks (:func:`run_tasks`): ``"local"``, ``"auto"`` or
+        ``"HOST:PORT"``; None: in local worker processes
     """
 
     quick: bool = False
@@ -44,6 +49,10 @@ class RunOptions:
     noise_std: float | None = None
     evaluator: str | None = None
     run_cache: str | None = None
+    cluster: str | None = None
+
+    def __post_init__(self) -> None:
+        check_cluster(self.cluster, self.workers, self.evaluator)
 
     def count(self, full: int, quick: int) -> int:
         """
@@ -108,52 +117,149 @@ def _init_worker() -> None:
     threadpool_limits(1)
 
 
+#: How often Ray reruns a study's task whose worker process or node died (an exception raised by the task
+#: itself is not retried: it would be raised again).
+TASK_RETRIES = 3
+
+#: A Ray cluster's ``HOST:PORT``: a host name, an IPv4 address or a bracketed IPv6 one
+_CLUSTER_ADDRESS = re.compile(r"(?P<host>[A-Za-z0-9.-]+|\[[0-9A-Fa-f:.]+\]):(?P<port>[0-9]{1,5})")
+
+
+def check_cluster(cluster: str | None, workers: int, evaluator: str | None = None) -> None:
+    """
+    Refuse, before any work, a ``cluster`` that :func:`run_tasks` cannot use.
+
+    :param cluster: None, ``"local"``, ``"auto"`` or ``"HOST:PORT"``
+    :param workers: the worker count asked for with it (with ``"local"``: the CPUs of the local Ray;
+        a running cluster has its own, so it must be 1 there)
+    :param evaluator: the runs' candidate evaluator: ``"ray"`` is refused with a cluster, whose tasks
+        already take every CPU (a run's own actors would wait for one)
+    :raises ValueError: naming the parameter and what it accepts
+    """
+    if cluster is None:
+        return
+    address = _CLUSTER_ADDRESS.fullmatch(cluster) if isinstance(cluster, str) else None
+    if cluster not in ("local", "auto") and not (address and 0 < int(address["port"]) < 65536):
+        raise ValueError(f"cluster must be 'local', 'auto' or HOST:PORT (e.g. 10.0.0.1:6379), got {cluster!r}")
+    if cluster != "local" and workers != 1:
+        raise ValueError(
+            f"workers={workers} with cluster={cluster!r}: a running cluster runs as many tasks as it has CPUs; "
+            "workers sizes cluster='local' only"
+        )
+    if evaluator == "ray":
+        raise ValueError(
+            "evaluator='ray' with a cluster: the study's tasks take every CPU of the cluster, and each run's "
+            "Ray workers would wait for one; run the study on the cluster or each run's candidates, not both"
+        )
+    if importlib.util.find_spec("ray") is None:
+        raise ImportError(f'cluster={cluster!r} needs Ray, which is not installed: pip install "sb3_wp[ray]"')
+
+
 def run_tasks(
     function: Callable[..., Any],
     tasks: Sequence[dict[str, Any]],
     workers: int,
     desc: str,
     cache: str | Path | None = None,
+    cluster: str | None = None,
 ) -> list[Any]:
     """
-    Call ``function(**task)`` for every task, in worker processes, with a progress bar.
+    Call ``function(**task)`` for every task, in worker processes or as Ray tasks, with a progress bar of
+    the finished ones.
 
-    Every task carries its own seed, so the results do not depend on ``workers`` or on the order in
-    which tasks finish.
+    Every task carries its own seed and runs with one torch and one BLAS thread wherever it runs, so the
+    results do not depend on ``workers``, on ``cluster`` or on the order in which tasks finish: bit for bit.
 
-    :param function: a module-level (picklable) function
+    :param function: a module-level (picklable) function; on a cluster every node must be able to import
+        its module (the package installed there)
     :param tasks: keyword arguments of each call
-    :param workers: worker processes (1: call in this process)
+    :param workers: worker processes (1: call in this process); with ``cluster="local"``, the CPUs of
+        the Ray started here (one task each)
     :param desc: label of the progress bar
     :param cache: folder keeping every finished task's result as JSON, under a name made of the function
         and a hash of its arguments: a task already there is read back instead of run, so a long study
-        stopped half-way resumes where it stopped, with any worker count. The results must then be
-        JSON data, and are returned as read back from JSON whether they were run or read. None: keep nothing.
+        stopped half-way resumes where it stopped, with any worker count or cluster. The results must then
+        be JSON data, and are returned as read back from JSON whether they were run or read. This process
+        writes each result as it arrives (Ray workers on other nodes need not see the folder).
+        None: keep nothing.
+    :param cluster: run each task as a Ray task of one CPU: ``"local"`` starts a Ray on this machine
+        with ``workers`` CPUs and stops it at the end, ``"auto"`` or ``"HOST:PORT"`` joins a running
+        cluster (a Ray already initialised in this process is used as it is). A task whose worker
+        process or node dies is rerun (:data:`TASK_RETRIES` times); the others are not affected.
+        None: ``workers`` local processes.
     :return: the results, in the order of ``tasks``
     """
-    paths = [None if cache is None else str(_cache_path(Path(cache), function, task)) for task in tasks]
+    check_cluster(cluster, workers)
+    paths = [None if cache is None else _cache_path(Path(cache), function, task) for task in tasks]
     results: list[Any] = [None] * len(tasks)
-    with tqdm(total=len(tasks), desc=desc, unit="task", dynamic_ncols=True) as progress:
-        if workers == 1:
-            threads = th.get_num_threads()
-            try:
-                with threadpool_limits(1):
-                    th.set_num_threads(1)
-                    for index, (task, path) in enumerate(zip(tasks, paths, strict=True)):
-                        results[index] = _call(function, path, task)
-                        progress.update()
-            finally:
-                th.set_num_threads(threads)
-            return results
-        with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_worker) as pool:
-            futures = {
-                pool.submit(_call, function, path, task): index
-                for index, (task, path) in enumerate(zip(tasks, paths, strict=True))
-            }
-            for future in as_completed(futures):
-                results[futures[future]] = future.result()
-                progress.update()
+    to_run = []
+    for index, path in enumerate(paths):
+        if path is not None and path.exists():
+            results[index] = json.loads(path.read_text())
+        else:
+            to_run.append(index)
+    pending = [tasks[index] for index in to_run]
+    if cluster is not None:
+        finished = _on_ray(function, pending, cluster, workers)
+    elif workers == 1:
+        finished = _in_this_process(function, pending)
+    else:
+        finished = _in_processes(function, pending, workers)
+    with tqdm(total=len(tasks), initial=len(tasks) - len(to_run), desc=desc, unit="task", dynamic_ncols=True) as bar:
+        with closing(finished):  # a result that cannot be kept still ends the workers (and a Ray started here)
+            for position, result in finished:
+                index = to_run[position]
+                results[index] = result if paths[index] is None else _keep(paths[index], result)
+                bar.update()
     return results
+
+
+def _in_this_process(function: Callable[..., Any], tasks: Sequence[dict[str, Any]]) -> Iterator[tuple[int, Any]]:
+    threads = th.get_num_threads()
+    try:
+        with threadpool_limits(1):
+            th.set_num_threads(1)
+            for position, task in enumerate(tasks):
+                yield position, function(**task)
+    finally:
+        th.set_num_threads(threads)
+
+
+def _in_processes(
+    function: Callable[..., Any], tasks: Sequence[dict[str, Any]], workers: int
+) -> Iterator[tuple[int, Any]]:
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn"), initializer=_init_worker) as pool:
+        futures = {pool.submit(function, **task): position for position, task in enumerate(tasks)}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+
+
+def _on_ray(
+    function: Callable[..., Any], tasks: Sequence[dict[str, Any]], cluster: str, workers: int
+) -> Iterator[tuple[int, Any]]:
+    import ray
+
+    started = not ray.is_initialized()
+    if started:
+        if cluster == "local":
+            ray.init(num_cpus=workers, include_dashboard=False)
+        else:
+            ray.init(address=cluster)
+    try:
+        remote = ray.remote(_ray_call).options(num_cpus=1, max_retries=TASK_RETRIES, retry_exceptions=False)
+        calls = {remote.remote(function, task): position for position, task in enumerate(tasks)}
+        while calls:
+            done, _ = ray.wait(list(calls), num_returns=1)
+            yield calls.pop(done[0]), ray.get(done[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_call(function: Callable[..., Any], task: dict[str, Any]) -> Any:
+    """``function(**task)`` on a Ray worker, with the threads of a local worker process."""
+    _init_worker()
+    return function(**task)
 
 
 def _cache_path(cache: Path, function: Callable[..., Any], task: dict[str, Any]) -> Path:
@@ -162,18 +268,13 @@ def _cache_path(cache: Path, function: Callable[..., Any], task: dict[str, Any])
     return cache / f"{function.__name__}-{digest[:20]}.json"
 
 
-def _call(function: Callable[..., Any], path: str | None, task: dict[str, Any]) -> Any:
-    """``function(**task)``, or its result kept at ``path`` (written there once run, if ``path`` is given)."""
-    if path is None:
-        return function(**task)
-    file = Path(path)
-    if file.exists():
-        return json.loads(file.read_text())
-    text = json.dumps(function(**task))
-    file.parent.mkdir(parents=True, exist_ok=True)
-    partial = file.with_suffix(".partial")
+def _keep(path: Path, result: Any) -> Any:
+    """Write ``result`` to ``path`` as JSON; :return: the result as read back from it."""
+    text = json.dumps(result)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    partial = path.with_suffix(".partial")
     partial.write_text(text)
-    partial.replace(file)  # a run killed while writing leaves no half-written result behind
+    partial.replace(path)  # a run killed while writing leaves no half-written result behind
     return json.loads(text)
 
 

@@ -12,7 +12,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from sb3_wp.evaluation import EVALUATORS
-from sb3_wp.experiments.figures import FigureResult, RunOptions, close_figure, write_result
+from sb3_wp.experiments.figures import FigureResult, RunOptions, check_cluster, close_figure, write_result
 
 #: figure -> (module:function taking RunOptions, one-line description)
 FIGURES: dict[str, tuple[str, str]] = {
@@ -90,10 +90,37 @@ def add_evaluator_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _cluster(text: str) -> str:
+    try:
+        check_cluster(text, workers=1)
+    except (ValueError, ImportError) as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return text
+
+
+def add_cluster_argument(parser: argparse.ArgumentParser) -> None:
+    """:param parser: gets ``--cluster``, to be checked with :func:`check_evaluator_and_workers`"""
+    parser.add_argument(
+        "--cluster",
+        type=_cluster,
+        default=None,
+        metavar="local|auto|HOST:PORT",
+        help="run every run as a Ray task (pip install \"sb3_wp[ray]\"): 'local' starts a Ray here with "
+        "--workers CPUs, 'auto' or HOST:PORT joins a running cluster (default: --workers local processes)",
+    )
+
+
 def check_evaluator_and_workers(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """Ray workers and worker processes do not mix: each process would start a Ray of its own."""
+    """
+    Ray workers and worker processes do not mix: each process would start a Ray of its own. Nor do Ray
+    workers and a cluster's tasks (:func:`~sb3_wp.experiments.figures.check_cluster`).
+    """
     if args.evaluator == "ray" and args.workers > 1:
         parser.error("--evaluator ray runs each run's candidates in parallel: use it with --workers 1")
+    try:
+        check_cluster(args.cluster, args.workers, args.evaluator)
+    except (ValueError, ImportError) as error:
+        parser.error(f"--cluster: {error}")
 
 
 def figure_function(name: str) -> Callable[[RunOptions], FigureResult]:
@@ -130,7 +157,7 @@ def reproduce(name: str, options: RunOptions, out: Path) -> FigureResult:
 
 def main(argv: list[str] | None = None) -> int:
     """
-    ``sb3-wp reproduce FIG [--quick] [--seeds N] [--out DIR] [--workers K] [--strict]``.
+    ``sb3-wp reproduce FIG [--quick] [--seeds N] [--out DIR] [--workers K] [--cluster C] [--strict]``.
 
     A figure that was produced is a success, whatever its checks say: a paper claim that does not hold
     in our setting is a finding (docs/RESULTS.md reports several), printed as such. ``--strict`` turns
@@ -153,7 +180,12 @@ def main(argv: list[str] | None = None) -> int:
         "--seeds", type=_int_at_least(2), default=None, help="independent runs, or Monte Carlo samples per point"
     )
     parser.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
-    parser.add_argument("--workers", type=_int_at_least(1), default=1, help="worker processes")
+    parser.add_argument(
+        "--workers",
+        type=_int_at_least(1),
+        default=1,
+        help="worker processes (with --cluster local: the CPUs of its Ray)",
+    )
     parser.add_argument(
         "--strict", action="store_true", help="exit with code 1 if a required paper-claim check does not hold"
     )
@@ -170,6 +202,7 @@ def main(argv: list[str] | None = None) -> int:
         f"continues (figures {', '.join(RESUMABLE_FIGURES)})",
     )
     add_evaluator_argument(parser)
+    add_cluster_argument(parser)
     args = parser.parse_args(argv)
     check_evaluator_and_workers(parser, args)
     if args.noise_std is not None and args.figure not in NOISE_STD_FIGURES:
@@ -184,6 +217,7 @@ def main(argv: list[str] | None = None) -> int:
         noise_std=args.noise_std,
         evaluator=args.evaluator,
         run_cache=str(args.out) if args.resume else None,
+        cluster=args.cluster,
     )
     names = list(FIGURES) if args.figure == "all" else [args.figure]
     not_holding = [name for name in names if not reproduce(name, options, args.out).passed]

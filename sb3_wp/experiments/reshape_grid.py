@@ -190,7 +190,7 @@ def grid_run(task: str, cell: str, seed: int, n_updates: int | None) -> dict[str
 
 
 def _run_all(tasks: list[dict[str, Any]], options: RunOptions, desc: str) -> list[dict[str, Any]]:
-    return run_tasks(grid_run, tasks, options.workers, desc=desc, cache=options.run_cache)
+    return run_tasks(grid_run, tasks, options.workers, desc=desc, cache=options.run_cache, cluster=options.cluster)
 
 
 def _summary(scores: np.ndarray) -> dict[str, float]:

@@ -312,7 +312,7 @@ def _map(options: RunOptions) -> tuple[dict[Cell, dict[str, np.ndarray]], list[i
         for n in dims
         for start in range(0, n_draws, DRAWS_PER_TASK)
     ]
-    outputs = run_tasks(map_task, tasks, options.workers, desc="reshape-map")
+    outputs = run_tasks(map_task, tasks, options.workers, desc="reshape-map", cluster=options.cluster)
     table = {}
     for family in GRADIENT_FAMILIES:
         for n in dims:
@@ -356,7 +356,7 @@ def _estimators(options: RunOptions) -> tuple[dict[tuple[str, str, float], dict[
         for family, name, phi in keys
         for seed in range(n_runs)
     ]
-    runs = run_tasks(estimator_run, tasks, options.workers, desc="reshape-map estimators")
+    runs = run_tasks(estimator_run, tasks, options.workers, desc="reshape-map estimators", cluster=options.cluster)
     late = slice(study["n_updates"] // 2, None)
     study["averaged_over_updates"] = f"{late.start}..{study['n_updates'] - 1}"
     results = {}
@@ -415,6 +415,7 @@ def reshape_map(options: RunOptions) -> FigureResult:
         [dict(family=f, n_params=n, cosine=c, n_perturbations=k, n_samples=n_samples) for f, n, c, k in points],
         options.workers,
         desc="reshape-map Monte Carlo",
+        cluster=options.cluster,
     )
     estimators, study, n_runs = _estimators(options)
 
