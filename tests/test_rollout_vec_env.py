@@ -21,6 +21,9 @@ from sb3_wp.envs.rollout_vec_env import POOL_WORK, default_threads, physics_work
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
 N_ENVS = 5
+PLATE_ID = "sb3_wp/FlappingPlate-v0"
+#: A short plate trial: 2 heave periods of 100 control steps, the window opening after the first.
+PLATE_KWARGS = dict(n_periods=2, warmup_periods=1)
 
 
 def bang_bang_actions(n_steps: int, n_envs: int, seed: int) -> np.ndarray:
@@ -179,12 +182,16 @@ def test_pickled_env_continues_identically():
         np.testing.assert_array_equal(rewards, clone_rewards)
 
 
-def test_make_vec_uses_the_vector_entry_point_and_matches_sync_vector_env():
-    kwargs = dict(num_envs=3, reset_noise_scale=0.1)
-    ours = gym.make_vec(ENV_ID, vectorization_mode="vector_entry_point", n_threads=2, **kwargs)
-    assert isinstance(ours, RolloutVectorEnv) and ours.vec_env.max_episode_steps == 200
+@pytest.mark.parametrize(
+    ("env_id", "env_kwargs", "time_limit"),
+    [(ENV_ID, dict(reset_noise_scale=0.1), 200), (PLATE_ID, PLATE_KWARGS, None)],
+)
+def test_make_vec_uses_the_vector_entry_point_and_matches_sync_vector_env(env_id, env_kwargs, time_limit):
+    kwargs = dict(num_envs=3, **env_kwargs)
+    ours = gym.make_vec(env_id, vectorization_mode="vector_entry_point", n_threads=2, **kwargs)
+    assert isinstance(ours, RolloutVectorEnv) and ours.vec_env.max_episode_steps == time_limit
     same_step = dict(autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
-    theirs = gym.make_vec(ENV_ID, vectorization_mode="sync", vector_kwargs=same_step, **kwargs)
+    theirs = gym.make_vec(env_id, vectorization_mode="sync", vector_kwargs=same_step, **kwargs)
     np.testing.assert_array_equal(ours.reset(seed=5)[0], theirs.reset(seed=5)[0])
     n_final = 0
     for action in bang_bang_actions(210, 3, seed=7):
@@ -229,6 +236,8 @@ def test_register_envs_registers_each_id_once_with_its_vector_entry_point(monkey
         assert spec.entry_point == entry_point
         assert spec.max_episode_steps == 200
         assert spec.vector_entry_point.func is RolloutVectorEnv and spec.vector_entry_point.args == (spec.id,)
+    plate = gym.spec("sb3_wp/FlappingPlate-v0")
+    assert plate.vector_entry_point.func is RolloutVectorEnv and plate.vector_entry_point.args == (plate.id,)
     assert gym.spec("sb3_wp/QuadraticBowl-v0").entry_point == "sb3_wp.envs.quadratic_bowl_v0:QuadraticBowlEnv"
     specs = {env_id: gym.spec(env_id) for env_id in ids}
     with warnings.catch_warnings():
@@ -254,6 +263,23 @@ def test_weight_perturbation_learns_the_same_weights_as_on_dummy_vec_env():
     assert th.equal(ours.policy.flat_parameters(), theirs.policy.flat_parameters())
     assert not th.equal(ours.policy.flat_parameters(), th.zeros(ours.policy.n_params))
     assert len(ours.ep_info_buffer) == len(theirs.ep_info_buffer) > 0
+
+
+def test_ppo_on_the_plate_learns_the_same_weights_as_on_dummy_vec_env():
+    from stable_baselines3 import PPO
+
+    config = dict(n_steps=50, batch_size=50, n_epochs=2, seed=0, device="cpu")
+    env_kwargs = dict(PLATE_KWARGS, noise_std=0.2)
+    # Each built and trained in turn: PPO draws from torch's global generator, which its seed resets.
+    ours = PPO("MlpPolicy", make_rollout_vec_env(PLATE_ID, 4, seed=0, n_threads=2, env_kwargs=env_kwargs), **config)
+    ours.learn(4 * 50 * 5)
+    theirs = PPO("MlpPolicy", make_vec_env(PLATE_ID, n_envs=4, seed=0, env_kwargs=env_kwargs), **config)
+    theirs.learn(4 * 50 * 5)
+    ours_parameters, theirs_parameters = ours.policy.parameters_to_vector(), theirs.policy.parameters_to_vector()
+    np.testing.assert_array_equal(ours_parameters, theirs_parameters)
+    assert len(ours.ep_info_buffer) == len(theirs.ep_info_buffer) == 4
+    assert [info["r"] for info in ours.ep_info_buffer] == pytest.approx([info["r"] for info in theirs.ep_info_buffer])
+    assert all(info["r"] > 0 for info in ours.ep_info_buffer), "the plate turned and the episodes were scored"
 
 
 def test_evaluate_policy_sees_monitor_episodes():
@@ -513,11 +539,6 @@ def test_a_blow_up_within_a_rollout_is_stepped_on_to_the_end_of_the_control_step
     assert [entry[4]["physics_unstable"] for entry in batched[1][1:]] == [False] * 4 + [True] + [False] * 7
 
 
-PLATE_ID = "sb3_wp/FlappingPlate-v0"
-#: A short plate trial: 2 heave periods of 100 control steps, the window opening after the first.
-PLATE_KWARGS = dict(n_periods=2, warmup_periods=1)
-
-
 @pytest.mark.parametrize("n_threads", [1, 2])
 def test_plate_sub_envs_follow_the_single_env_through_friction_loss_and_the_trial_end(n_threads):
     assert RolloutVecEnv(PLATE_ID, 1, env_kwargs=PLATE_KWARGS).model.dof_frictionloss.max() > 0
@@ -528,6 +549,16 @@ def test_plate_sub_envs_follow_the_single_env_through_friction_loss_and_the_tria
     ends = [entry for entry in batched[0] if entry[2] is True]
     assert len(ends) == 2 and all(entry[1] > 0 and "measurement_factor" in entry[4] for entry in ends)
     assert sum("efficiency" in entry[4] for entry in batched[0] if entry[4] is not None) == 2
+
+
+def test_what_a_step_returned_outlives_the_resets_that_follow_it():
+    venv = RolloutVecEnv(PLATE_ID, 2, env_kwargs=PLATE_KWARGS)
+    venv.reset()
+    *_, infos, _ = venv.step_arrays(np.ones((2, 1), np.float32))
+    spin_rates = infos["spin_rate"].copy()
+    venv.env_method("reset", seed=3, indices=[0])
+    np.testing.assert_array_equal(infos["spin_rate"], spin_rates)
+    assert venv.physics["qvel"][0, 1] != spin_rates[0], "the reset gave sub-env 0 another spin"
 
 
 @pytest.mark.parametrize("env_id", [ENV_ID, PLATE_ID, "box"])

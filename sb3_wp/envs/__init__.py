@@ -15,11 +15,14 @@ from sb3_wp.envs.rollout_vec_env import RolloutVecEnv, RolloutVectorEnv, make_ro
 
 _ENVS = {
     "sb3_wp/QuadraticBowl-v0": dict(entry_point="sb3_wp.envs.quadratic_bowl_v0:QuadraticBowlEnv"),
-    "sb3_wp/FlappingPlate-v0": dict(entry_point="sb3_wp.envs.flapping_plate_v0:FlappingPlateEnv"),
+    "sb3_wp/FlappingPlate-v0": dict(
+        entry_point="sb3_wp.envs.flapping_plate_v0:FlappingPlateEnv",
+        vector_entry_point=partial(RolloutVectorEnv, "sb3_wp/FlappingPlate-v0"),
+    ),
     "sb3_wp/CartPoleSwingUp-v0": dict(
         entry_point="sb3_wp.envs.cartpole_swingup_v0:CartPoleSwingUpEnv",
         max_episode_steps=EPISODE_STEPS,
-        # gym.make_vec(..., vectorization_mode="vector_entry_point"): all sub-envs in one mujoco.rollout call.
+        # gym.make_vec(..., vectorization_mode="vector_entry_point"): all sub-envs in one mujoco.batch.Batch.
         vector_entry_point=partial(RolloutVectorEnv, "sb3_wp/CartPoleSwingUp-v0"),
     ),
     "sb3_wp/CartPoleSwingUp-v1": dict(

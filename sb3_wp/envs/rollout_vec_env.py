@@ -211,6 +211,8 @@ class RolloutVecEnv(VecEnv):
         mujoco.mj_getState(self.model, data, self.batch.state[index], STATE_SPEC)
         self.batch.warning[index, :, 0] = data.warning.lastinfo
         self.batch.warning[index, :, 1] = data.warning.number
+        # New arrays: the last step's infos and observations may be views of the old ones.
+        self.physics = {name: values.copy() for name, values in self.physics.items()}
         for name, values in self.physics.items():
             values[index] = getattr(data, name)
         self._task_states[index] = self.task.initial_task_state()
@@ -429,11 +431,11 @@ class RolloutVectorEnv(VectorEnv):
         # top-level info is that of the reset (empty).
         infos = _masked(columns, {key: mask & ~done for key, mask in present.items()})
         if done.any():
+            final_info = _masked(columns, {key: mask & done for key, mask in present.items()})
             final_obs = np.full(self.num_envs, None, dtype=object)
             for index in np.flatnonzero(done):
                 final_obs[index] = observations[index].copy()
                 observations[index], _ = self.vec_env._reset_sub_env(index)
-            final_info = _masked(columns, {key: mask & done for key, mask in present.items()})
             infos.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
         return observations, rewards, terminated, truncated, infos
 
