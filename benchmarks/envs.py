@@ -5,11 +5,10 @@
 *Subproc 2 / 1* is the env steps per second of a ``SubprocVecEnv`` with two workers over one worker
 (one env per worker, fixed actions, auto-reset included).
 
-*Batched / raw rollout* is the time of one ``RolloutVecEnv.step`` of 17 cart-poles over the time of the
-``mujoco.rollout`` call that does the same physics (same batch, same threads and chunk size, preallocated
-outputs), on the calling thread (the env's default) and on a 2-thread pool; *batched 2 / 1 threads* is the
-batched env's steps per second on the 2-thread pool over the calling thread, beside the same ratio for the
-bare rollout calls. Runs are interleaved;
+*Batched / raw batch* is the time of one ``RolloutVecEnv.step`` of 17 cart-poles over the time of the
+``mujoco.batch.Batch.step`` call that does the same physics (same model, simulations and threads), on the calling
+thread (the env's default) and on 2 threads; *batched 2 / 1 threads* is the batched env's steps per second on 2
+threads over the calling thread, beside the same ratio for the bare ``Batch.step`` calls. Runs are interleaved;
 medians of the repeats (of per-repeat ratios for the ratios).
 
     python -m benchmarks.envs [--repeats 7] [--steps 20000]
@@ -21,12 +20,11 @@ import argparse
 import json
 import os
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
 
 import gymnasium as gym
 import mujoco
-import mujoco.rollout
+import mujoco.batch
 import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import SubprocVecEnv
@@ -91,52 +89,31 @@ def vec_steps(env, n_steps: int) -> tuple[int]:
 BATCH = 17
 
 
-@contextmanager
-def bare_rollout(venv: RolloutVecEnv) -> Iterator[Callable[[np.ndarray, np.ndarray], np.ndarray]]:
+def bare_batch(venv: RolloutVecEnv) -> Callable[[np.ndarray, np.ndarray], None]:
     """
-    Bare ``mujoco.rollout`` calls on a pool like the env's, for its whole batch.
+    A bare ``mujoco.batch.Batch`` of the env's model, as many simulations and threads as the env's batch.
 
-    :return: a function of the start states ``(num_envs, nstate)`` and controls ``(num_envs, frame_skip, nu)``
-        that returns the states after each physics step, ``(num_envs, frame_skip, nstate)`` (a buffer reused by
-        the next call)
+    :return: a function of the start states ``(num_envs, nstate)`` (``mjSTATE_INTEGRATION``) and controls
+        ``(num_envs, nu)`` that advances the batch from them by one control step (``frame_skip`` physics steps)
     """
-    pool = mujoco.rollout.Rollout(nthread=venv.pool_threads)
-    data = [mujoco.MjData(venv.model) for _ in range(max(1, venv.pool_threads))]
-    outputs = np.zeros((venv.num_envs, venv.frame_skip, venv._states.shape[1]))
-    sensordata = np.zeros((venv.num_envs, venv.frame_skip, venv.model.nsensordata))
-    models = [venv.model] * venv.num_envs
+    batch = mujoco.batch.Batch(venv.model, venv.num_envs, nthread=venv.batch.nthread)
+    controls = batch.bind("ctrl")
 
-    def advance(states: np.ndarray, controls: np.ndarray) -> np.ndarray:
-        pool.rollout(
-            models,
-            data,
-            states,
-            controls,
-            skip_checks=True,
-            nstep=venv.frame_skip,
-            state=outputs,
-            sensordata=sensordata,
-            chunk_size=venv.chunk_size,
-        )
-        return outputs
+    def advance(states: np.ndarray, step_controls: np.ndarray) -> None:
+        batch.state[:] = states
+        controls[:] = step_controls
+        batch.step(nstep=venv.frame_skip)
 
-    try:
-        yield advance
-    finally:
-        pool.close()
+    return advance
 
 
-def rollout_steps(venv: RolloutVecEnv, n_steps: int) -> tuple[int]:
+def batch_steps(venv: RolloutVecEnv, n_steps: int) -> tuple[int]:
     """The physics of ``n_steps // num_envs`` batched env steps from the env's states, zero controls."""
-    states = np.zeros_like(venv._states)
-    for index in range(venv.num_envs):
-        mujoco.mj_getState(
-            venv.model, venv.envs[index].unwrapped.data, states[index], mujoco.mjtState.mjSTATE_FULLPHYSICS
-        )
-    controls = np.zeros((venv.num_envs, venv.frame_skip, venv.model.nu))
-    with bare_rollout(venv) as advance:
-        for _ in range(n_steps // venv.num_envs):
-            states[:] = advance(states, controls)[:, -1]
+    batch = mujoco.batch.Batch(venv.model, venv.num_envs, nthread=venv.batch.nthread)
+    batch.state[:] = venv.batch.state
+    batch.bind("ctrl")[:] = 0.0
+    for _ in range(n_steps // venv.num_envs):
+        batch.step(nstep=venv.frame_skip)
     return (n_steps // venv.num_envs * venv.num_envs,)
 
 
@@ -164,7 +141,7 @@ def main(argv: list[str] | None = None) -> dict:
     for n_threads, venv in batched.items():
         runs[f"batched {n_threads}"] = lambda venv=venv: timed(lambda: vec_steps(venv, args.steps))[0]
     for n_threads, venv in batched.items():
-        runs[f"raw rollout {n_threads}"] = lambda venv=venv: timed(lambda: rollout_steps(venv, args.steps))[0]
+        runs[f"raw batch {n_threads}"] = lambda venv=venv: timed(lambda: batch_steps(venv, args.steps))[0]
     dummy = make_vec_env("sb3_wp/CartPoleSwingUp-v0", n_envs=BATCH, seed=0)
     runs["dummy"] = lambda: timed(lambda: vec_steps(dummy, args.steps))[0]
     rates = interleaved(runs, args.repeats)
@@ -176,14 +153,14 @@ def main(argv: list[str] | None = None) -> dict:
         for env_id in envs
     }
     scaling = median([two / one for one, two in zip(rates["subproc 1"], rates["subproc 2"])])
-    batched_over_rollout = {
+    batched_over_raw = {
         n_threads: median(
-            [raw / env for env, raw in zip(rates[f"batched {n_threads}"], rates[f"raw rollout {n_threads}"])]
+            [raw / env for env, raw in zip(rates[f"batched {n_threads}"], rates[f"raw batch {n_threads}"])]
         )
         for n_threads in batched
     }
     batched_scaling = median([two / one for one, two in zip(rates["batched 1"], rates["batched 2"])])
-    rollout_scaling = median([two / one for one, two in zip(rates["raw rollout 1"], rates["raw rollout 2"])])
+    raw_scaling = median([two / one for one, two in zip(rates["raw batch 1"], rates["raw batch 2"])])
     batched_over_dummy = median([env / dummy for env, dummy in zip(rates["batched 1"], rates["dummy"])])
     cartpole = envs["sb3_wp/CartPoleSwingUp-v0"]
     result = {
@@ -194,14 +171,14 @@ def main(argv: list[str] | None = None) -> dict:
         "median_steps_per_second": {name: median(values) for name, values in rates.items()},
         "env_over_raw_time": overhead,
         "subproc_2_over_1": scaling,
-        "batched_over_raw_rollout_time": batched_over_rollout,
+        "batched_over_raw_batch_time": batched_over_raw,
         "batched_2_over_1_threads": batched_scaling,
-        "raw_rollout_2_over_1_threads": rollout_scaling,
+        "raw_batch_2_over_1_threads": raw_scaling,
         "batched_over_dummy_steps_per_second": batched_over_dummy,
         "targets": {
             "env_over_raw_time": 1.5,
             "subproc_2_over_1": 1.7,
-            "batched_over_raw_rollout_time": 1.2,
+            "batched_over_raw_batch_time": 1.2,
             "batched_2_over_1_threads": 1.7,
         },
         "load_average_1min": os.getloadavg()[0],
@@ -210,7 +187,7 @@ def main(argv: list[str] | None = None) -> dict:
     medians = result["median_steps_per_second"]
     met_overhead = "met" if overhead["sb3_wp/CartPoleSwingUp-v0"] <= 1.5 else "MISSED"
     met_scaling = "met" if scaling >= 1.7 else "MISSED"
-    met_batched = {n: "met" if ratio <= 1.2 else "MISSED" for n, ratio in batched_over_rollout.items()}
+    met_batched = {n: "met" if ratio <= 1.2 else "MISSED" for n, ratio in batched_over_raw.items()}
     met_batched_scaling = "met" if batched_scaling >= 1.7 else "MISSED"
     cartpole_id = "sb3_wp/CartPoleSwingUp-v0"
     raw_us = 1e6 / medians[f"{cartpole_id} raw"]
@@ -236,22 +213,21 @@ repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]}, MuJoCo {r
 |---|---|---|---|
 | cart-pole env / raw `mj_step` time | {overhead["sb3_wp/CartPoleSwingUp-v0"]:.2f} | ≤ 1.5 | {met_overhead} |
 | `SubprocVecEnv` 2 workers / 1 worker, steps/s | {scaling:.2f} | ≥ 1.7 | {met_scaling} |
-| batched env / raw `mujoco.rollout`, time ({BATCH} sub-envs, calling thread: the default) \
-| {batched_over_rollout[1]:.2f} | ≤ 1.2 | {met_batched[1]} |
-| batched env / raw `mujoco.rollout`, time ({BATCH} sub-envs, 2-thread pool) \
-| {batched_over_rollout[2]:.2f} | ≤ 1.2 | {met_batched[2]} |
-| batched env 2-thread pool / calling thread, steps/s | {batched_scaling:.2f} | ≥ 1.7 | {met_batched_scaling} |
-| bare `mujoco.rollout` calls 2-thread pool / calling thread, steps/s | {rollout_scaling:.2f} | | |
+| batched env / raw `mujoco.batch.Batch`, time ({BATCH} sub-envs, calling thread: the default) \
+| {batched_over_raw[1]:.2f} | ≤ 1.2 | {met_batched[1]} |
+| batched env / raw `mujoco.batch.Batch`, time ({BATCH} sub-envs, 2 threads) \
+| {batched_over_raw[2]:.2f} | ≤ 1.2 | {met_batched[2]} |
+| batched env 2 threads / calling thread, steps/s | {batched_scaling:.2f} | ≥ 1.7 | {met_batched_scaling} |
+| bare `Batch.step` calls 2 threads / calling thread, steps/s | {raw_scaling:.2f} | | |
 
 `SubprocVecEnv`: {medians["subproc 1"]:,.0f} steps/s with 1 worker, {medians["subproc 2"]:,.0f} with 2.
 {BATCH} cart-poles: `RolloutVecEnv` {medians["batched 1"]:,.0f} env steps/s on the calling thread,
-{medians["batched 2"]:,.0f} on the 2-thread pool; the bare `mujoco.rollout` calls {medians["raw rollout 1"]:,.0f} and
-{medians["raw rollout 2"]:,.0f}; `DummyVecEnv` {medians["dummy"]:,.0f} (batched on the calling thread / Dummy:
-{batched_over_dummy:.1f}×). Fixed zero actions: no sub-env meets an end stop, so every step goes through
-`mujoco.rollout` (a step near a stop is redone on the sub-env's own `MjData`). One control step of 17
-cart-poles is about 0.3 ms of physics: splitting it over a pool gains little even for back-to-back bare
-calls, and between two env steps the pool's threads wait while the Python of the step runs, then must be
-woken, on the same two cores. That is why the env's default is the calling thread.
+{medians["batched 2"]:,.0f} on 2 threads; the bare `Batch.step` calls {medians["raw batch 1"]:,.0f} and
+{medians["raw batch 2"]:,.0f}; `DummyVecEnv` {medians["dummy"]:,.0f} (batched on the calling thread / Dummy:
+{batched_over_dummy:.1f}×). Fixed zero actions; one `Batch.rollout` call per control step (the cart-pole's task
+reads every physics step). Between two env steps the batch's threads wait while the Python of the step runs,
+then must be woken, on the same two cores; the env's default (`default_threads`) keeps a batch this small on the
+calling thread.
 Load average during the run: {result["load_average_1min"]:.1f} on {result["machine"]["cores"]} cores.
 
 The cart-pole's step adds {python_us:.1f} µs of Python to {raw_us:.1f} µs of physics (action check,

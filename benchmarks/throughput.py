@@ -11,8 +11,8 @@ episode counts, so its env steps/s overstates the work it gets done.
 
 On the cart-pole, *WP / raw physics* is WP training with ``SWINGUP_CONFIG`` (17 sub-envs of
 ``RolloutVecEnv`` on the calling thread, its default; barycentric policy, evaluations and updates included) over bare
-``mujoco.rollout`` calls advancing the same batch for the same number of env steps on the same threads, from
-rest with zero controls. *WP / replayed physics* divides by bare ``mujoco.rollout`` calls that replay, batch by
+``mujoco.batch.Batch.step`` calls advancing the same batch for the same number of env steps on the same threads,
+from rest with zero controls. *WP / replayed physics* divides by bare ``Batch.step`` calls that replay, batch by
 batch, the start states and controls of a training run: the physics WP's training asked for, end stops and
 their constraint solves included, with all of WP, the policy and the env's task code taken away.
 
@@ -32,7 +32,7 @@ from sb3_contrib import ARS
 from stable_baselines3.common.env_util import make_vec_env
 
 from benchmarks.common import integer_at_least, interleaved, machine, median, timed, update_doc_section, write_json
-from benchmarks.envs import bare_rollout, rollout_steps
+from benchmarks.envs import bare_batch, batch_steps
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVecEnv
 from sb3_wp.experiments.swingup import SWINGUP_CONFIG, make_model
@@ -116,37 +116,27 @@ def run_wp_cartpole(budget: int) -> tuple[int]:
 
 
 def run_raw_cartpole(venv: RolloutVecEnv, budget: int) -> tuple[int]:
-    return rollout_steps(venv, budget)
+    return batch_steps(venv, budget)
 
 
-def record_cartpole_physics(budget: int) -> tuple[np.ndarray, np.ndarray, float]:
+def record_cartpole_physics(budget: int) -> tuple[np.ndarray, np.ndarray]:
     """
     The physics of one WP cart-pole training run: what each control step of its batch env started from and applied.
 
-    :return: start states, shape ``(n_vector_steps, n_envs, nstate)``, controls, shape
-        ``(n_vector_steps, n_envs, frame_skip, nu)``, and the share of sub-env steps the batch env redid on the
-        sub-env's own ``MjData`` (those that may touch an end stop)
+    :return: start states, shape ``(n_vector_steps, n_envs, nstate)`` (``mjSTATE_INTEGRATION``), and controls,
+        shape ``(n_vector_steps, n_envs, nu)``
     """
-    states, controls, redone = [], [], 0
-    advance, step_own_data = RolloutVecEnv._advance, RolloutVecEnv._step_own_data
+    states, controls = [], []
+    advance = RolloutVecEnv._advance
 
     def recording_advance(venv: RolloutVecEnv, step_controls: np.ndarray):
-        states.append(venv._states.copy())
-        controls.append(np.repeat(step_controls[:, None, :], venv.frame_skip, axis=1))
+        states.append(venv.batch.state.copy())
+        controls.append(np.array(step_controls))
         return advance(venv, step_controls)
 
-    def counting_step_own_data(venv: RolloutVecEnv, *args):
-        nonlocal redone
-        redone += 1
-        return step_own_data(venv, *args)
-
-    with (
-        mock.patch.object(RolloutVecEnv, "_advance", recording_advance),
-        mock.patch.object(RolloutVecEnv, "_step_own_data", counting_step_own_data),
-    ):
+    with mock.patch.object(RolloutVecEnv, "_advance", recording_advance):
         run_wp_cartpole(budget)
-    recorded_states = np.stack(states)
-    return recorded_states, np.stack(controls), redone / (recorded_states.shape[0] * recorded_states.shape[1])
+    return np.stack(states), np.stack(controls)
 
 
 def run_wp_cartpole_env_share(budget: int) -> tuple[float]:
@@ -169,10 +159,10 @@ def run_wp_cartpole_env_share(budget: int) -> tuple[float]:
 
 
 def run_replayed_cartpole(venv: RolloutVecEnv, states: np.ndarray, controls: np.ndarray) -> tuple[int]:
-    """Bare ``mujoco.rollout`` calls over the recorded control steps of a training run, on the env's threads."""
-    with bare_rollout(venv) as advance:
-        for step_states, step_controls in zip(states, controls):
-            advance(step_states, step_controls)
+    """Bare ``Batch.step`` calls over the recorded control steps of a training run, on the env's threads."""
+    advance = bare_batch(venv)
+    for step_states, step_controls in zip(states, controls):
+        advance(step_states, step_controls)
     return (len(states) * venv.num_envs,)
 
 
@@ -194,7 +184,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = parser.parse_args(argv)
 
     physics_env = RolloutVecEnv("sb3_wp/CartPoleSwingUp-v0", SWINGUP_CONFIG["n_envs"], n_threads=CARTPOLE_THREADS)
-    recorded_states, recorded_controls, redone_share = record_cartpole_physics(args.cartpole_steps)
+    recorded_states, recorded_controls = record_cartpole_physics(args.cartpole_steps)
     runners = {
         "wp": run_wp,
         "ars": run_ars,
@@ -246,7 +236,6 @@ def main(argv: list[str] | None = None) -> dict:
         "median_ratios": ratios,
         "wp_own_us_per_vector_step": wp_own_us,
         "wp_cartpole_env_step_shares": env_shares,
-        "wp_cartpole_redone_step_share": redone_share,
         "bare_loop_us_per_vector_step": bare_step_us,
         "targets": {"wp_over_ars": 1.5, "wp_over_bare_loop": 0.8, "wp_cartpole_over_raw_physics": 0.6},
         "cartpole_steps_per_run": args.cartpole_steps,
@@ -279,7 +268,6 @@ torch {result["machine"]["torch"]}, {result["machine"]["torch_threads"]} torch t
 | cart-pole: WP training / its own physics replayed, env steps/s | \
 {ratios["wp_cartpole_over_replayed_physics"]:.2f} | | |
 | cart-pole: share of WP's training time inside the batch env's step | {median(env_shares):.2f} | | |
-| cart-pole: share of sub-env steps redone on the sub-env's own `MjData` (near an end stop) | {redone_share:.2f} | | |
 
 *WP's own cost* is what WP adds to each `VecEnv.step`: the same two runs on an env with Pendulum's spaces and
 200-step episodes whose steps cost nothing (`CostFreeEnv`), WP's time less the bare loop's, round by round.
@@ -291,14 +279,11 @@ The bare loop's Pendulum vector step takes {bare_step_us:.1f} µs, so the 0.8 ta
 
 Cart-pole (`--cartpole-steps {args.cartpole_steps}`): WP with `SWINGUP_CONFIG` on `RolloutVecEnv`
 (on the calling thread, its default) trains at {medians["wp_cartpole"]:,.0f} env steps/s, evaluations and updates
-included; bare `mujoco.rollout` calls advance the same 17 cart-poles at {medians["raw_cartpole"]:,.0f}
+included; bare `mujoco.batch.Batch.step` calls advance the same 17 cart-poles at {medians["raw_cartpole"]:,.0f}
 env steps/s on the same thread from rest with zero controls, and at {medians["replayed_cartpole"]:,.0f} env steps/s
 when they replay the start states and controls of a training run (its end-stop contacts and constraint solves
-included). Of WP's time, {median(env_shares):.0%} is spent inside the batch env's step, which in training does more
-than at zero controls (`benchmarks/envs.py`): it redoes on the sub-env's own `MjData` each step that may touch an
-end stop ({redone_share:.0%} of the sub-env steps here), because `mujoco.rollout` neither returns nor keeps
-the constraint solver's warm start. Load average during the run: {result["load_average_1min"]:.1f} on
-{result["machine"]["cores"]} cores.
+included). Of WP's time, {median(env_shares):.0%} is spent inside the batch env's step. Load average during the
+run: {result["load_average_1min"]:.1f} on {result["machine"]["cores"]} cores.
 """
     update_doc_section("Throughput: WP vs ARS vs a bare VecEnv loop", table)
     print(table)
