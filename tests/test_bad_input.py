@@ -52,6 +52,27 @@ def test_bad_sigma_schedule_is_caught_at_construction():
         WeightPerturbation("LinearPolicy", bowl(), noise_kwargs=dict(sigma=lambda _: 0.0))
 
 
+@pytest.mark.parametrize(
+    "evaluator_kwargs, message",
+    [
+        (dict(num_workers=0), "num_workers must be an integer >= 1, got 0"),
+        (dict(num_workers="two"), "num_workers must be an integer >= 1, got 'two'"),
+        (dict(envs_per_worker=1.5), "envs_per_worker must be an integer >= 1, got 1.5"),
+        (dict(max_restarts=-1), "max_restarts must be an integer >= 0, got -1"),
+        (dict(address=6379), "address must be None, 'auto' or a Ray cluster address string, got 6379"),
+        (dict(env_kwargs={}), "env_kwargs needs env_id: without it the workers rebuild the training env"),
+    ],
+)
+def test_bad_evaluator_kwargs_values_are_refused_at_construction(evaluator_kwargs, message):
+    ray = pytest.importorskip("ray")
+    was_running = ray.is_initialized()
+    with pytest.raises(ValueError) as error:
+        WeightPerturbation("LinearPolicy", bowl(), evaluator="ray", evaluator_kwargs=evaluator_kwargs)
+    assert str(error.value) == message
+    # Refused before any work: no Ray started for it.
+    assert ray.is_initialized() == was_running
+
+
 def test_unknown_policy():
     with pytest.raises(ValueError, match="Policy"):
         WeightPerturbation("CnnPolicy", bowl())

@@ -68,7 +68,8 @@ def check_evaluator_kwargs(cls: type[CandidateEvaluator], evaluator_kwargs: dict
     """
     :param cls: an evaluator class
     :param evaluator_kwargs: keyword arguments for it besides the env and the policy
-    :raises ValueError: naming the keys the class does not take, and those it does
+    :raises ValueError: naming the keys the class does not take, and those it does, or a value it refuses
+        (:meth:`CandidateEvaluator.check_arguments`)
     """
     accepted = set(inspect.signature(cls.__init__).parameters) - {"self", "env", "policy"}
     unknown = sorted(set(evaluator_kwargs) - accepted)
@@ -76,6 +77,7 @@ def check_evaluator_kwargs(cls: type[CandidateEvaluator], evaluator_kwargs: dict
         raise ValueError(
             f"evaluator_kwargs {unknown} not accepted by {cls.__name__}; accepted: {sorted(accepted) or 'none'}"
         )
+    cls.check_arguments(**evaluator_kwargs)
 
 
 def make_evaluator(

@@ -65,6 +65,18 @@ class CandidateEvaluator(ABC):
         self.env = env
         self.policy = policy
 
+    @classmethod
+    def check_arguments(cls, **kwargs: Any) -> None:
+        """
+        Refuse bad values of the constructor's arguments besides the env and the policy, before any work starts
+        (:class:`~sb3_wp.WeightPerturbation` calls it at its construction); a subclass with such arguments checks
+        them here and calls it from its ``__init__``.
+
+        :param kwargs: the arguments, by name (those not given take their defaults)
+        :raises ValueError: naming the argument and what it accepts
+        """
+        return None
+
     @abstractmethod
     def evaluate(
         self, candidates: th.Tensor, n_episodes: int, on_step: StepHook, seed: int | None = None

@@ -254,12 +254,14 @@ class RayEvaluator(CandidateEvaluator):
         env_kwargs: dict[str, Any] | None = None,
         max_restarts: int = 3,
     ) -> None:
-        _check_int("max_restarts", max_restarts, 0)
-        for name, value in (("num_workers", num_workers), ("envs_per_worker", envs_per_worker)):
-            if value is not None:
-                _check_int(name, value, 1)
-        if address is not None and not isinstance(address, str):
-            raise ValueError(f"address must be None, 'auto' or a Ray cluster address string, got {address!r}")
+        self.check_arguments(
+            num_workers=num_workers,
+            envs_per_worker=envs_per_worker,
+            address=address,
+            env_id=env_id,
+            env_kwargs=env_kwargs,
+            max_restarts=max_restarts,
+        )
         batch_env = _batch_env(env)
         if isinstance(env, VecEnvWrapper) and batch_env is None:
             raise ValueError(
@@ -267,8 +269,6 @@ class RayEvaluator(CandidateEvaluator):
                 f"{type(env).__name__}: train on a plain VecEnv (e.g. without VecNormalize), or on a batch env "
                 "(RolloutVecEnv) with at most a VecMonitor over it"
             )
-        if env_id is None and env_kwargs is not None:
-            raise ValueError("env_kwargs needs env_id: without it the workers rebuild the training env")
         if env_id is not None:
             make_env: VecEnvMaker = functools.partial(gym_vec_env, env_id, env_kwargs)
         elif batch_env is not None:
@@ -306,6 +306,25 @@ class RayEvaluator(CandidateEvaluator):
         #: Driver-side times of the last evaluation (seconds): ``submit`` (serialising and sending the
         #: calls), ``wait`` (until every result is back, deserialised), ``workers`` (each worker's own time).
         self.last_timings: dict[str, Any] = {}
+
+    @classmethod
+    def check_arguments(
+        cls,
+        num_workers: int | None = None,
+        envs_per_worker: int | None = None,
+        address: str | None = None,
+        env_id: EnvMaker | None = None,
+        env_kwargs: dict[str, Any] | None = None,
+        max_restarts: int = 3,
+    ) -> None:
+        _check_int("max_restarts", max_restarts, 0)
+        for name, value in (("num_workers", num_workers), ("envs_per_worker", envs_per_worker)):
+            if value is not None:
+                _check_int(name, value, 1)
+        if address is not None and not isinstance(address, str):
+            raise ValueError(f"address must be None, 'auto' or a Ray cluster address string, got {address!r}")
+        if env_id is None and env_kwargs is not None:
+            raise ValueError("env_kwargs needs env_id: without it the workers rebuild the training env")
 
     @property
     def num_workers(self) -> int:
