@@ -64,6 +64,8 @@ def run_side_by_side(ours, reference, n_steps: int, seed: int, dtype=np.float32)
         assert bits(observations) == bits(expected_observations)
         assert rewards.dtype == expected_rewards.dtype and bits(rewards) == bits(expected_rewards)
         np.testing.assert_array_equal(dones, expected_dones)
+        for info, expected in zip(ours.venv.reset_infos, reference.venv.reset_infos, strict=True):
+            assert_same_infos(info, expected)
         for info, expected in zip(infos, expected_infos, strict=True):
             assert_same_infos(info, expected)
             if "terminal_observation" in expected:
