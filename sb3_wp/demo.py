@@ -122,7 +122,7 @@ def train_demo(
 def main(argv: list[str] | None = None) -> int:
     """
     Train WP with a barycentric policy on ``sb3_wp/CartPoleSwingUp-v1`` from the zero policy (the 17
-    sub-envs stepped as one batch by ``mujoco.rollout`` on ``--n-threads`` C threads), measuring the SNR
+    sub-envs stepped as one ``mujoco.batch.Batch`` on ``--n-threads`` C threads), measuring the SNR
     of its updates as it goes, then evaluate it, plot its learning curve and SNR and render a GIF of one
     episode.
 

@@ -136,9 +136,10 @@ def make_swingup_vec_env(
 
     :param n_envs: number of sub-envs
     :param seed: seed of the first reset (sub-env ``i`` gets ``seed + i``), or None
-    :param vec_env: ``"rollout"`` (:func:`~sb3_wp.envs.make_rollout_vec_env`: one ``mujoco.rollout`` call
-        per step) or ``"dummy"`` (SB3's ``make_vec_env``); both give the same trajectories bit for bit
-    :param n_threads: threads of the rollout pool (None: the calling thread); ignored by ``"dummy"``
+    :param vec_env: ``"rollout"`` (:func:`~sb3_wp.envs.make_rollout_vec_env`: one ``mujoco.batch.Batch``
+        call per step) or ``"dummy"`` (SB3's ``make_vec_env``); both give the same trajectories bit for bit
+    :param n_threads: threads of the batch (None: the batch env's default, the calling thread for the
+        cart-pole); ignored by ``"dummy"``
     :param env_id: the swing-up's version
     :return: the vector env
     """
