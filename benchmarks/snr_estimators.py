@@ -80,7 +80,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument(
         "--updates",
-        type=integer_at_least(2, " (a window's SNR is a ratio of means over its updates)"),
+        type=integer_at_least(
+            20, " (in shorter windows the update-level SNR of the noisy probe runs can be undefined)"
+        ),
         default=None,
         help="scored updates of every configuration's window (default: each configuration's own, 200 to 800)",
     )

@@ -41,8 +41,9 @@ REFUSED = [
     ),
     (
         "snr_estimators",
-        ["--updates", "1"],
-        "argument --updates: expected an integer >= 2 (a window's SNR is a ratio of means over its updates), got '1'",
+        ["--updates", "19"],
+        "argument --updates: expected an integer >= 20 (in shorter windows the update-level SNR of the noisy probe "
+        "runs can be undefined), got '19'",
     ),
     ("throughput", ["--repeats", "0"], "argument --repeats: expected an integer >= 1, got '0'"),
     (
