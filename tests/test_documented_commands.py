@@ -47,8 +47,8 @@ FREE_PORT = object()
 #: (added where the page leaves the option to its default), or KEEP. An option a page gives that its command's
 #: entry does not list fails the accounting test: every budget is set here. ``"python"`` holds the parameters of
 #: the library's functions that Python code on the pages calls (blocks, ``python -c``, ``python -``), capped
-#: while it runs: ``total_timesteps`` and ``n_updates`` at most the value, ``seeds`` and ``amplitudes`` their
-#: first elements, ``n_samples`` at most the value, ``quick`` forced.
+#: while it runs: counts at most the value (one update: training stops at the first update boundary), sequences
+#: of ``seeds`` and ``amplitudes`` their first elements, ``quick`` forced.
 TINY: dict[str, dict] = {
     "sb3-wp train": {
         "-n": "1000",
@@ -60,17 +60,18 @@ TINY: dict[str, dict] = {
         **dict.fromkeys(("--num-threads", "--eval-env-kwargs"), KEEP),
     },
     "sb3-wp enjoy": {"-n": "100", "--env": KEEP, "--no-render": KEEP},
-    "sb3-wp plot": dict.fromkeys(("--env", "-y", "-o"), KEEP),
+    # A rolling window of 2 training episodes: a tiny run has fewer than the default 10.
+    "sb3-wp plot": {"-w": "2", **dict.fromkeys(("--env", "-y", "-o"), KEEP)},
     "sb3-wp compare": {
         "--seeds": "1",
         "--budget": "1000",
         "--n-evals": "1",
         "--eval-episodes": "1",
-        **dict.fromkeys(("--env", "--algos", "--workers", "--out", "--resume", "--evaluator"), KEEP),
+        **dict.fromkeys(("--env", "--algos", "--workers", "--out", "--resume", "--evaluator", "--cluster"), KEEP),
     },
     "sb3-wp reproduce": {
         "--quick": FLAG,
-        **dict.fromkeys(("--workers", "--out", "--resume", "--noise-std", "--evaluator", "--strict"), KEEP),
+        **dict.fromkeys(("--workers", "--out", "--resume", "--noise-std", "--evaluator", "--strict", "--cluster"), KEEP),
     },
     # Two updates: the demo's SNR panel plots the standard error of a window, which one update does not have.
     "sb3-wp demo": {"--timesteps": "6800", "--out": KEEP, "--n-threads": KEEP},
@@ -87,7 +88,7 @@ TINY: dict[str, dict] = {
     "python -m benchmarks.barycentric": {"--repeats": "1", "--calls": "2"},
     "python -m benchmarks.plate": {"--repeats": "1", "--candidates": "2"},
     "python -m benchmarks.demo": {"--repeats": "1", "--timesteps": "3400"},
-    "python -m benchmarks.snr_estimators": {"--seeds": "2", "--updates": "2"},
+    "python -m benchmarks.snr_estimators": {"--seeds": "2", "--updates": "20"},
     "python -m benchmarks.ray": {"--repeats": "1", "--updates": "2"},
     # The dashboard's fixed port would collide with any other Ray on the machine.
     "ray start": {"--head": KEEP, "--port": FREE_PORT, "--num-cpus": "3", "--include-dashboard": "false"},
@@ -98,7 +99,15 @@ TINY: dict[str, dict] = {
     "mkdir": {"-p": KEEP},
     "awk": {"-F,": KEEP},
     "tensorboard": {"--inspect": FLAG, "--logdir": KEEP},
-    "python": {"total_timesteps": 1, "n_updates": 1, "seeds": 2, "amplitudes": 2, "n_samples": 4000, "quick": True},
+    "python": {
+        "total_timesteps": 1,
+        "timesteps": 1,
+        "n_updates": 1,
+        "seeds": 2,
+        "amplitudes": 2,
+        "n_samples": 4000,
+        "quick": True,
+    },
 }
 
 #: Commands that cannot run here as written, with the reason, and the tiny form that runs in their place (None:
@@ -357,9 +366,9 @@ def cap(name, value):
     limit = CAPS[name]
     if isinstance(limit, bool):
         return limit
-    if name in ("seeds", "amplitudes"):
-        return value[:limit] if hasattr(value, "__getitem__") else list(value)[:limit]
-    return value if value is None else min(value, limit)
+    if value is None or isinstance(value, int):
+        return value if value is None else min(value, limit)
+    return value[:limit] if hasattr(value, "__getitem__") else list(value)[:limit]
 
 
 def capped(function):
@@ -663,3 +672,20 @@ def test_every_documented_command_runs(tmp_path):
             stop_head(folder)
             shutil.rmtree(folder, ignore_errors=True)
     assert not failures, f"{len(failures)} documented commands failed:\n\n" + "\n\n".join(failures)
+
+
+def test_the_shim_caps_the_budgets_of_python_code(tmp_path):
+    environment = run_environment(tmp_path, tmp_path)
+    environment["PYTHONPATH"] = environment["DOCUMENTED_COMMANDS_SHIM"]
+    code = (
+        "from sb3_wp import WeightPerturbation\n"
+        "from sb3_wp.experiments.plate import learning_curves\n"
+        "model = WeightPerturbation('LinearPolicy', 'sb3_wp/QuadraticBowl-v0', n_perturbations=2, seed=0)\n"
+        "model.learn(1_000_000)\n"
+        "curves = learning_curves(('gaussian',), range(20), n_updates=20)\n"
+        "print(model.num_timesteps, curves['gaussian'].shape)\n"
+    )
+    result = subprocess.run([sys.executable, "-c", code], env=environment, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    # One update of 3 one-step episodes; 2 seeds of the plate's curve, before and after its one update.
+    assert result.stdout.split() == ["3", "(2,", "2)"]
