@@ -532,33 +532,58 @@ def learning_curves(
         algo_dirs = [root / algo for algo in algos]
     else:
         algo_dirs = sorted(path for path in root.iterdir() if path.is_dir()) if root.is_dir() else []
-    read = _eval_curve if y_axis == "eval" else _train_curve
-    curves = {}
+    curves, too_short = {}, {}
     for algo_dir in algo_dirs:
         for run in sorted(path for path in algo_dir.glob(f"{env_name}_*") if path.is_dir()):
-            curve = read(run, x_axis, window)
-            if curve is not None:
-                curves[f"{algo_dir.name}/{run.name}"] = curve
+            name = f"{algo_dir.name}/{run.name}"
+            curve = _eval_curve(run) if y_axis == "eval" else _train_episodes(run, x_axis)
+            if curve is None:
+                continue
+            if y_axis == "train":
+                if len(curve[0]) < window:
+                    too_short[name] = len(curve[0])
+                    continue
+                curve = _rolling_mean(*curve, window)
+            curves[name] = curve
     if not curves:
-        raise ConfigError(f"no {y_axis} curves for {env_id} under {root} (algorithms: {algos or 'all'})")
+        raise ConfigError(
+            f"no {y_axis} curves for {env_id} under {root} (algorithms: {algos or 'all'})"
+            + _window_hint(too_short, window)
+        )
     return curves
 
 
-def _eval_curve(run: Path, x_axis: str, window: int) -> tuple[np.ndarray, np.ndarray] | None:
+def _window_hint(too_short: dict[str, int], window: int) -> str:
+    """What to do where the runs there are have fewer training episodes than the rolling window."""
+    if not too_short:
+        return ""
+    counts = ", ".join(f"{name} has {count}" for name, count in too_short.items())
+    most = max(too_short.values())
+    advice = f"use -w {most} or less" if most > 0 else "no training episode has ended yet"
+    return f": fewer training episodes than the window of {window} (-w): {counts}; {advice}"
+
+
+def _eval_curve(run: Path) -> tuple[np.ndarray, np.ndarray] | None:
     if not (run / "evaluations.npz").is_file():
         return None
     data = np.load(run / "evaluations.npz")
     return data["timesteps"], data["results"].mean(axis=1)
 
 
-def _train_curve(run: Path, x_axis: str, window: int) -> tuple[np.ndarray, np.ndarray] | None:
+def _train_episodes(run: Path, x_axis: str) -> tuple[np.ndarray, np.ndarray] | None:
+    """:return: every training episode's end (env steps or hours) and return, None without monitor files"""
     # Imported here: SB3's monitor reader needs pandas, which training does not.
     from stable_baselines3.common.monitor import LoadMonitorResultsError, load_results
-    from stable_baselines3.common.results_plotter import X_TIMESTEPS, X_WALLTIME, ts2xy, window_func
+    from stable_baselines3.common.results_plotter import X_TIMESTEPS, X_WALLTIME, ts2xy
 
     try:
         frame = load_results(str(run))
     except LoadMonitorResultsError:
         return None
-    x, y = ts2xy(frame, X_TIMESTEPS if x_axis == "steps" else X_WALLTIME)
-    return window_func(x, y, window, np.mean) if len(x) >= window else None
+    return ts2xy(frame, X_TIMESTEPS if x_axis == "steps" else X_WALLTIME)
+
+
+def _rolling_mean(x: np.ndarray, y: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    from stable_baselines3.common.results_plotter import window_func
+
+    return window_func(x, y, window, np.mean)

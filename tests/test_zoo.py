@@ -105,6 +105,21 @@ def test_plot_writes_learning_curves(pendulum_run):
         assert out.stat().st_size > 0
 
 
+def test_plot_with_fewer_episodes_than_the_window_says_how_many_and_suggests_w(pendulum_run, capsys):
+    folder, _ = pendulum_run
+    (monitor,) = (folder / "logs" / "wp" / "Pendulum-v1_1").glob("*.monitor.csv")
+    n_episodes = len(monitor.read_text().splitlines()) - 2  # the JSON header and the column names
+    assert 1 <= n_episodes < 10
+    code = plot(["--env", "Pendulum-v1", "-f", str(folder / "logs"), "-y", "train", "-o", str(folder / "short.png")])
+    assert code == 2
+    assert capsys.readouterr().err == (
+        f"sb3-wp plot: error: no train curves for Pendulum-v1 under {folder / 'logs'} (algorithms: all): fewer "
+        f"training episodes than the window of 10 (-w): wp/Pendulum-v1_1 has {n_episodes}; use -w {n_episodes} or "
+        "less\n"
+    )
+    assert not (folder / "short.png").exists()
+
+
 def test_learning_curves_are_the_rolling_mean_of_the_monitor_file(pendulum_run):
     folder, _ = pendulum_run
     run = folder / "logs" / "wp" / "Pendulum-v1_1"
