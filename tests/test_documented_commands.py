@@ -71,7 +71,9 @@ TINY: dict[str, dict] = {
     },
     "sb3-wp reproduce": {
         "--quick": FLAG,
-        **dict.fromkeys(("--workers", "--out", "--resume", "--noise-std", "--evaluator", "--strict", "--cluster"), KEEP),
+        **dict.fromkeys(
+            ("--workers", "--out", "--resume", "--noise-std", "--evaluator", "--strict", "--cluster"), KEEP
+        ),
     },
     # Two updates: the demo's SNR panel plots the standard error of a window, which one update does not have.
     "sb3-wp demo": {"--timesteps": "6800", "--out": KEEP, "--n-threads": KEEP},
