@@ -5,8 +5,13 @@ import sys
 import gymnasium as gym
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, settings
 
 import sb3_wp  # noqa: F401  (registers the envs)
+
+# A verdict must not depend on the machine's load: no per-example deadline, no health check on generation speed.
+settings.register_profile("sb3_wp", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+settings.load_profile("sb3_wp")
 
 
 class StepCounter(gym.Wrapper):
@@ -81,7 +86,6 @@ def run_python(backend: str, *args: str) -> subprocess.CompletedProcess:
         env={**os.environ, "MUJOCO_GL": backend, "PYOPENGL_PLATFORM": backend},
         capture_output=True,
         text=True,
-        timeout=120,
     )
 
 

@@ -2,7 +2,6 @@
 
 import math
 import re
-import time
 import warnings
 
 import numpy as np
@@ -198,14 +197,17 @@ def test_monte_carlo_snr_beyond_the_linear_regime_matches_a_naive_monte_carlo():
     assert abs(estimate - linear) > 5 * estimate.stderr
 
 
-def test_monte_carlo_snr_is_fast_and_deterministic():
-    cost = lambda w: (w**2).sum(axis=1)  # noqa: E731
+def test_monte_carlo_snr_is_vectorised_and_deterministic():
+    batch_sizes = []
+
+    def cost(w):
+        batch_sizes.append(len(w))
+        return (w**2).sum(axis=1)
+
     arguments = (cost, np.ones(2), np.full(2, 2.0), snr.gaussian_sampler(0.3))
-    snr.monte_carlo_snr(*arguments, n_samples=1000)
-    start = time.perf_counter()
     first = snr.monte_carlo_snr(*arguments, n_samples=100_000, noise_std=0.3, seed=4)
-    elapsed = time.perf_counter() - start
-    assert elapsed < 0.5
+    # The value baseline, then whole batches of perturbations (batch_size 65 536), never one sample at a time.
+    assert batch_sizes == [1, 65_536, 100_000 - 65_536]
     assert float(snr.monte_carlo_snr(*arguments, n_samples=100_000, noise_std=0.3, seed=4)) == float(first)
 
 

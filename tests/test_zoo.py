@@ -258,7 +258,7 @@ def test_console_script_bad_noise_exits_non_zero_without_traceback(tmp_path):
     result = subprocess.run(
         [Path(sys.executable).with_name("sb3-wp"), "train", "--env", "Pendulum-v1", "-conf", str(config),
          "-f", str(tmp_path / "logs"), "--verbose", "0"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True, text=True,
     )  # fmt: skip
     assert result.returncode != 0
     assert "Traceback" not in result.stderr
