@@ -142,6 +142,13 @@ def test_seeding_and_monitor_file_as_make_vec_env(tmp_path):
     assert lengths and log["l"].tolist() == lengths
 
 
+def test_vec_env_kwargs_reach_the_batch_env():
+    # The time limit given to the batch env instead of gym.make: the same episodes.
+    ours = make_batch_vec_env("Swimmer-v5", 2, seed=1, vec_env_kwargs={"max_episode_steps": 7})
+    reference = reference_vec_env("Swimmer-v5", 2, seed=1, env_kwargs={"max_episode_steps": 7})
+    assert run_side_by_side(ours, reference, n_steps=29, seed=0) == (0, 8)
+
+
 @pytest.mark.parametrize(
     ("env_kwargs", "named"),
     [
