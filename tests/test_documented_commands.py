@@ -8,6 +8,7 @@ cannot shrink fails the accounting test unless :data:`NOT_RUN` lists it with the
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import re
@@ -158,6 +159,10 @@ READS = {
     "runs/compare_plate10/": "--out runs/compare_plate10",
     "runs/reshape_grid/reshape-runs": "reshape-duel",
 }
+
+#: Commands that rewrite a file they share (the benchmarks rewrite their section of docs/BENCHMARKS.md): their
+#: groups run one after another.
+SHARED_WRITERS = ("python -m benchmarks.", "sb3-wp bench")
 
 #: What a command says it writes: a pattern of its text -> the files it must leave (``{0}``: the pattern's group).
 OUTPUTS = [
@@ -480,6 +485,13 @@ def plan(port: int) -> tuple[list[Group], list[str]]:
                     for other, candidate in enumerate(ordered[:index])
                     if any(producer in runs for _, runs in candidate.commands)
                 }
+    writers = [
+        index
+        for index, group in enumerate(ordered)
+        if any(writer in runs for _, runs in group.commands for writer in SHARED_WRITERS)
+    ]
+    for earlier, later in itertools.pairwise(writers):
+        ordered[later].after.add(earlier)
     return ordered, problems
 
 
