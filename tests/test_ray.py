@@ -1,5 +1,6 @@
 """The Ray back-end: same weights as the local loop and on any worker layout, faults, save/load, zoo, no Ray."""
 
+import json
 import os
 import signal
 import socket
@@ -385,6 +386,22 @@ def test_evaluator_ray_with_worker_processes_is_refused_in_one_line(main, capsys
     assert capsys.readouterr().err.endswith(
         "error: --evaluator ray runs each run's candidates in parallel: use it with --workers 1\n"
     )
+
+
+def test_compare_with_evaluator_ray_on_the_cartpoles_batch_env_gives_the_local_curve(tmp_path, monkeypatch):
+    argv = ["--env", CARTPOLE, "--algos", "wp", "--seeds", "1", "--budget", "10100", "--n-evals", "3",
+            "--eval-episodes", "1"]  # fmt: skip
+    runs = {}
+    for evaluator in ("vec_env", "ray"):
+        if evaluator == "ray":
+            # One worker with all 17 sub-envs: the local loop's layout, so its callbacks see the same env-step counts.
+            monkeypatch.setitem(compare_module.VARIANTS, "wp", ("wp", {"evaluator_kwargs": {"num_workers": 1}}))
+        assert compare_main([*argv, "--evaluator", evaluator, "--out", str(tmp_path / evaluator)]) == 0
+        report = json.loads((tmp_path / evaluator / "compare_sb3_wp-CartPoleSwingUp-v0.json").read_text())
+        (runs[evaluator],) = report["runs"]
+    for key in ("steps", "returns", "success_rates"):
+        assert runs["ray"][key] == runs["vec_env"][key]
+    assert runs["ray"]["returns"][-1] != runs["ray"]["returns"][0]
 
 
 def test_evaluator_reaches_the_runs_of_compare_and_reproduce(monkeypatch):
