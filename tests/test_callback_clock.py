@@ -97,6 +97,31 @@ def test_the_open_loop_path_fires_callbacks_at_the_env_steps_of_the_step_api(n_e
     assert len(reference["calls"]) == total_timesteps // n_envs
 
 
+def test_where_the_episodes_leave_sub_envs_idle_the_open_loop_path_counts_the_running_ones():
+    # 5 episodes on 2 sub-envs: the step API idles one sub-env for the last episode and counts its steps.
+    model = plate_model(2)
+    candidates = model.policy.flat_parameters().repeat(5, 1)
+    calls = {}
+    for evaluator_class in (OpenLoopEvaluator, VecEnvEvaluator):
+        log = []
+
+        def hook(n_env_steps, step_locals, log=log):
+            log.append((n_env_steps, step_locals["jobs"].tolist(), (step_locals["dones"] & (step_locals["jobs"] >= 0))))
+            return True
+
+        evaluation = evaluator_class(model.get_env(), model.policy).evaluate(candidates, 1, hook)
+        calls[evaluator_class] = log
+        assert evaluation.n_steps == sum(n for n, _, _ in log)
+    fast, slow = calls[OpenLoopEvaluator], calls[VecEnvEvaluator]
+    assert len(fast) == len(slow) == 3 * PLATE_STEPS
+    # The same jobs on the same sub-envs at every step, each ending at the same step; the open-loop path counts
+    # the steps of the sub-envs running one.
+    assert [jobs for _, jobs, _ in fast] == [jobs for _, jobs, _ in slow]
+    assert [done.tolist() for _, _, done in fast] == [done.tolist() for _, _, done in slow]
+    assert [n for n, _, _ in fast] == [sum(job >= 0 for job in jobs) for _, jobs, _ in slow]
+    assert [n for n, _, _ in slow] == [2] * len(slow)
+
+
 def test_a_stop_inside_an_open_loop_update_stops_where_the_step_api_stops(tmp_path):
     stop_at = 5 * PLATE_STEPS + 2 * PLATE_STEPS + 17  # inside the third episode of the second update
     runs = {}
