@@ -54,9 +54,12 @@ def default_threads(model: mujoco.MjModel, num_envs: int, frame_skip: int) -> in
     """
     The threads :class:`RolloutVecEnv` steps on when not told: the calling thread alone where a batch step is
     cheap, every core where it is costly (:data:`POOL_WORK`). Handing a call out to a pool and waking its threads
-    costs some microseconds per call, which only a batch step with enough physics in it repays. A rule of the
-    model's size and the batch rather than a timing, so that nothing depends on the machine's load (the
-    trajectories are bitwise the same at any thread count; only the speed depends on it).
+    costs some microseconds per call, which only a batch step with enough physics in it repays: a 2-thread pool
+    stepped 17 cart-poles (work 272) 0.74x as fast as the calling thread on a 2-core machine
+    (``python -m benchmarks.envs``, docs/BENCHMARKS.md), while a HalfCheetah-v5 control step (5 Euler steps
+    with contacts) costs several times a cart-pole's. A rule of the model's size and the batch rather than a
+    timing, so that nothing depends on the machine's load (the trajectories are bitwise the same at any thread
+    count; only the speed depends on it).
 
     :param model: the model
     :param num_envs: simulations in the batch
@@ -95,8 +98,8 @@ class RolloutVecEnv(VecEnv):
         :func:`~sb3_wp.envs.mujoco_batch.register_batch_task`
     :param num_envs: number of sub-envs
     :param n_threads: threads of the batch, the calling thread included; 0 or 1: the calling thread alone; None
-        (the default): :func:`default_threads`, the calling thread where a batch step is cheap (17 cart-poles:
-        a 2-thread batch stepped them 0.74x as fast on a 2-core machine) and every core where it is costly
+        (the default): :func:`default_threads`, the calling thread where a batch step is cheap (17 cart-poles) and
+        every core where it is costly (16 HalfCheetahs)
     :param max_episode_steps: time limit (default: the registered one; None there means no limit)
     :param env_kwargs: keyword arguments of ``gym.make`` for every sub-env
     """
@@ -419,23 +422,26 @@ class RolloutVectorEnv(VectorEnv):
             self.single_action_space.seed(seed)
             self.action_space.seed(seed)
         observations = np.empty((self.num_envs, *self.single_observation_space.shape))
+        infos: dict[str, Any] = {}
         for index in range(self.num_envs):
-            observations[index], _ = self.vec_env._reset_sub_env(index, seeds[index], options)
-        return observations, {}
+            observations[index], info = self.vec_env._reset_sub_env(index, seeds[index], options)
+            infos = self._add_info(infos, info, index)
+        return observations, infos
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         observations, rewards, terminated, truncated, columns, masks = self.vec_env.step_arrays(actions)
         done = terminated | truncated
         present = {key: masks.get(key, np.ones(self.num_envs, dtype=bool)) for key in columns}
         # As gymnasium's SAME_STEP vector envs: a finished sub-env's step info moves to final_info, and its
-        # top-level info is that of the reset (empty).
+        # top-level info is that of the reset.
         infos = _masked(columns, {key: mask & ~done for key, mask in present.items()})
         if done.any():
             final_info = _masked(columns, {key: mask & done for key, mask in present.items()})
             final_obs = np.full(self.num_envs, None, dtype=object)
             for index in np.flatnonzero(done):
                 final_obs[index] = observations[index].copy()
-                observations[index], _ = self.vec_env._reset_sub_env(index)
+                observations[index], reset_info = self.vec_env._reset_sub_env(index)
+                infos = self._add_info(infos, reset_info, index)
             infos.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
         return observations, rewards, terminated, truncated, infos
 
