@@ -194,6 +194,8 @@ INLINE_COMMAND = re.compile(r"^(sb3-wp|python3?|make|nice|awk|ray|tensorboard|pi
 
 @dataclass(frozen=True)
 class Command:
+    """One command as a page writes it, and where."""
+
     page: str
     line: int
     text: str
@@ -296,7 +298,7 @@ def uncommented(text: str) -> str:
 
 
 class NotShrinkable(ValueError):
-    pass
+    """A command whose program or option :data:`TINY` has no entry for."""
 
 
 def program_of(words: list[str]) -> tuple[list[str], str, list[str]]:
@@ -601,6 +603,8 @@ def run_groups(groups: list[Group], work: Path, environment: dict[str, str], clu
             if problem:
                 with lock:
                     failures.append(problem)
+        if "RAY_ADDRESS" in env:  # the page's ``ray stop``, on the head of this group only (see NOT_RUN)
+            stop_head(cluster)
 
     pending = list(range(len(groups)))
     while pending or running:
