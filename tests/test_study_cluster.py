@@ -67,6 +67,17 @@ def test_local_starts_a_ray_sized_by_workers_and_stops_it():
     assert not ray.is_initialized()
 
 
+def square(seed):
+    return seed**2
+
+
+def test_a_study_read_back_whole_starts_no_ray(tmp_path, monkeypatch):
+    tasks = [dict(seed=seed) for seed in range(3)]
+    assert run_tasks(square, tasks, workers=1, desc="test", cache=tmp_path) == [0, 1, 4]
+    monkeypatch.setattr(ray, "init", lambda *args, **kwargs: pytest.fail("Ray was started"))
+    assert run_tasks(square, tasks, workers=1, desc="test", cache=tmp_path, cluster="local") == [0, 1, 4]
+
+
 def test_reproduce_on_a_local_ray_writes_what_one_local_process_writes(local_ray, tmp_path):
     assert reproduce_main(["fig1a", "--quick", "--out", str(tmp_path / "local")]) == 0
     assert reproduce_main(["fig1a", "--quick", "--out", str(tmp_path / "ray"), "--cluster", "local"]) == 0

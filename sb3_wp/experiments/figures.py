@@ -32,7 +32,8 @@ class RunOptions:
 
     :param quick: the CI-sized run (≤ 2 minutes on a 2-core machine) instead of the full one
     :param seeds: independent runs (or Monte Carlo samples per point) overriding the figure's default
-    :param workers: worker processes for the figure's tasks (1: run in this process)
+    :param workers: worker processes for the figure's tasks (1: run in this process); with ``cluster="local"``,
+        the CPUs of the Ray started for them
     :param noise_std: the env's evaluation noise, for the figures that have one (fig4); None for the
         figure's default
     :param evaluator: candidate evaluator of the figures that train ``WeightPerturbation`` on an env
@@ -237,6 +238,8 @@ def _in_processes(
 def _on_ray(
     function: Callable[..., Any], tasks: Sequence[dict[str, Any]], cluster: str, workers: int
 ) -> Iterator[tuple[int, Any]]:
+    if not tasks:  # all read back: no Ray to start
+        return
     import ray
 
     started = not ray.is_initialized()
