@@ -282,6 +282,30 @@ def test_ppo_on_the_plate_learns_the_same_weights_as_on_dummy_vec_env():
     assert all(info["r"] > 0 for info in ours.ep_info_buffer), "the plate turned and the episodes were scored"
 
 
+def test_open_loop_plate_policies_keep_their_fast_path_on_the_batch_env():
+    from sb3_wp.evaluation import OpenLoopEvaluator, VecEnvEvaluator, make_evaluator
+    from sb3_wp.policies import SplinePolicy, smoothed_square_wave
+
+    # Without measurement noise: the closed loop draws each sub-env's from its own generator, the open loop all
+    # episodes' from sub-env 0's.
+    env_kwargs = dict(PLATE_KWARGS, noise_std=0.0)
+    batch_env = RolloutVecEnv(PLATE_ID, 3, env_kwargs=env_kwargs)
+    policy = SplinePolicy(batch_env.observation_space, batch_env.action_space)
+    rng = np.random.default_rng(0)
+    candidates = th.as_tensor(np.array(smoothed_square_wave()) + 0.3 * rng.standard_normal((3, 5)), dtype=th.float32)
+    evaluator = make_evaluator(batch_env, policy)
+    assert isinstance(evaluator, OpenLoopEvaluator)
+    fast = evaluator.evaluate(candidates, 2, lambda n_env_steps, step_locals: True, seed=7)
+    reference = OpenLoopEvaluator(make_vec_env(PLATE_ID, n_envs=3, env_kwargs=env_kwargs), policy)
+    np.testing.assert_array_equal(
+        fast.episode_returns, reference.evaluate(candidates, 2, lambda *_: True, seed=7).episode_returns
+    )
+    # Closed loop through the batch: the same episodes, rewards stored as float32 as in every SB3 VecEnv.
+    stepped = VecEnvEvaluator(batch_env, policy).evaluate(candidates, 2, lambda *_: True, seed=7)
+    np.testing.assert_allclose(stepped.episode_returns, fast.episode_returns, rtol=1e-6)
+    assert np.unique(fast.episode_returns).size == 6
+
+
 def test_evaluate_policy_sees_monitor_episodes():
     model = WeightPerturbation("LinearPolicy", make_rollout_vec_env(ENV_ID, 2, n_threads=2), seed=0)
     returns, lengths = evaluate_policy(
