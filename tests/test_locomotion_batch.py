@@ -6,11 +6,12 @@ import gymnasium as gym
 import numpy as np
 import pandas as pd
 import pytest
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 from sb3_wp import WeightPerturbation
-from sb3_wp.envs import make_batch_vec_env
+from sb3_wp.envs import RolloutVectorEnv, make_batch_vec_env
 from sb3_wp.envs.locomotion import LOCOMOTION_TASKS
 from sb3_wp.envs.mujoco_batch import BATCH_TASKS
 from sb3_wp.experiments.compare import main as compare_main
@@ -86,6 +87,55 @@ def test_each_sub_env_is_gymnasiums_env_bit_for_bit(env_id, n_threads):
     terminations, truncations = run_side_by_side(ours, reference, n_steps=300, seed=n_threads)
     assert truncations > 0
     assert (terminations > 0) == (env_id in TERMINATING_IDS)
+
+
+def gymnasium_env(env_id: str, max_episode_steps: int) -> gym.Env:
+    """
+    ``gym.make(env_id, max_episode_steps=...)`` with gymnasium's own ``TimeLimit``: importing rl_zoo3 (as the zoo
+    tests do) replaces it by a subclass that neither truncates an episode terminating at the limit nor leaves
+    ``info`` alone.
+    """
+    time_limit = next(cls for cls in gym.wrappers.TimeLimit.__mro__ if cls.__module__ == "gymnasium.wrappers.common")
+    return time_limit(gym.make(env_id).env, max_episode_steps)
+
+
+def assert_same_vector_infos(infos, expected) -> None:
+    """Gymnasium's vector ``infos``: arrays over sub-envs with their ``_key`` masks, final observations and infos."""
+    assert sorted(infos) == sorted(expected)
+    for key, value in expected.items():
+        if isinstance(value, dict):
+            assert_same_vector_infos(infos[key], value)
+        elif key == "final_obs":
+            assert [bits(obs) for obs in infos[key] if obs is not None] == [
+                bits(obs) for obs in value if obs is not None
+            ]
+        else:
+            assert bits(infos[key]) == bits(value), key
+
+
+@pytest.mark.parametrize("env_id", LOCOMOTION_IDS)
+def test_float64_rewards_and_episode_ends_as_gymnasiums_vector_env(env_id):
+    # The SB3 VecEnv rounds rewards to float32; gymnasium's vector API keeps the float64 reward of every step.
+    ours = RolloutVectorEnv(env_id, N_ENVS, n_threads=2, max_episode_steps=25)
+    reference = SyncVectorEnv([partial(gymnasium_env, env_id, 25)] * N_ENVS, autoreset_mode=AutoresetMode.SAME_STEP)
+    observations, infos = ours.reset(seed=8)
+    expected_observations, expected_infos = reference.reset(seed=8)
+    assert bits(observations) == bits(expected_observations)
+    assert_same_vector_infos(infos, expected_infos)
+    rng = np.random.default_rng(4)
+    low, high = reference.single_action_space.low, reference.single_action_space.high
+    ends = np.zeros(2, dtype=np.int64)
+    for _ in range(200):
+        actions = rng.uniform(1.2 * low, 1.2 * high, (N_ENVS, *low.shape)).astype(np.float32)
+        observations, rewards, terminated, truncated, infos = ours.step(actions.copy())
+        expected = reference.step(actions)
+        assert bits(observations) == bits(expected[0])
+        assert rewards.dtype == np.float64 and bits(rewards) == bits(expected[1])
+        np.testing.assert_array_equal(terminated, expected[2])
+        np.testing.assert_array_equal(truncated, expected[3])
+        assert_same_vector_infos(infos, expected[4])
+        ends += terminated.sum(), truncated.sum()
+    assert ends[1] > 0 and (ends[0] > 0) == (env_id in TERMINATING_IDS)
 
 
 @pytest.mark.parametrize("env_id", LOCOMOTION_IDS)
