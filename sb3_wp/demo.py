@@ -17,7 +17,7 @@ from sb3_wp.experiments.swingup import (
     record_gif,
     train_swingup,
 )
-from sb3_wp.plotting import Curve, Panel, plot_panels, read_scalars
+from sb3_wp.plotting import Curve, Panel, Shading, plot_panels, read_scalars
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -35,7 +35,9 @@ ENV_ID = "sb3_wp/CartPoleSwingUp-v1"
 def learning_curve_figure(run_dir: str | Path, path: str | Path) -> Figure:
     """
     The demo's picture from its TensorBoard run: the return of the current weights, and below it the
-    SNR of the updates (measured, with its standard-error band, beside the closed form) against env steps.
+    SNR of the updates (measured, with its standard-error band, beside the closed form) against env steps,
+    on a linear axis scaled to the theory and to the windows the run resolves; the windows whose band
+    reaches zero (:func:`resolved_windows`) are shaded, their band running off the axis where it is wide.
 
     :param run_dir: the TensorBoard run (``model.logger.dir``)
     :param path: the PNG to write
@@ -52,6 +54,8 @@ def learning_curve_figure(run_dir: str | Path, path: str | Path) -> Figure:
     _, n_params = read_scalars(run_dir, "snr/n_params")
     # Eq. 14 as the noise grows: whatever the number of perturbations averaged, the SNR falls to 1/(N − 1).
     random_walk = snr.random_walk_snr(int(n_params[-1]))
+    resolved = resolved_windows(measured, stderr)
+    top = 1.5 * max(float(theory.max()), random_walk, *(measured + stderr)[resolved])
     snr_panel = Panel(
         [
             Curve("measured (update as applied)", snr_steps, measured, stderr=stderr),
@@ -59,11 +63,42 @@ def learning_curve_figure(run_dir: str | Path, path: str | Path) -> Figure:
             Curve("random walk 1/(N − 1): noise-dominated", snr_steps[[0, -1]], [random_walk] * 2, linestyle=":"),
         ],
         "SNR  E|Δw∥|² / E|Δw⊥|²",
-        yscale=None,
+        ylim=(-top / 2, top),
+        shading=Shading(
+            f"band reaches 0: not resolved ({np.count_nonzero(~resolved)} of {len(resolved)} windows)",
+            _stretches(snr_steps, ~resolved),
+        ),
     )
     return plot_panels(
         [return_panel, snr_panel], path, xlabel="env steps", title="WP, barycentric policy, cart-pole swing-up"
     )
+
+
+def resolved_windows(measured: np.ndarray, stderr: np.ndarray) -> np.ndarray:
+    """
+    :param measured: the SNR estimate of every window
+    :param stderr: its standard error (NaN where it has none)
+    :return: whether each window resolves the SNR: its ±1 standard-error band lies above zero
+    """
+    with np.errstate(invalid="ignore"):
+        return np.asarray(measured) - np.asarray(stderr) > 0
+
+
+def _stretches(steps: np.ndarray, selected: np.ndarray) -> list[tuple[float, float]]:
+    """The x stretches of the selected points, each reaching halfway to its neighbours, neighbours merged."""
+    if len(steps) == 1:
+        return [(float(steps[0]) - 0.5, float(steps[0]) + 0.5)] if selected[0] else []
+    edges = np.concatenate(
+        [[1.5 * steps[0] - 0.5 * steps[1]], (steps[1:] + steps[:-1]) / 2, [1.5 * steps[-1] - 0.5 * steps[-2]]]
+    )
+    stretches: list[tuple[float, float]] = []
+    for index in np.flatnonzero(selected):
+        start, end = float(edges[index]), float(edges[index + 1])
+        if stretches and stretches[-1][1] == start:
+            stretches[-1] = (stretches[-1][0], end)
+        else:
+            stretches.append((start, end))
+    return stretches
 
 
 def snr_summary(callback: SNRCallback) -> str:

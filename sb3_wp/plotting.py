@@ -51,41 +51,35 @@ class Curve:
 
 
 @dataclass(frozen=True)
+class Shading:
+    """
+    Stretches of the x axis shaded across a panel, with one legend entry.
+
+    :param label: legend entry
+    :param intervals: ``(start, end)`` of every stretch
+    """
+
+    label: str
+    intervals: Sequence[tuple[float, float]]
+
+
+@dataclass(frozen=True)
 class Panel:
     """
     One set of axes of a figure.
 
     :param curves: what it shows
     :param ylabel: y-axis label
-    :param yscale: ``"linear"``, ``"log"``, ``"symlog"``, or None to choose from the values: ``"log"`` when
-        all are positive and span more than a decade, ``"symlog"`` (linear within the smallest magnitude
-        shown) when they also reach zero or below, ``"linear"`` otherwise
+    :param yscale: ``"linear"`` or ``"log"``
+    :param ylim: the y axis' ``(bottom, top)``, None to fit the curves; whatever lies beyond is cut at the edge
+    :param shading: stretches of the x axis to shade, or None
     """
 
     curves: Sequence[Curve]
     ylabel: str
-    yscale: str | None = "linear"
-
-    def _values(self, with_bands: bool) -> np.ndarray:
-        parts = [np.asarray(curve.y, dtype=np.float64) for curve in self.curves]
-        if with_bands:
-            banded = [curve for curve in self.curves if curve.stderr is not None]
-            parts += [curve.y + sign * curve.stderr for curve in banded for sign in (-1, 1)]
-        values = np.concatenate(parts)
-        return values[np.isfinite(values)]
-
-    def scale(self) -> tuple[str, dict[str, float]]:
-        """The y axis' scale and its matplotlib keyword arguments."""
-        if self.yscale is not None:
-            return self.yscale, {}
-        values = self._values(with_bands=True)
-        magnitudes = np.abs(self._values(with_bands=False))
-        magnitudes = magnitudes[magnitudes > 0]
-        if len(magnitudes) == 0 or np.abs(values).max() <= 10 * magnitudes.min():
-            return "linear", {}
-        if values.min() > 0:
-            return "log", {}
-        return "symlog", {"linthresh": float(magnitudes.min())}
+    yscale: str = "linear"
+    ylim: tuple[float, float] | None = None
+    shading: Shading | None = None
 
 
 def plot_panels(panels: Sequence[Panel], path: str | Path, xlabel: str, title: str) -> Figure:
@@ -105,7 +99,7 @@ def plot_panels(panels: Sequence[Panel], path: str | Path, xlabel: str, title: s
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    figure, axes_list = plt.subplots(len(panels), 1, figsize=(6, 1 + 3 * len(panels)), sharex=True, squeeze=False)
+    figure, axes_list = plt.subplots(len(panels), 1, figsize=(9, 1 + 3 * len(panels)), sharex=True, squeeze=False)
     for axes, panel in zip(axes_list[:, 0], panels, strict=True):
         for curve in panel.curves:
             (line,) = axes.plot(curve.x, curve.y, curve.linestyle, label=curve.label)
@@ -118,11 +112,16 @@ def plot_panels(panels: Sequence[Panel], path: str | Path, xlabel: str, title: s
                     alpha=0.2,
                     label=f"{curve.label} ± 1 s.e.",
                 )
-        scale, scale_kwargs = panel.scale()
-        axes.set_yscale(scale, **scale_kwargs)
+        if panel.shading is not None:
+            for index, (start, end) in enumerate(panel.shading.intervals):
+                axes.axvspan(start, end, color="0.85", zorder=0, label=panel.shading.label if index == 0 else None)
+        axes.set_yscale(panel.yscale)
+        if panel.ylim is not None:
+            axes.set_ylim(*panel.ylim)
         axes.set_ylabel(panel.ylabel)
         axes.grid(alpha=0.3)
-        axes.legend(fontsize="small")
+        # Beside the axes, so that the legend never hides a curve.
+        axes.legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1))
     axes_list[0, 0].set_title(title)
     axes_list[-1, 0].set_xlabel(xlabel)
     figure.tight_layout()
