@@ -143,12 +143,16 @@ def test_a_worker_killed_mid_study_costs_only_its_run_which_is_rerun(local_ray, 
         ]
 
 
-def test_resume_on_a_cluster_reads_finished_runs_back_and_keeps_the_new_ones(local_ray, tmp_path):
+def test_resume_on_a_cluster_reads_finished_runs_back_and_keeps_the_new_ones(local_ray, tmp_path, capsys):
     log, cache = str(tmp_path / "calls.log"), tmp_path / "runs"
     tasks = [dict(log=log, **task) for task in PLATE_TASKS]
     # A study stopped after two runs (in this process), resumed on Ray.
     first = run_tasks(logged_grid_run, tasks[:2], workers=1, desc="test", cache=cache)
+    capsys.readouterr()
     resumed = run_tasks(logged_grid_run, tasks, workers=1, desc="test", cache=cache, cluster="local")
+    # The progress bar counts the runs read back as finished, then each run as it arrives.
+    bar = capsys.readouterr().err
+    assert "0/4" not in bar and "2/4" in bar and "3/4" in bar and "4/4" in bar
     calls = [json.loads(line) for line in Path(log).read_text().splitlines()]
     assert sorted(call["seed"] for call in calls) == [0, 1, 2, 3]  # the first two were not run again
     # This process kept the runs that came back from Ray, as a local run keeps them.
