@@ -733,7 +733,7 @@ def test_make_rollout_vec_env_defaults_seeding_and_monitor_file(tmp_path):
     for _ in range(200):
         venv.step(np.zeros((2, 1), np.float32))
     venv.close()
-    log = pd.read_csv(monitor_dir / "rollout.monitor.csv", skiprows=1)
+    log = pd.read_csv(monitor_dir / "batch.monitor.csv", skiprows=1)
     assert list(log.columns) == ["r", "l", "t", "is_success"] and log["l"].tolist() == [200, 200]
 
 

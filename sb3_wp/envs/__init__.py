@@ -11,7 +11,7 @@ from sb3_wp.envs.flapping_plate_v0 import FlappingPlateEnv
 from sb3_wp.envs.locomotion import LOCOMOTION_TASKS
 from sb3_wp.envs.mujoco_batch import register_batch_task
 from sb3_wp.envs.quadratic_bowl_v0 import QuadraticBowlEnv
-from sb3_wp.envs.rollout_vec_env import RolloutVecEnv, RolloutVectorEnv, make_rollout_vec_env
+from sb3_wp.envs.rollout_vec_env import RolloutVecEnv, RolloutVectorEnv
 
 _ENVS = {
     "sb3_wp/QuadraticBowl-v0": dict(entry_point="sb3_wp.envs.quadratic_bowl_v0:QuadraticBowlEnv"),
@@ -31,6 +31,10 @@ _ENVS = {
         vector_entry_point=partial(RolloutVectorEnv, "sb3_wp/CartPoleSwingUp-v1"),
     ),
 }
+
+
+#: The older name of :func:`make_batch_vec_env`, from when the batch was stepped by ``mujoco.rollout``.
+make_rollout_vec_env = make_batch_vec_env
 
 
 def register_envs() -> None:

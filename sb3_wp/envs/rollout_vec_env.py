@@ -3,7 +3,8 @@
 :class:`RolloutVecEnv` is the SB3 ``VecEnv`` (what SB3, rl_zoo3 and weight perturbation train on);
 :class:`RolloutVectorEnv` presents the same batch through gymnasium's ``VectorEnv`` API and is what
 ``gym.make_vec(env_id, num_envs, vectorization_mode="vector_entry_point")`` returns;
-:func:`make_rollout_vec_env` is the counterpart of SB3's ``make_vec_env`` (episode statistics included).
+:func:`~sb3_wp.envs.make_batch_vec_env` (``make_rollout_vec_env``, its older name) is the counterpart of SB3's
+``make_vec_env`` (episode statistics included).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 from stable_baselines3.common.env_util import is_wrapped
-from stable_baselines3.common.vec_env import VecEnv, VecMonitor
+from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvObs, VecEnvStepReturn
 
 from sb3_wp.envs.mujoco_batch import (
@@ -88,7 +89,7 @@ class RolloutVecEnv(VecEnv):
     rollout (which stops it there) is stepped again from the start of the control step one physics step at a time.
 
     Episode statistics (``info["episode"]``) come from SB3's ``VecMonitor`` on top (see
-    :func:`make_rollout_vec_env`); ``VecNormalize`` goes on top of that, as usual. ``get_attr``,
+    :func:`~sb3_wp.envs.make_batch_vec_env`); ``VecNormalize`` goes on top of that, as usual. ``get_attr``,
     ``set_attr`` and ``env_method`` reach the sub-env objects, as with ``DummyVecEnv``, but their ``MjData``
     holds the batch state only right after a reset or a render. The task code of sub-env 0 serves all sub-envs,
     so a task parameter changed with ``set_attr`` must be changed on all; the batch simulates sub-env 0's model
@@ -340,38 +341,6 @@ def _rows(data: mujoco.MjData, name: str, leading: tuple[int, ...]) -> np.ndarra
     """:return: zeros for the values of ``MjData`` field ``name`` at each index of ``leading``, in its dtype"""
     field = np.asarray(getattr(data, name))
     return np.zeros((*leading, *field.shape), dtype=field.dtype)
-
-
-def make_rollout_vec_env(
-    env_id: str,
-    n_envs: int = 1,
-    seed: int | None = None,
-    n_threads: int | None = None,
-    env_kwargs: dict[str, Any] | None = None,
-    monitor_dir: str | None = None,
-    monitor_kwargs: dict[str, Any] | None = None,
-) -> VecMonitor:
-    """
-    The batched counterpart of SB3's ``make_vec_env``: a :class:`RolloutVecEnv` under a ``VecMonitor``, seeded
-    as ``make_vec_env`` seeds (sub-env ``i`` gets ``seed + i`` at the first reset).
-
-    :param env_id: a registered MuJoCo env with a ``BatchTask`` (see :class:`RolloutVecEnv`)
-    :param n_envs: number of sub-envs
-    :param seed: seed of the first reset, or None
-    :param n_threads: threads of the batch (default: :func:`default_threads`; see :class:`RolloutVecEnv`)
-    :param env_kwargs: keyword arguments of ``gym.make`` for every sub-env
-    :param monitor_dir: folder of the ``VecMonitor`` log file, or None for no file
-    :param monitor_kwargs: keyword arguments of ``VecMonitor`` (e.g. ``info_keywords``)
-    :return: the vector env, with Monitor-style ``info["episode"]`` at every episode end
-    """
-    venv = RolloutVecEnv(env_id, n_envs, n_threads=n_threads, env_kwargs=env_kwargs)
-    if seed is not None:
-        venv.seed(seed)
-        venv.action_space.seed(seed)
-    filename = None if monitor_dir is None else os.path.join(monitor_dir, "rollout")
-    if monitor_dir is not None:
-        os.makedirs(monitor_dir, exist_ok=True)
-    return VecMonitor(venv, filename=filename, **(monitor_kwargs or {}))
 
 
 class RolloutVectorEnv(VectorEnv):
