@@ -262,22 +262,20 @@ def commands_of(path: Path) -> list[Command]:
 
 def is_mention(command: Command) -> bool:
     """
-    A command named in prose rather than given: a program alone (``make``), a subcommand alone or with its
-    target (``sb3-wp train``, ``sb3-wp reproduce fig2``), one option of a subcommand that needs ``--env``
-    named without it (``sb3-wp train -optimize``), a synopsis with placeholders
-    (``sb3-wp reproduce FIG [--quick]``), or a prefix (``nice -n 10``).
+    A command named in prose rather than given: a program, subcommand or target without options (``make``,
+    ``ray start``, ``sb3-wp reproduce fig2``), one option of a subcommand that needs ``--env`` named without
+    it (``sb3-wp train -optimize``), a synopsis with placeholders (``sb3-wp reproduce FIG [--quick]``), or a
+    prefix (``nice -n 10``).
     """
     if command.block is not None:
         return False
     words = shlex.split(command.text)
-    if len(words) == 1 or any(re.fullmatch(r"[A-Z][A-Z_]*|\[.*", word) for word in words):
+    options = [word for word in words if word.startswith("-")]
+    if not options or any(re.fullmatch(r"[A-Z][A-Z_]*|\[.*", word) for word in words):
         return True
     if words[0] == "nice":
         return len(words) <= 3
-    if words[0] == "sb3-wp":
-        options = [word for word in words if word.startswith("-")]
-        return not options or (words[1] in ("train", "compare", "enjoy", "plot") and "--env" not in options)
-    return False
+    return words[0] == "sb3-wp" and words[1] in ("train", "compare", "enjoy", "plot") and "--env" not in options
 
 
 def uncommented(text: str) -> str:
