@@ -48,6 +48,23 @@ ALGO = "wp"
 CONFIG_DIR = Path(__file__).with_name("zoo_configs")
 DEFAULT_LOG_FOLDER = "logs"
 
+#: The entry rl_zoo3 trains on an env that has none of its own.
+DEFAULT_ENTRY = "default"
+
+#: WeightPerturbation's arguments that shape its update, the defaults an env without an entry trains with.
+UPDATE_ARGUMENTS = (
+    "learning_rate",
+    "noise",
+    "noise_kwargs",
+    "n_perturbations",
+    "baseline",
+    "antithetic",
+    "fitness_shaping",
+    "n_top",
+    "normalize_observations",
+    "n_eval_episodes",
+)
+
 #: Errors that mean the configuration (YAML, ``-params``, flags) is wrong, not the code.
 CONFIG_ERRORS = (
     ValueError,
@@ -143,6 +160,17 @@ class ZooExperimentManager(ExperimentManager):
     batch_vec_env: bool = False
     n_threads: int | None = None
 
+    def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
+        config = Path(self.config)
+        if self.algo == ALGO and config.suffix in (".yml", ".yaml"):
+            entries = config_entries(config)
+            if self.env_name.gym_id not in entries and DEFAULT_ENTRY in entries:
+                print(
+                    f"no {config.name} entry for {self.env_name.gym_id}: training its {DEFAULT_ENTRY!r} entry, "
+                    f"WeightPerturbation's defaults ({describe_defaults(entries[DEFAULT_ENTRY])})"
+                )
+        return super().read_hyperparameters()
+
     def setup_experiment(self) -> tuple[Any, dict[str, Any]] | None:
         try:
             return super().setup_experiment()
@@ -196,6 +224,30 @@ class ZooExperimentManager(ExperimentManager):
         # rl_zoo3 builds the training env with make_vec_env, then adds its VecEnv wrappers: replace the first step.
         with _replaced(rl_zoo3.exp_manager, "make_vec_env", make_batch):
             return super().create_envs(n_envs, eval_env, no_log)
+
+
+def describe_defaults(entry: dict[str, Any]) -> str:
+    """
+    :param entry: the config's ``default`` entry
+    :return: its keys, then :data:`UPDATE_ARGUMENTS` it leaves at WeightPerturbation's defaults, as ``name value``
+        (the noise with its own distribution's defaults)
+    """
+    defaults = _defaults(WeightPerturbation)
+    values = {**entry, **{name: defaults[name] for name in UPDATE_ARGUMENTS if name not in entry}}
+    if values["noise_kwargs"] is None and values["noise"] in NOISE_REGISTRY:
+        values["noise_kwargs"] = _defaults(NOISE_REGISTRY[values["noise"]])
+    return ", ".join(
+        f"{name} {value:g}" if isinstance(value, float) else f"{name} {value}" for name, value in values.items()
+    )
+
+
+def _defaults(cls: type) -> dict[str, Any]:
+    parameters = inspect.signature(cls.__init__).parameters.values()
+    return {
+        parameter.name: parameter.default
+        for parameter in parameters
+        if parameter.default is not inspect.Parameter.empty
+    }
 
 
 def _check_keys(algorithm: type, hyperparams: dict[str, Any]) -> None:

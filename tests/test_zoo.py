@@ -20,6 +20,8 @@ from sb3_wp import WeightPerturbation
 from sb3_wp.distributions import ShellPerturbation
 from sb3_wp.zoo import (
     CONFIG_DIR,
+    DEFAULT_ENTRY,
+    UPDATE_ARGUMENTS,
     ConfigError,
     ZooExperimentManager,
     config_entries,
@@ -274,9 +276,34 @@ def test_enjoy_without_a_model_gives_one_line_error(tmp_path, capsys):
 
 
 def packaged_entries():
+    """Every env's entry of the packaged configs (not the ``default`` entry, which belongs to no env)."""
     for path in sorted(CONFIG_DIR.glob("*.yml")):
         for env_id in yaml.safe_load(path.read_text()):
-            yield pytest.param(path.stem, env_id, id=f"{path.stem}-{env_id}")
+            if env_id != DEFAULT_ENTRY:
+                yield pytest.param(path.stem, env_id, id=f"{path.stem}-{env_id}")
+
+
+NO_ENTRY_ENV = "InvertedDoublePendulum-v5"
+
+
+def test_train_on_an_env_without_an_entry_trains_the_defaults_and_says_so(tmp_path, capsys):
+    assert NO_ENTRY_ENV not in config_entries(CONFIG_DIR / "wp.yml")
+    code = train(["--env", NO_ENTRY_ENV, "-f", str(tmp_path), "-n", "1", "--seed", "0", "--verbose", "0"])
+    assert code == 0
+    expected = (
+        f"no wp.yml entry for {NO_ENTRY_ENV}: training its 'default' entry, WeightPerturbation's defaults (policy "
+        "LinearPolicy, n_timesteps 1e+06, learning_rate 1, noise gaussian, noise_kwargs {'sigma': 0.1}, "
+        "n_perturbations 8, baseline value, antithetic False, fitness_shaping none, n_top None, "
+        "normalize_observations False, n_eval_episodes 1)"
+    )
+    assert capsys.readouterr().out.splitlines().count(expected) == 1
+    # The model trained is the one WeightPerturbation builds with nothing but a policy and an env.
+    trained = WeightPerturbation.load(tmp_path / "wp" / f"{NO_ENTRY_ENV}_1" / f"{NO_ENTRY_ENV}.zip")
+    reference = WeightPerturbation("LinearPolicy", NO_ENTRY_ENV)
+    for name in UPDATE_ARGUMENTS:
+        assert getattr(trained, name) == getattr(reference, name), name
+    assert type(trained.policy) is type(reference.policy) and trained.n_envs == 1
+    assert trained.distribution.noise_scale == reference.distribution.noise_scale == 0.1
 
 
 @pytest.mark.parametrize("algo, env_id", list(packaged_entries()))

@@ -5,6 +5,12 @@
 # as `sigma` only, so that `-params noise:"'shell'"` (radius = the Gaussian's E|z|) and
 # `noise:"'reshaped'"` (same trace) compare the distributions at the same sampling size.
 
+# An env without an entry of its own trains rl_zoo3's `default` entry: WeightPerturbation's defaults for
+# every argument not given here, a linear policy on one env, 1e6 env steps (`-n` for another budget).
+default:
+  policy: LinearPolicy
+  n_timesteps: !!float 1e6
+
 # The paper's quadratic bowl (§4.1), N = 10, from w0 = 1: the configuration of the core bowl result in
 # docs/RESULTS.md ("Quadratic bowl (core)") and of tests/test_algorithm.py's 90 % cost-reduction test.
 sb3_wp/QuadraticBowl-v0:
