@@ -11,7 +11,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
 from sb3_wp import WeightPerturbation
-from sb3_wp.envs import RolloutVectorEnv, make_batch_vec_env
+from sb3_wp.envs import RolloutVectorEnv, make_batch_vec_env, make_rollout_vec_env
 from sb3_wp.envs.locomotion import LOCOMOTION_TASKS
 from sb3_wp.envs.mujoco_batch import BATCH_TASKS
 from sb3_wp.experiments.compare import main as compare_main
@@ -315,3 +315,7 @@ def test_compare_trains_the_wp_entry_on_the_batch_env_and_the_ars_offset_on_dumm
     assert {path.name for path in (runs / "wp-ars").rglob("*monitor.csv")} == {
         f"{rank}.monitor.csv" for rank in range(8)
     }
+
+
+def test_make_rollout_vec_env_is_the_older_name():
+    assert make_rollout_vec_env is make_batch_vec_env
