@@ -5,6 +5,7 @@ import json
 import os
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import ray
@@ -13,6 +14,7 @@ from threadpoolctl import threadpool_info
 
 from sb3_wp.experiments import compare as compare_module
 from sb3_wp.experiments import fig1, figures
+from sb3_wp.experiments import reproduce as reproduce_module
 from sb3_wp.experiments.compare import main as compare_main
 from sb3_wp.experiments.fig1 import fig1a_task
 from sb3_wp.experiments.figures import RunOptions, check_cluster, run_tasks
@@ -64,6 +66,19 @@ def test_local_starts_a_ray_sized_by_workers_and_stops_it():
     # First in the module: the other tests share one Ray, started by their fixture.
     assert not ray.is_initialized()
     assert run_tasks(cluster_cpus, [{}], workers=3, desc="test", cluster="local") == [3]
+    assert not ray.is_initialized()
+
+
+def test_reproduce_local_starts_one_ray_for_all_its_studies(monkeypatch, tmp_path):
+    seen = []
+
+    def studies(name, options, out):
+        seen.append((name, options.cluster, int(ray.cluster_resources()["CPU"])))
+        return SimpleNamespace(passed=True)
+
+    monkeypatch.setattr(reproduce_module, "reproduce", studies)
+    assert reproduce_main(["all", "--quick", "--cluster", "local", "--workers", "3", "--out", str(tmp_path)]) == 0
+    assert seen == [(name, "local", 3) for name in reproduce_module.FIGURES]
     assert not ray.is_initialized()
 
 

@@ -11,7 +11,7 @@ import platform
 import re
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from contextlib import closing
+from contextlib import closing, contextmanager
 from dataclasses import asdict, dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -242,21 +242,41 @@ def _on_ray(
         return
     import ray
 
-    started = not ray.is_initialized()
-    if started:
-        if cluster == "local":
-            ray.init(num_cpus=workers, include_dashboard=False)
-        else:
-            ray.init(address=cluster)
-    try:
+    with ray_session(cluster, workers):
         remote = ray.remote(_ray_call).options(num_cpus=1, max_retries=TASK_RETRIES, retry_exceptions=False)
         calls = {remote.remote(function, task): position for position, task in enumerate(tasks)}
         while calls:
             done, _ = ray.wait(list(calls), num_returns=1)
             yield calls.pop(done[0]), ray.get(done[0])
+
+
+@contextmanager
+def ray_session(cluster: str | None, workers: int) -> Iterator[None]:
+    """
+    Ray initialised in this process for ``cluster`` while the block runs, so that the :func:`run_tasks` calls
+    in it share one Ray (a command with several studies starts ``"local"`` once).
+
+    :param cluster: ``"local"`` (a Ray started here with ``workers`` CPUs), ``"auto"`` or ``"HOST:PORT"``
+        (joined); None: nothing to do. A Ray already initialised in this process is used as it is.
+    :param workers: the CPUs of a ``"local"`` Ray
+    """
+    check_cluster(cluster, workers)
+    if cluster is None:
+        yield
+        return
+    import ray
+
+    if ray.is_initialized():
+        yield
+        return
+    if cluster == "local":
+        ray.init(num_cpus=workers, include_dashboard=False)
+    else:
+        ray.init(address=cluster)
+    try:
+        yield
     finally:
-        if started:
-            ray.shutdown()
+        ray.shutdown()
 
 
 def _ray_call(function: Callable[..., Any], task: dict[str, Any]) -> Any:

@@ -12,7 +12,14 @@ from collections.abc import Callable
 from pathlib import Path
 
 from sb3_wp.evaluation import EVALUATORS
-from sb3_wp.experiments.figures import FigureResult, RunOptions, check_cluster, close_figure, write_result
+from sb3_wp.experiments.figures import (
+    FigureResult,
+    RunOptions,
+    check_cluster,
+    close_figure,
+    ray_session,
+    write_result,
+)
 
 #: figure -> (module:function taking RunOptions, one-line description)
 FIGURES: dict[str, tuple[str, str]] = {
@@ -220,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
         cluster=args.cluster,
     )
     names = list(FIGURES) if args.figure == "all" else [args.figure]
-    not_holding = [name for name in names if not reproduce(name, options, args.out).passed]
+    with ray_session(options.cluster, options.workers):
+        not_holding = [name for name in names if not reproduce(name, options, args.out).passed]
     if not not_holding:
         return 0
     if args.strict:
