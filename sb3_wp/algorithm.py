@@ -67,7 +67,8 @@ class WeightPerturbation(BaseAlgorithm):
     :param baseline_momentum: weight of the past in the moving-average baseline, in [0, 1)
     :param antithetic: evaluate each perturbation in both signs, ``w ± z`` (``2 n_perturbations``
         candidates); the baseline then cancels from the update exactly
-    :param fitness_shaping: what the update weighs the perturbations by, beyond the paper's Eq. 1 (SPEC §6):
+    :param fitness_shaping: what the update weighs the perturbations by (:data:`~sb3_wp.shaping.FITNESS_SHAPINGS`),
+        beyond the paper's Eq. 1 (ARS, evolution strategies):
 
         - ``"none"``: ``R_i - b`` (Eq. 1);
         - ``"std"``: ``(R_i - b) / σ_R``, ``σ_R`` the standard deviation of the returns that enter the

@@ -1,4 +1,4 @@
-r"""SNR of the training updates, measured live and logged next to its closed form (SPEC §2)."""
+r"""SNR of the training updates, measured live and logged next to its closed form (paper Eqs. 4–16)."""
 
 from __future__ import annotations
 

@@ -6,7 +6,7 @@ where an adaptive distribution such as the SNR-reshaped Gaussian learns. The alg
 distribution only through :class:`PerturbationDistribution`.
 
 Every distribution here has zero mean and a known second moment ``Σ = E[z zᵀ]``, so the expected
-weight-perturbation update in the linear regime is ``E[Δw] = η Σ ∇R`` (SPEC §1):
+weight-perturbation update in the linear regime is ``E[Δw] = η Σ ∇R`` (paper Eq. 1 in expectation):
 
 - :class:`GaussianPerturbation`: ``z ~ N(0, σ² I)``, ``Σ = σ² I``.
 - :class:`ShellPerturbation`: ``z = r u`` with ``u`` uniform on the unit sphere, ``Σ = (r² / N) I``.
@@ -72,7 +72,7 @@ def as_schedule(value: float | Schedule, name: str) -> Schedule:
 
 def expected_gaussian_norm(n_params: int, sigma: float) -> float:
     r"""
-    Expected length of an isotropic Gaussian sample, the shell radius that matches it (SPEC §2).
+    Expected length of an isotropic Gaussian sample, the shell radius that matches it (paper Fig. 3).
 
     .. math:: E|z| = \sigma \sqrt{2}\, \Gamma((N + 1)/2) / \Gamma(N/2), \quad z \sim N(0, \sigma^2 I_N)
 
@@ -216,7 +216,7 @@ class ShellPerturbation(PerturbationDistribution):
 
     :param radius: sampling radius ``r``, a positive float or a schedule of ``progress_remaining``;
         by default the expected length ``E|z|`` of a Gaussian with standard deviation ``sigma``
-        (the paper's matching, SPEC §2)
+        (the paper's matching in Fig. 3)
     :param sigma: standard deviation of the matched Gaussian, used only when ``radius`` is None
     """
 

@@ -1,4 +1,4 @@
-r"""SNR-optimal variances of an anisotropic Gaussian perturbation (SPEC §3, paper §5.1).
+r"""SNR-optimal variances of an anisotropic Gaussian perturbation (paper §5.1).
 
 Given a gradient estimate ``ĝ`` (``a_i = ĝ_i²``), choose ``x = σ²`` to maximise the SNR of Eq. 16.
 Since ``1/SNR + 1 = |ĝ|² F(x) / 3`` with
@@ -11,8 +11,9 @@ the floor ``x_i ≥ x_min``. Two solvers:
 - :func:`solve_slsqp`: ``scipy.optimize.minimize(method="SLSQP")`` with the analytic Jacobian, the
   paper's method and the reference. Its QP subproblems are dense, so its cost grows roughly as ``N³``.
 - :func:`solve_structured` (the default): exact in ``O(N log N)``. The KKT conditions give
-  ``x_i = max(x_min, α - γ / a_i)`` (``α`` fixed by the trace, ``γ`` the one free number: the 1-D
-  search over ``s = S`` of SPEC §3, since ``S`` grows with ``γ``). Sorting by ``a`` descending, the
+  ``x_i = max(x_min, α - γ / a_i)`` (``α`` fixed by the trace, ``γ`` the one free number: for a fixed ``S``
+  the rest is a separable QP, and the 1-D search over ``S`` is one over ``γ``, since ``S`` grows with ``γ``).
+  Sorting by ``a`` descending, the
   active set is always the ``k`` largest ``a``; on each of the ``N`` segments of ``γ`` with a fixed
   active set ``S`` is affine and ``Σ a x²`` quadratic in ``γ``, and ``dF/dγ = 0`` is *linear* in ``γ``
   (the ``γ²`` terms cancel). So the minimum is among ``3N`` closed-form candidates, all computed at

@@ -1,4 +1,4 @@
-r"""Signal-to-noise ratio of weight-perturbation updates: closed forms and estimators (SPEC §2).
+r"""Signal-to-noise ratio of weight-perturbation updates: closed forms and estimators (paper Eqs. 4–16).
 
 With ``g = ∇J(w)``, ``ĝ = g / |g|``, ``Δw_∥ = (ĝᵀΔw) ĝ`` and ``Δw_⊥ = Δw - Δw_∥``, the SNR of an update is
 the ratio of expectations
@@ -283,7 +283,7 @@ def shell_snr(
     n_params: int, radius: float, grad_norm: float, noise_var: float = 0.0, n_perturbations: int = 1
 ) -> float:
     r"""
-    SNR of shell sampling ``z = r u`` (``u`` uniform on the unit sphere) with noise (SPEC §2).
+    SNR of shell sampling ``z = r u`` (``u`` uniform on the unit sphere) with noise (the setting of paper Fig. 3).
 
     .. math::
 

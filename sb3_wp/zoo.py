@@ -98,7 +98,7 @@ def convert_wp_params(sampled_params: dict[str, Any]) -> dict[str, Any]:
     """
     hyperparams = dict(sampled_params)
     hyperparams["n_perturbations"] = 2 ** hyperparams.pop("n_perturbations_pow")
-    # The shell reads ``sigma`` as the matched Gaussian's, radius = E|z| (SPEC §2), so one scale
+    # The shell reads ``sigma`` as the matched Gaussian's, radius = E|z| (paper Fig. 3), so one scale
     # compares all distributions at the same sampling size.
     hyperparams["noise_kwargs"] = {"sigma": hyperparams.pop("sigma")}
     top_fraction = hyperparams.pop("top_fraction", 1.0)

@@ -1,4 +1,4 @@
-"""The closed-form SNRs against a Monte Carlo written here from the definition (SPEC §2)."""
+"""The closed-form SNRs against a Monte Carlo written here from the definition (paper Eqs. 4–5)."""
 
 import math
 import re

@@ -1,4 +1,4 @@
-r"""Paper Fig. 1: the SNR predicts learning performance on the quadratic bowl ``J(w) = wᵀ A w`` (SPEC §4).
+r"""Paper Fig. 1: the SNR predicts learning performance on the quadratic bowl ``J(w) = wᵀ A w`` (paper §4.1).
 
 - :func:`fig1a`: SNR and cost reduction after 100 updates against the dimension ``N``, for true gradient
   descent on ``A = I``, WP on ``A = I`` and WP on 150 random ``A = BᵀB/N``.

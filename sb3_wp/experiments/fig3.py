@@ -2,7 +2,7 @@ r"""Paper Fig. 3 and our shell map: the SNR of shell sampling against its radius
 
 The bowl is ``J(w) = wᵀw`` at ``w = 1`` with the value baseline ``b = J(w)`` and additive Gaussian
 noise of variance ``σ_v²`` on every evaluation of ``J(w + z)``. At each radius ``r`` the shell
-``z = r u`` is compared with the Gaussian of equal expected length (``E|z| = r``, SPEC §2). Both SNRs
+``z = r u`` is compared with the Gaussian of equal expected length (``E|z| = r``, the paper's matching). Both SNRs
 are Monte Carlo estimates (:func:`sb3_wp.snr.monte_carlo_snr`, no linearisation) drawn with common
 random numbers, so their ratio is far more precise than either estimate.
 
