@@ -315,21 +315,9 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
     ``α = 0`` is the isotropic Gaussian and ``α = 1`` the SNR optimum (the floor still holds, since
     the mean of ``x*^α`` is at most 1 by Jensen's inequality).
 
-    Evidence for choosing (docs/RESULTS.md, "When reshaping helps"): on the bowl with N = 288 and 16
-    perturbations per update, the optimised variances beat the isotropic Gaussian's SNR only for an
-    estimate of cosine above about 0.63 to the gradient (0.11 for a heavy-tailed gradient); once
-    reshaping had started, ``"momentum"`` reached a cosine of 0.14 and ``"whitened"`` 0.22 for
-    Gaussian-like gradients, and ``"momentum"`` 0.75 for heavy-tailed ones. ``tempering=0.25`` lowers
-    the first break-even to 0.24. A learning rate tuned for the isotropic Gaussian overshoots with
-    reshaped variances. On the tasks (``sb3-wp reproduce reshape-grid``, 10 seeds per setting at each
-    task's comparison budget) ``estimator="whitened", tempering=0.25`` was the best reshaped setting on
-    both the 288-parameter cart-pole and the plate, and the paper's the worst; none beat the isotropic
-    Gaussian. On fresh seeds (``sb3-wp reproduce reshape-duel``) that setting ties with the isotropic
-    Gaussian on both tasks (cart-pole: 50 seeds, cost 0.10 lower, 95% CI [−0.29, 0.46]; plate: 20 seeds,
-    +0.41 rad/J, [−0.54, 1.38]), where the paper's setting loses to it; the floor (0.25) and the momentum
-    (0.5, 0.97) varied around it changed little, and the best of those ties too. The defaults are the
-    paper's, the definition of the reshaped Gaussian; ``estimator="whitened", tempering=0.25`` is the
-    setting to use.
+    The defaults are the paper's, the definition of the reshaped Gaussian. Which estimator, tempering and
+    floor to choose, and what reshaping gains against the isotropic Gaussian on the bowl and on the tasks:
+    docs/RESULTS.md, "When reshaping helps".
 
     The first ``start_after`` updates sample isotropically while the average settles; update
     ``start_after + 1`` is the first reshaped one (the paper's reshaping "began on the eighth trial",
