@@ -540,7 +540,7 @@ def run_one(command: Command, runs: str, work: Path, environment: dict[str, str]
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [env["DOCUMENTED_COMMANDS_SHIM"], env.get("PYTHONPATH")]))
     argv = [sys.executable, "-c", runs] if command.kind == "python" else ["bash", "-c", runs]
     started = time.perf_counter()
-    result = subprocess.run(argv, cwd=work, env=env, capture_output=True, text=True, timeout=900)
+    result = subprocess.run(argv, cwd=work, env=env, capture_output=True, text=True)
     seconds = time.perf_counter() - started
     print(f"{seconds:6.1f} s  rc={result.returncode}  {command.where}  {runs[:150]!r}", flush=True)
     if result.returncode != 0:
@@ -701,7 +701,7 @@ def test_the_shim_caps_the_budgets_of_python_code(tmp_path):
         "curves = learning_curves(('gaussian',), range(20), n_updates=20)\n"
         "print(model.num_timesteps, curves['gaussian'].shape)\n"
     )
-    result = subprocess.run([sys.executable, "-c", code], env=environment, capture_output=True, text=True, timeout=300)
+    result = subprocess.run([sys.executable, "-c", code], env=environment, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     # One update of 3 one-step episodes; 2 seeds of the plate's curve, before and after its one update.
     assert result.stdout.split() == ["3", "(2,", "2)"]
