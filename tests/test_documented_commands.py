@@ -164,14 +164,15 @@ READS = {
 #: groups run one after another.
 SHARED_WRITERS = ("python -m benchmarks.", "sb3-wp bench")
 
-#: What a command says it writes: a pattern of its text -> the files it must leave (``{0}``: the pattern's group).
+#: What a command says it writes: a pattern of its text -> the files it must leave (``{0}``: the pattern's group;
+#: ``{env}``: the env id as it names files).
 OUTPUTS = [
     (r"sb3-wp demo --out (\S+)", ["{0}/model.zip", "{0}/learning_curve.png", "{0}/tb/WeightPerturbation_1"]),
     (r"-tb (\S+) --seed 0\b", ["{0}/WeightPerturbation_1"]),
     (r"sb3-wp plot .* -o (\S+)", ["{0}"]),
     (
-        r"sb3-wp compare --env (\S+) .*--out (\S+)",
-        ["{1}/compare_{0}.png", "{1}/compare_{0}.md", "{1}/compare_{0}.json"],
+        r"sb3-wp compare --env (?P<env>\S+) .*--out (\S+)",
+        ["{1}/compare_{env}.png", "{1}/compare_{env}.md", "{1}/compare_{env}.json"],
     ),
     (r"sb3-wp reproduce (\S+) .*--out (\S+)", ["{1}/{0}.png", "{1}/{0}.csv", "{1}/{0}.json"]),
     (r"open\('([^']+)', ?'w'\)", ["{0}"]),
@@ -499,7 +500,9 @@ def expected_outputs(runs: str) -> list[str]:
     files = []
     for pattern, templates in OUTPUTS:
         for match in re.finditer(pattern, runs):
-            files += [template.format(*match.groups()) for template in templates]
+            # An env id names its files with "-" for "/" (compare_sb3_wp-CartPoleSwingUp-v0.json).
+            named = {name: value.replace("/", "-") for name, value in match.groupdict().items()}
+            files += [template.format(*match.groups(), **named) for template in templates]
     return files
 
 
