@@ -18,6 +18,7 @@ from sb3_wp.envs import CartPoleSwingUpEnv, RolloutVecEnv, RolloutVectorEnv, mak
 from sb3_wp.envs.cartpole_swingup_v0 import DEFAULT_XML
 from sb3_wp.envs.mujoco_batch import BATCH_TASKS, PhysicsStep, TaskStep, data_fields, instability_count
 from sb3_wp.envs.rollout_vec_env import POOL_WORK, default_threads, physics_work
+from sb3_wp.evaluation import VecEnvEvaluator
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
 N_ENVS = 5
@@ -824,3 +825,77 @@ def test_a_registered_task_is_built_from_the_model_and_its_fields_are_checked(mo
         "UnknownFieldTask.substep_fields names 'cfrc_ext', 'qvell'; accepted are the MjData fields of fixed size "
         "(mujoco.batch.DATA_FIELDS) but cacc, cfrc_int and cfrc_ext"
     )
+
+
+def test_infos_at_episode_ends_are_those_of_every_step_where_an_episode_ended_and_empty_elsewhere():
+    actions = bang_bang_actions(130, N_ENVS, seed=4)
+    sparse, full = (RolloutVecEnv(ENV_ID, N_ENVS, max_episode_steps=40 + 7 * index) for index in range(2))
+    # Different time limits per env would change the episodes: give both the same one.
+    full.max_episode_steps = sparse.max_episode_steps
+    for venv in (sparse, full):
+        venv.seed(3)
+        venv.reset()
+    n_ended = 0
+    with sparse.infos_at_episode_ends():
+        for action in actions:
+            sparse_step, full_step = sparse.step(action), full.step(action)
+            for ours, theirs in zip(sparse_step[:3], full_step[:3], strict=True):
+                np.testing.assert_array_equal(ours, theirs)
+            dones, sparse_infos, full_infos = full_step[2], sparse_step[3], full_step[3]
+            for index, done in enumerate(dones):
+                if not done:
+                    assert sparse_infos[index] == {}
+                    continue
+                n_ended += 1
+                ours, theirs = dict(sparse_infos[index]), dict(full_infos[index])
+                np.testing.assert_array_equal(ours.pop("terminal_observation"), theirs.pop("terminal_observation"))
+                assert ours == theirs
+    assert n_ended >= N_ENVS
+    # Outside the context, every sub-env's info again.
+    assert all(info for info in sparse.step(actions[0])[3])
+
+
+def test_infos_at_episode_ends_is_left_on_an_error():
+    venv = RolloutVecEnv(ENV_ID, 2)
+    venv.reset()
+    with pytest.raises(RuntimeError), venv.infos_at_episode_ends():
+        raise RuntimeError("stop")
+    assert all(info for info in venv.step(np.zeros((2, 1), dtype=np.float32))[3])
+
+
+def test_candidate_evaluation_on_the_batch_env_sees_the_episode_ends_of_dummy_vec_env():
+    policy_kwargs = {"low": [-2, 0, -4, -10], "high": [2, 2 * np.pi, 4, 10], "n_points": [2, 5, 2, 5]}
+    steps = {}
+    evaluations = {}
+    for name, env in (
+        ("batch", make_rollout_vec_env(ENV_ID, 4, seed=0)),
+        ("dummy", make_vec_env(ENV_ID, n_envs=4, seed=0)),
+    ):
+        model = WeightPerturbation("BarycentricPolicy", env, policy_kwargs=policy_kwargs, seed=0)
+        candidates = th.randn(6, model.policy.n_params, generator=th.Generator().manual_seed(1))
+        seen = []
+
+        def record(n_env_steps, step_locals, seen=seen):
+            seen.append((step_locals["dones"].copy(), [dict(info) for info in step_locals["infos"]]))
+            return True
+
+        evaluations[name] = VecEnvEvaluator(env, model.policy).evaluate(candidates, 1, record, seed=5)
+        steps[name] = seen
+    np.testing.assert_array_equal(evaluations["batch"].episode_returns, evaluations["dummy"].episode_returns)
+    assert len(steps["batch"]) == len(steps["dummy"])
+    n_ends = 0
+    for (dones, batch_infos), (dummy_dones, dummy_infos) in zip(steps["batch"], steps["dummy"], strict=True):
+        np.testing.assert_array_equal(dones, dummy_dones)
+        for index, done in enumerate(dones):
+            if not done:
+                assert batch_infos[index] == {}
+                continue
+            n_ends += 1
+            ours, theirs = batch_infos[index], dummy_infos[index]
+            np.testing.assert_array_equal(ours.pop("terminal_observation"), theirs.pop("terminal_observation"))
+            # VecMonitor sums the float32 rewards, Monitor the float64 ones and rounds to 6 decimals.
+            ours_episode, theirs_episode = ours.pop("episode"), theirs.pop("episode")
+            assert ours_episode["l"] == theirs_episode["l"]
+            assert ours_episode["r"] == pytest.approx(theirs_episode["r"], rel=1e-6)
+            assert ours == theirs
+    assert n_ends >= 6

@@ -9,8 +9,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from typing import Any, ClassVar
 
 import gymnasium as gym
@@ -30,6 +31,7 @@ from sb3_wp.envs.mujoco_batch import (
     BatchTask,
     PhysicsStep,
     batch_task,
+    instability_count,
 )
 
 #: Physics work of one batch step, in degree-of-freedom force evaluations (see :func:`physics_work`), from which
@@ -146,6 +148,8 @@ class RolloutVecEnv(VecEnv):
         self._task_states = np.stack([self.task.initial_task_state() for _ in range(num_envs)])
         self._elapsed_steps = np.zeros(num_envs, dtype=np.int64)
         self._actions = np.zeros((num_envs, *self.action_space.shape), dtype=self.action_space.dtype)
+        self._generators = _SubEnvGenerators(self.envs)
+        self._infos_at_ends_only = False
         self._build_batch()
 
     # Physics.
@@ -163,6 +167,8 @@ class RolloutVecEnv(VecEnv):
             name: _rows(data, name, (self.num_envs, self.frame_skip)) for name in self._substep_fields
         }
         self._scratch = mujoco.MjData(self.model) if self._post_constraint_fields else None
+        # Kept between steps: a step's count after is the next one's before.
+        self._instability_counts = self._instabilities()
 
     def _instabilities(self) -> np.ndarray:
         """:return: per sub-env, how often MuJoCo found a bad position, velocity or acceleration (as one env counts)"""
@@ -177,7 +183,7 @@ class RolloutVecEnv(VecEnv):
         """
         batch = self.batch
         self._controls[:] = controls
-        instabilities = self._instabilities()
+        instabilities = self._instability_counts
         if not self._substep_fields:
             batch.step(nstep=self.frame_skip)
         else:
@@ -191,7 +197,8 @@ class RolloutVecEnv(VecEnv):
                     batch.step(warned)
                     for name, records in self._substep_records.items():
                         records[warned, frame] = batch.bind(name)[warned]
-        return self._instabilities() > instabilities, self._substep_records
+        self._instability_counts = self._instabilities()
+        return self._instability_counts > instabilities, self._substep_records
 
     def _read_physics(self) -> dict[str, np.ndarray]:
         """:return: a copy of the task's step fields after a step, as each sub-env's single ``MjData`` holds them"""
@@ -215,6 +222,7 @@ class RolloutVecEnv(VecEnv):
         mujoco.mj_getState(self.model, data, self.batch.state[index], STATE_SPEC)
         self.batch.warning[index, :, 0] = data.warning.lastinfo
         self.batch.warning[index, :, 1] = data.warning.number
+        self._instability_counts[index] = instability_count(data)
         # New arrays: the last step's infos and observations may be views of the old ones.
         self.physics = {name: values.copy() for name, values in self.physics.items()}
         for name, values in self.physics.items():
@@ -242,16 +250,32 @@ class RolloutVecEnv(VecEnv):
         dones = terminated | truncated
         # As DummyVecEnv over gymnasium's TimeLimit reports it, in every info.
         columns["TimeLimit.truncated"] = truncated & ~terminated
-        keys = list(columns)
-        infos = [dict(zip(keys, values)) for values in zip(*[column.tolist() for column in columns.values()])]
-        for key, present in masks.items():
-            for index in np.flatnonzero(~present):
-                del infos[index][key]
-        for index in dones.nonzero()[0]:
+        ended = dones.nonzero()[0]
+        if self._infos_at_ends_only:
+            infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
+            for index, info in zip(ended.tolist(), _step_infos(columns, masks, ended), strict=True):
+                infos[index] = info
+        else:
+            infos = _step_infos(columns, masks, slice(None))
+        for index in ended:
             infos[index]["terminal_observation"] = observations[index].copy()
             observations[index], self.reset_infos[index] = self._reset_sub_env(index)
         # DummyVecEnv stores rewards as float32.
         return observations, rewards.astype(np.float32), dones, infos
+
+    @contextlib.contextmanager
+    def infos_at_episode_ends(self) -> Iterator[None]:
+        """
+        Within this context, :meth:`step` builds the ``info`` dicts of the sub-envs whose episode ended at the step
+        only (``terminal_observation`` and the task's entries, as always); those of the others are empty. For a loop
+        that reads ``infos`` only where ``dones`` is True, as SB3's ``VecMonitor`` and ``VecNormalize`` and
+        weight perturbation's candidate evaluation do: it spares building a dict per sub-env at every step.
+        """
+        previous, self._infos_at_ends_only = self._infos_at_ends_only, True
+        try:
+            yield
+        finally:
+            self._infos_at_ends_only = previous
 
     def step_arrays(
         self, actions: np.ndarray
@@ -269,8 +293,7 @@ class RolloutVecEnv(VecEnv):
         before = self.physics
         unstable, substeps = self._advance(controls)
         self.physics = self._read_physics()
-        generators = [env.unwrapped.np_random for env in self.envs]
-        step = PhysicsStep(actions, controls, before, self.physics, substeps, unstable, generators)
+        step = PhysicsStep(actions, controls, before, self.physics, substeps, unstable, self._generators)
         result = self.task.batch_task_step(step, self._task_states)
         self._task_states = result.task_state
         self._elapsed_steps += 1
@@ -325,7 +348,7 @@ class RolloutVecEnv(VecEnv):
     def __getstate__(self) -> dict[str, Any]:
         # The batch (C memory, threads) is rebuilt on unpickling, from its states and warning counters.
         state = self.__dict__.copy()
-        for name in ("batch", "_controls", "_bound", "_substep_records", "_scratch"):
+        for name in ("batch", "_controls", "_bound", "_substep_records", "_scratch", "_instability_counts"):
             del state[name]
         state.update(_batch_state=self.batch.state.copy(), _batch_warning=self.batch.warning.copy())
         return state
@@ -335,12 +358,38 @@ class RolloutVecEnv(VecEnv):
         self.__dict__.update(state)
         self._build_batch()
         self.batch.state[:], self.batch.warning[:] = batch_state, batch_warning
+        self._instability_counts = self._instabilities()
 
 
 def _rows(data: mujoco.MjData, name: str, leading: tuple[int, ...]) -> np.ndarray:
     """:return: zeros for the values of ``MjData`` field ``name`` at each index of ``leading``, in its dtype"""
     field = np.asarray(getattr(data, name))
     return np.zeros((*leading, *field.shape), dtype=field.dtype)
+
+
+def _step_infos(
+    columns: dict[str, np.ndarray], masks: dict[str, np.ndarray], indices: slice | np.ndarray
+) -> list[dict[str, Any]]:
+    """:return: the ``info`` dicts of the sub-envs at ``indices`` from the task's columns, absent entries left out"""
+    keys = list(columns)
+    infos = [dict(zip(keys, values)) for values in zip(*[column[indices].tolist() for column in columns.values()])]
+    for key, present in masks.items():
+        for position in np.flatnonzero(~present[indices]):
+            del infos[position][key]
+    return infos
+
+
+class _SubEnvGenerators(Sequence):
+    """Each sub-env's ``np_random``, looked up when a task asks for it: a reset with a seed replaces it."""
+
+    def __init__(self, envs: Sequence[gym.Env]) -> None:
+        self._envs = envs
+
+    def __len__(self) -> int:
+        return len(self._envs)
+
+    def __getitem__(self, index: int) -> np.random.Generator:
+        return self._envs[index].unwrapped.np_random
 
 
 class RolloutVectorEnv(VectorEnv):

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import torch as th
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
+from sb3_wp.envs import RolloutVecEnv
 from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook
 
 
@@ -17,6 +21,10 @@ class VecEnvEvaluator(CandidateEvaluator):
     queue is empty, sub-envs that finish idle on, stepping under their last parameters; their steps
     are real and counted, their rewards discarded. Rewards are those the VecEnv returns (normalised,
     if it is a ``VecNormalize`` with ``norm_reward=True``).
+
+    On a batch env (:class:`~sb3_wp.envs.RolloutVecEnv`, under any VecEnv wrappers) the sub-envs step with
+    ``infos`` built only where an episode ends (:meth:`~sb3_wp.envs.RolloutVecEnv.infos_at_episode_ends`): the
+    hook's ``infos`` are empty dicts for the sub-envs whose episode goes on.
     """
 
     def evaluate(
@@ -37,6 +45,17 @@ class VecEnvEvaluator(CandidateEvaluator):
             (for VecEnvs that do not transform observations: the reset's observation is the sub-env's own)
         :return: the evaluation, or None if ``on_step`` stopped it
         """
+        with _infos_at_episode_ends(self.env):
+            return self._run(candidates, n_episodes, on_step, seed, job_seeds)
+
+    def _run(
+        self,
+        candidates: th.Tensor,
+        n_episodes: int,
+        on_step: StepHook,
+        seed: int | None,
+        job_seeds: np.ndarray | None,
+    ) -> Evaluation | None:
         n_candidates, n_envs = len(candidates), self.env.num_envs
         n_jobs = n_candidates * n_episodes
         episode_returns = np.zeros((n_candidates, n_episodes))
@@ -97,3 +116,10 @@ class VecEnvEvaluator(CandidateEvaluator):
     def _reset_seeded(self, env_index: int, seed: int) -> np.ndarray:
         """Reset one sub-env with a seed (the VecEnv's own automatic reset takes none): its first observation."""
         return self.env.env_method("reset", seed=int(seed), indices=int(env_index))[0][0]
+
+
+def _infos_at_episode_ends(env: VecEnv) -> contextlib.AbstractContextManager:
+    """:return: the batch env's :meth:`~sb3_wp.envs.RolloutVecEnv.infos_at_episode_ends` if ``env`` is or wraps one"""
+    while isinstance(env, VecEnvWrapper):
+        env = env.venv
+    return env.infos_at_episode_ends() if isinstance(env, RolloutVecEnv) else contextlib.nullcontext()
