@@ -149,6 +149,35 @@ def test_the_batched_forward_normalises_to_the_same_bits_as_predict():
     np.testing.assert_array_equal(model.policy.batched_actions(obs, params), model.predict(obs)[0])
 
 
+def test_the_batched_forward_follows_every_change_of_the_statistics():
+    # The numpy forward keeps its float32 statistics between calls; predict (torch) reads the buffers each time.
+    model = normalized_model()
+    policy = model.policy
+    obs = np.random.default_rng(2).uniform(-8, 8, size=(16, 3)).astype(np.float32)
+    params = th.randn(policy.n_params, generator=th.Generator().manual_seed(0))
+    policy.load_from_vector(params.numpy())
+    stacked = params.expand(len(obs), -1)
+
+    def check():
+        np.testing.assert_array_equal(policy.batched_actions(obs, stacked), model.predict(obs)[0])
+
+    check()
+    # A new tensor, at version 0 as the one it replaces.
+    policy.observation_mean = th.full((3,), -2.0, dtype=th.float64)
+    check()
+    statistics = policy.observation_statistics()
+    statistics.mean, statistics.var = np.array([0.5, -1.0, 2.0]), np.array([4.0, 0.25, 9.0])
+    policy.set_observation_statistics(statistics)
+    check()
+    state = {key: value.clone() for key, value in policy.state_dict().items()}
+    state["observation_mean"] += 3.0
+    policy.load_state_dict(state)
+    check()
+    with th.no_grad():
+        policy.observation_var.mul_(2.0)
+    check()
+
+
 def test_visited_states_give_the_moments_of_what_was_added():
     from sb3_wp.algorithm import VisitedStates
 

@@ -93,9 +93,24 @@ class PerturbablePolicy(BasePolicy):
         """:meth:`_normalize` in numpy, with the same float32 operations in the same order (the same bits)."""
         if not self.normalize_observations:
             return obs
-        mean = self.observation_mean.cpu().numpy().astype(obs.dtype)
-        var = self.observation_var.cpu().numpy().astype(obs.dtype)
-        return (obs - mean) / np.sqrt(var + obs.dtype.type(1e-8))
+        mean, scale = self._normalization_arrays(obs.dtype)
+        return (obs - mean) / scale
+
+    def _normalization_arrays(self, dtype: np.dtype) -> tuple[np.ndarray, np.ndarray]:
+        """
+        :return: the mean and ``sqrt(var + 1e-8)`` in ``dtype``, computed again only when the statistics change
+            (in place, as ``load_state_dict`` and :meth:`set_observation_statistics` change them, or by a new
+            tensor): a candidate evaluation reads them at every step
+        """
+        mean, var = self.observation_mean, self.observation_var
+        versions = (dtype, mean._version, var._version)
+        cached = getattr(self, "_normalization_cache", None)
+        # The tensors themselves are kept and compared by identity, so that a new tensor is never mistaken for an
+        # old one at the same address.
+        if cached is None or cached[0] is not mean or cached[1] is not var or cached[2] != versions:
+            arrays = (mean.cpu().numpy().astype(dtype), np.sqrt(var.cpu().numpy().astype(dtype) + dtype.type(1e-8)))
+            self._normalization_cache = (mean, var, versions, arrays)
+        return self._normalization_cache[3]
 
     @classmethod
     def kwargs_from_env(cls, env: VecEnv) -> dict[str, Any]:
