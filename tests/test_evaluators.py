@@ -10,16 +10,17 @@ import pytest
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor, load_results
-from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from sb3_wp import WeightPerturbation
-from sb3_wp.envs import FlappingPlateEnv
+from sb3_wp.envs import FlappingPlateEnv, make_batch_vec_env
 from sb3_wp.evaluation import (
     EVALUATORS,
     CandidateEvaluator,
     OpenLoopEvaluator,
     VecEnvEvaluator,
     check_evaluator_kwargs,
+    make_evaluator,
     resolve_evaluator,
 )
 from sb3_wp.evaluation.base import EpisodeRecorder, merge_clocks, queue_clock, replay_episodes
@@ -273,6 +274,33 @@ def test_open_loop_episodes_are_booked_into_the_monitor_as_it_books_stepped_ones
     for step_locals, row in zip(reported, rows, strict=True):
         assert step_locals["infos"][0]["episode"] == {"r": float(row["r"]), "l": 600, "t": float(row["t"])}
     assert written == [round(t, 6) for t in times]
+
+
+def test_open_loop_on_the_batch_env_books_its_episodes_into_the_vec_monitor(tmp_path):
+    env = make_batch_vec_env(PLATE, 2, monitor_dir=str(tmp_path), env_kwargs=dict(noise_std=0.0))
+    policy = SplinePolicy(env.observation_space, env.action_space)
+    evaluator = make_evaluator(env, policy)
+    assert isinstance(evaluator, OpenLoopEvaluator)
+    candidates = _spline_candidates(3)
+    seen = []
+    evaluation = evaluator.evaluate(candidates, 2, lambda n, step_locals: seen.append(step_locals) or True)
+    # The reference: the same jobs on one sub-env of the step API.
+    reference_env = make_vec_env(PLATE, n_envs=1, env_kwargs=dict(noise_std=0.0))
+    stepped = VecEnvEvaluator(reference_env, policy).evaluate(candidates, 2, lambda *_: True)
+    np.testing.assert_allclose(evaluation.episode_returns, stepped.episode_returns, rtol=1e-6)
+    assert env.episode_count == 6
+    env.close()
+    (path,) = tmp_path.glob("*.monitor.csv")
+    rows = list(csv.DictReader(path.read_text().splitlines()[1:]))
+    job_returns = evaluation.episode_returns.T.ravel()
+    np.testing.assert_array_equal(sorted(float(row["r"]) for row in rows), sorted(job_returns.tolist()))
+    assert [int(row["l"]) for row in rows] == [600] * 6
+    reported = [
+        step_locals["infos"][index]["episode"] for step_locals in seen for index in np.flatnonzero(step_locals["dones"])
+    ]
+    assert [episode["r"] for episode in reported] == [float(row["r"]) for row in rows]
+    # Under a wrapper that changes rewards or observations, the step API.
+    assert isinstance(make_evaluator(VecNormalize(env), policy), VecEnvEvaluator)
 
 
 def test_without_a_monitor_the_hook_sees_the_batchs_wall_clock():

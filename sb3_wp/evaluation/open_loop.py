@@ -25,7 +25,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3.common.monitor import Monitor
-from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper, VecMonitor
 
 from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook, queue_clock, replay_episodes
 from sb3_wp.policies.base import PerturbablePolicy
@@ -38,12 +38,15 @@ def supports_open_loop(env: VecEnv, policy: PerturbablePolicy) -> bool:
     """
     Whether :class:`OpenLoopEvaluator` can stand in for the step API on this env and policy.
 
-    It can when the policy is open-loop and the VecEnv is a plain one (no ``VecEnvWrapper``, such
-    as ``VecNormalize``, that would change rewards or observations) whose envs offer the two methods.
+    It can when the policy is open-loop and the VecEnv is a plain one whose envs offer the two methods, or SB3's
+    ``VecMonitor`` over one (as :func:`~sb3_wp.envs.make_batch_vec_env` returns); not under other
+    ``VecEnvWrapper`` s, such as ``VecNormalize``, that would change rewards or observations.
 
     :param env: the training environment
     :param policy: the policy
     """
+    if isinstance(env, VecMonitor):
+        env = env.venv
     if not policy.open_loop or isinstance(env, VecEnvWrapper):
         return False
     return all(env.has_attr(name) for name in (SIMULATE_METHOD, CLOCK_METHOD))
@@ -90,6 +93,25 @@ def record_episode(monitor: Monitor, episode_return: float, episode_length: int,
     return episode
 
 
+def record_vec_monitor_episode(monitor: VecMonitor, episode_return: float, episode_length: int, info: dict) -> dict:
+    """
+    Book an episode simulated past a ``VecMonitor`` as it books the episodes it sees end: its count, and the row of
+    its ``ResultsWriter`` (``r``, ``l``, ``t`` and its ``info_keywords``).
+
+    :param monitor: the VecMonitor
+    :param episode_return: the episode's return
+    :param episode_length: its length in env steps
+    :param info: the episode's final ``info``
+    :return: the Monitor-style ``"episode"`` entry
+    """
+    episode = {"r": episode_return, "l": episode_length, "t": round(time.time() - monitor.t_start, 6)}
+    episode.update({key: info[key] for key in monitor.info_keywords})
+    monitor.episode_count += 1
+    if monitor.results_writer is not None:
+        monitor.results_writer.write_row(episode)
+    return episode
+
+
 class OpenLoopEvaluator(CandidateEvaluator):
     """
     Evaluates candidates of an open-loop policy through the env's ``simulate_actions`` (first sub-env).
@@ -111,12 +133,13 @@ class OpenLoopEvaluator(CandidateEvaluator):
     rollout statistics are logged as with the step API) and its return as the reward
     (:func:`~sb3_wp.evaluation.base.replay_episodes`). A callback returning False stops the evaluation at
     that step (the result is None), as it would stop the step API. The simulation runs past the sub-env's
-    ``Monitor`` wrapper, so each
-    episode is booked into it as it is reported (:func:`record_episode`): it appears in the Monitor's file
+    ``Monitor`` wrapper (or the ``VecMonitor`` over the VecEnv), so each episode is booked into it as it is reported
+    (:func:`record_episode`, :func:`record_vec_monitor_episode`): it appears in the monitor's file
     (``*.monitor.csv``, read by ``sb3-wp plot -y train``) as a stepped episode would. With a
     ``SubprocVecEnv`` the Monitor lives in another process and the episodes are not in its file.
 
-    :param env: a plain VecEnv whose envs offer ``simulate_actions`` and ``clock_observations``
+    :param env: a plain VecEnv whose envs offer ``simulate_actions`` and ``clock_observations``, or a ``VecMonitor``
+        over one
     :param policy: an open-loop policy
     """
 
@@ -126,12 +149,12 @@ class OpenLoopEvaluator(CandidateEvaluator):
         if not supports_open_loop(env, policy):
             raise ValueError(
                 f"OpenLoopEvaluator needs an open-loop policy (got {type(policy).__name__}, "
-                f"open_loop={policy.open_loop}) and a plain VecEnv (not a VecEnvWrapper) whose envs offer "
+                f"open_loop={policy.open_loop}) and a plain VecEnv (or a VecMonitor over one) whose envs offer "
                 f"{SIMULATE_METHOD}() and {CLOCK_METHOD}() (got {type(env).__name__})"
             )
         super().__init__(env, policy)
         self._clock: np.ndarray | None = None
-        self._monitor = find_monitor(env)
+        self._monitor: Monitor | VecMonitor | None = env if isinstance(env, VecMonitor) else find_monitor(env)
 
     def action_sequences(self, candidates: th.Tensor) -> np.ndarray:
         """
@@ -182,13 +205,14 @@ class OpenLoopEvaluator(CandidateEvaluator):
             for episode_return, info in zip(returns, final_infos, strict=True)
         ]
         monitor = self._monitor
+        book = record_vec_monitor_episode if isinstance(monitor, VecMonitor) else record_episode
 
         def booked(n_env_steps: int, step_locals: dict) -> bool:
             # Booked as reported, so that a callback's stop leaves out of the Monitor what it leaves out of training.
             if np.count_nonzero(step_locals["dones"]):
                 for env_index in np.flatnonzero(step_locals["dones"]):
                     info = step_locals["infos"][env_index]
-                    info["episode"] = record_episode(monitor, info["episode"]["r"], info["episode"]["l"], info)
+                    info["episode"] = book(monitor, info["episode"]["r"], info["episode"]["l"], info)
             return on_step(n_env_steps, step_locals)
 
         clock = queue_clock(lengths, self.env.num_envs, count_idle=False)
