@@ -5,13 +5,13 @@ import json
 import numpy as np
 import pytest
 
-from sb3_wp.experiments import reshape_grid
-from sb3_wp.experiments.fig2 import EPISODE_STEPS
-from sb3_wp.experiments.figures import run_tasks
-from sb3_wp.experiments.plate import PLATE_CONFIG, learning_curve
-from sb3_wp.experiments.reproduce import main
-from sb3_wp.experiments.reshape_grid import CELLS, cartpole_run, plate_run
-from sb3_wp.experiments.swingup import SWINGUP_CONFIG, LearningCurveCallback, make_model
+from experiments import reshape_grid
+from experiments.fig2 import EPISODE_STEPS
+from experiments.figures import run_tasks
+from experiments.plate import PLATE_CONFIG, learning_curve
+from experiments.reproduce import main
+from experiments.reshape_grid import CELLS, cartpole_run, plate_run
+from experiments.swingup import SWINGUP_CONFIG, LearningCurveCallback, make_model
 
 N_UPDATES = 10  # past the eighth, the first reshaped update
 
@@ -131,3 +131,21 @@ def test_the_duel_picks_the_best_reshaped_cell_gives_it_fresh_seeds_and_reads_th
 def test_an_unknown_cell_is_refused_before_any_work(run):
     with pytest.raises(ValueError, match=r"cell must be one of \['gaussian', 'reshaped'"):
         run("anisotropic", 0, 1)
+
+
+def test_the_plate_grid_and_compare_train_the_same_weights_and_score_different_episodes(tmp_path):
+    # The grid's Gaussian cell and compare's wp-gaussian state the same config and seeds: their final weights
+    # agree bit for bit; their scores differ because each scores them on other episodes (other initial spins).
+    from experiments import compare, plate
+    from sb3_wp import WeightPerturbation
+
+    model = plate.make_model(2, reshape_grid._with_cell(PLATE_CONFIG, "gaussian"))
+    plate.learn_with_curve(model, 3)
+    # Three updates of the candidates and the value rollout (learn_with_curve's final trial is not training).
+    steps = 3 * (model.n_candidates + 1) * model.n_eval_episodes * model.env.get_attr("episode_steps")[0]
+    run = compare.train_and_evaluate(plate.ENV_ID, "wp-gaussian", 2, steps, steps, 2, str(tmp_path))
+    (saved,) = tmp_path.glob("**/*.zip")
+    compared = WeightPerturbation.load(saved)
+    assert compared.num_timesteps == steps == model.num_timesteps - model.env.get_attr("episode_steps")[0]
+    np.testing.assert_array_equal(compared.policy.flat_parameters().numpy(), model.policy.flat_parameters().numpy())
+    assert run["returns"][-1] != plate_run("gaussian", 2, 3)["score"]
