@@ -27,7 +27,9 @@ the average of ``n`` independent terms has
 which for the isotropic Gaussian without noise gives ``SNR_n = (n + 2) / (N - 1)``.
 
 The estimators (:func:`update_snr`, :func:`monte_carlo_snr`) make no linearisation: they measure
-what a batch of updates actually does, second-order terms and all.
+what a batch of updates actually does, second-order terms and all. Without the true gradient,
+:func:`probe_gradient` fits one from extra rollouts and :func:`pairwise_statistics` scores the terms
+of an update against each other.
 """
 
 from __future__ import annotations
@@ -362,6 +364,69 @@ def jackknife_stderr(samples: Any, statistic: Callable[[np.ndarray], float]) -> 
     return math.sqrt((count - 1) / count * float(((leave_one_out - leave_one_out.mean()) ** 2).sum()))
 
 
+def pairwise_statistics(terms: Any, variances: Any) -> np.ndarray:
+    r"""
+    Unbiased U-statistics of one update's independent single-perturbation terms ``t_i = (R_i - b) z_i``.
+
+    With ``E[t] = Σ g`` (linear regime), the whitened terms ``u_i = Σ⁻¹ t_i`` are unbiased gradient
+    estimates independent of every other term, so means over distinct indices estimate without bias
+
+    .. math::
+
+        E[(g^\top t)^2] \approx \overline{(u_i^\top t_k)(u_j^\top t_k)}, \quad
+        |g|^2 \approx \overline{u_i^\top u_j}, \quad
+        |m|^2 \approx \overline{t_i^\top t_j} \quad (i \ne j \ne k), \qquad
+        E|t|^2 \approx \overline{|t_i|^2}
+
+    Costs ``O(n² N)``.
+
+    :param terms: the terms ``t_i``, shape ``(n, N)`` with ``n >= 3``
+    :param variances: the diagonal of ``Σ``, shape ``(N,)`` (or ``(1,)`` for an isotropic one)
+    :return: the four statistics, in that order, shape ``(4,)``
+    """
+    terms = np.asarray(terms, dtype=np.float64)
+    n_terms = len(terms)
+    if terms.ndim != 2 or n_terms < 3:
+        raise ValueError(f"terms must have shape (n, N) with n >= 3, got {terms.shape}")
+    whitened = terms / _check_positive(variances, "variances")
+    cross = whitened @ terms.T
+    np.fill_diagonal(cross, 0.0)
+    column_sums = cross.sum(axis=0)
+    triples = float((column_sums**2 - (cross**2).sum(axis=0)).sum()) / (n_terms * (n_terms - 1) * (n_terms - 2))
+    gram = terms @ terms.T
+    grad_gram = whitened @ whitened.T
+    pairs = n_terms * (n_terms - 1)
+    return np.array(
+        [
+            triples,
+            float(grad_gram.sum() - np.trace(grad_gram)) / pairs,
+            float(gram.sum() - np.trace(gram)) / pairs,
+            float(np.trace(gram)) / n_terms,
+        ]
+    )
+
+
+def pairwise_snr(statistics: Any, n_perturbations: int) -> tuple[float, float]:
+    r"""
+    Update-level and single-perturbation SNRs from the :func:`pairwise_statistics` of some updates, pooled.
+
+    The single-perturbation SNR is ``Σ E[(gᵀt)²] / Σ |g|²`` against the rest of the mean ``E|t|²``; the
+    update-level SNR follows from the averaging identity (module doc) with ``(ĝᵀm)²`` taken as ``|m|²``,
+    exact when ``m ∥ g`` (isotropic noise; it overstates an anisotropic update-level SNR). A ratio of
+    pooled unbiased estimates: consistent, not unbiased.
+
+    :param statistics: one row of :func:`pairwise_statistics` per update, shape ``(M, 4)``
+    :param n_perturbations: perturbations averaged per update ``n``
+    :return: ``(SNR_n, SNR)``
+    """
+    triples, grad_sq, mean_sq, total = np.asarray(statistics, dtype=np.float64).T
+    n_perturbations = _check_n_perturbations(n_perturbations)
+    parallel = triples.sum() / grad_sq.sum()
+    perpendicular = total.mean() - parallel
+    parallel_update = mean_sq.mean() + (parallel - mean_sq.mean()) / n_perturbations
+    return float(parallel_update / (perpendicular / n_perturbations)), float(parallel / perpendicular)
+
+
 def update_snr(updates: Any, grad: Any) -> SNREstimate:
     r"""
     Empirical SNR of a batch of updates against the true gradient: mean over mean (Eqs. 4-5).
@@ -525,6 +590,8 @@ __all__ = [
     "monte_carlo_snr",
     "noise_ratio",
     "noisy_gaussian_snr",
+    "pairwise_snr",
+    "pairwise_statistics",
     "probe_gradient",
     "random_walk_snr",
     "ratio_of_means",

@@ -241,6 +241,12 @@ BAD_CALLS = [
     (lambda: snr.monte_carlo_snr(np.sum, np.ones(2), np.ones(2), SAMPLER, noise_std=-1), "noise_std must be finite"),
     (lambda: snr.monte_carlo_snr(np.sum, np.ones(2), np.ones(2), SAMPLER, batch_size=0), "batch_size must be an"),
     (lambda: snr.monte_carlo_snr(np.sum, np.ones(2), np.ones(2), SAMPLER, batch_size=True), "batch_size must be an"),
+    (
+        lambda: snr.pairwise_statistics(np.ones((2, 3)), np.ones(3)),
+        re.escape("terms must have shape (n, N) with n >= 3"),
+    ),
+    (lambda: snr.pairwise_statistics(np.ones((4, 3)), np.zeros(3)), "variances must be finite and > 0"),
+    (lambda: snr.pairwise_snr(np.ones((2, 4)), 0), "n_perturbations must be an integer >= 1"),
     (lambda: snr.gaussian_sampler(-1.0), "sigma must be finite and > 0"),
     (lambda: snr.shell_sampler(0.0), "radius must be finite and > 0"),
     (lambda: snr.anisotropic_gaussian_sampler([1.0, -1.0]), "variances must be finite and >= 0"),
@@ -340,3 +346,73 @@ def test_ratio_of_means_standard_error_and_degenerate_windows():
 
 def test_estimate_repr_shows_value_error_and_count():
     assert repr(snr.SNREstimate(1.5, 0.25, 10)) == "SNREstimate(1.5 ± 0.25, n_samples=10)"
+
+
+def naive_pairwise_statistics(terms, variances):
+    """The four U-statistics as plain loops over distinct indices (whitened terms u_i = t_i / x)."""
+    whitened = terms / variances
+    n_terms = len(terms)
+    indices = range(n_terms)
+    triples = [
+        (whitened[i] @ terms[k]) * (whitened[j] @ terms[k])
+        for i in indices
+        for j in indices
+        for k in indices
+        if len({i, j, k}) == 3
+    ]
+    pairs = [(i, j) for i in indices for j in indices if i != j]
+    return np.array(
+        [
+            np.mean(triples),
+            np.mean([whitened[i] @ whitened[j] for i, j in pairs]),
+            np.mean([terms[i] @ terms[j] for i, j in pairs]),
+            np.mean([terms[i] @ terms[i] for i in indices]),
+        ]
+    )
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_pairwise_statistics_are_the_u_statistics_over_distinct_indices(seed):
+    rng = np.random.default_rng(seed)
+    n_terms, n_params = int(rng.integers(3, 8)), int(rng.integers(2, 6))
+    terms = rng.normal(size=(n_terms, n_params))
+    variances = rng.uniform(0.1, 2.0, size=n_params)
+    np.testing.assert_allclose(
+        snr.pairwise_statistics(terms, variances), naive_pairwise_statistics(terms, variances), rtol=1e-10
+    )
+    # An isotropic Σ may be given by its one variance.
+    np.testing.assert_allclose(
+        snr.pairwise_statistics(terms, variances[:1]),
+        naive_pairwise_statistics(terms, np.full(n_params, variances[0])),
+        rtol=1e-10,
+    )
+
+
+def test_pairwise_statistics_are_unbiased_for_the_moments_of_one_term():
+    # t = (gᵀz + ξ) z with z ~ N(0, diag(x)): E[(gᵀt)²] = |g|² E|t_∥|², E|t|² = E|t_∥|² + E|t_⊥|², m = x ∘ g.
+    rng = np.random.default_rng(0)
+    n_updates, n_terms = 20_000, 4
+    variances, grad, noise_var = np.array([0.5, 1.0, 2.0]), np.array([1.0, -0.5, 0.25]), 0.3
+    z = np.sqrt(variances) * rng.standard_normal((n_updates, n_terms, 3))
+    terms = (z @ grad + math.sqrt(noise_var) * rng.standard_normal((n_updates, n_terms)))[..., None] * z
+    statistics = np.stack([snr.pairwise_statistics(update_terms, variances) for update_terms in terms])
+    parallel, perpendicular = snr.anisotropic_moments(variances, grad, noise_var)
+    expected = np.array(
+        [grad @ grad * parallel, grad @ grad, ((variances * grad) ** 2).sum(), parallel + perpendicular]
+    )
+    standard_errors = statistics.std(axis=0) / math.sqrt(n_updates)
+    assert np.all(np.abs(statistics.mean(axis=0) - expected) < 5 * standard_errors), (statistics.mean(axis=0), expected)
+
+
+@pytest.mark.parametrize("n_perturbations", [1, 8])
+def test_pairwise_snr_of_exact_statistics_is_the_closed_form(n_perturbations):
+    # Isotropic Gaussian without noise: the statistics' expectations give Eq. 11 and (n + 2)/(N - 1).
+    n_params, sigma = 5, 0.3
+    grad = np.arange(1.0, n_params + 1)
+    variances = np.full(n_params, sigma**2)
+    parallel, perpendicular = snr.anisotropic_moments(variances, grad)
+    grad_sq = grad @ grad
+    row = [grad_sq * parallel, grad_sq, sigma**4 * grad_sq, parallel + perpendicular]
+    update_level, single = snr.pairwise_snr(np.array([row, row]), n_perturbations)
+    assert single == pytest.approx(snr.gaussian_snr(n_params), rel=1e-12)
+    assert update_level == pytest.approx(snr.gaussian_snr(n_params, n_perturbations), rel=1e-12)
