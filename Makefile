@@ -27,12 +27,12 @@ demo: $(VENV)/.installed
 	$(BIN)/sb3-wp demo --out $(DEMO_DIR)
 
 test: $(VENV)/.installed-dev
-	$(BIN)/ruff check sb3_wp tests benchmarks
+	$(BIN)/ruff check sb3_wp tests benchmarks experiments
 	$(BIN)/python -m pytest -q
 
 lint: $(VENV)/.installed-dev
-	$(BIN)/ruff check sb3_wp tests benchmarks
-	$(BIN)/ruff format --check sb3_wp tests benchmarks
+	$(BIN)/ruff check sb3_wp tests benchmarks experiments
+	$(BIN)/ruff format --check sb3_wp tests benchmarks experiments
 
 bench: $(VENV)/.installed
 	$(BIN)/sb3-wp bench

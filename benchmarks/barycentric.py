@@ -24,7 +24,7 @@ from gymnasium import spaces
 
 from benchmarks.common import integer_at_least, interleaved, machine, median, timed, write_json
 from benchmarks.envs import update_section
-from sb3_wp.experiments.swingup import SWINGUP_CONFIG
+from experiments.swingup import SWINGUP_CONFIG
 from sb3_wp.policies import BarycentricPolicy, LinearPolicy
 from sb3_wp.policies.base import PerturbablePolicy
 

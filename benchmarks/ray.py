@@ -37,11 +37,11 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from benchmarks.common import ROOT, integer_at_least, interleaved, machine, median, update_doc_section, write_json
+from experiments.plate import PLATE_CONFIG
+from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
 from sb3_wp.evaluation.base import queue_clock, replay_episodes
 from sb3_wp.evaluation.ray_workers import RayEvaluator, job_seeds
-from sb3_wp.experiments.plate import PLATE_CONFIG
-from sb3_wp.experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 
 SECTION = "Ray workers"
 FIGURE = ROOT / "docs" / "figures" / "ray_scaling.png"

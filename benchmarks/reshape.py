@@ -23,9 +23,9 @@ import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 
 from benchmarks.common import integer_at_least, interleaved, machine, median, update_doc_section, write_json
+from experiments.swingup import SWINGUP_CONFIG, make_model
 from sb3_wp import WeightPerturbation
 from sb3_wp.callbacks import SNRCallback
-from sb3_wp.experiments.swingup import SWINGUP_CONFIG, make_model
 from sb3_wp.reshaping import solve_slsqp, solve_structured
 from sb3_wp.snr import anisotropic_snr
 

@@ -33,9 +33,9 @@ from stable_baselines3.common.env_util import make_vec_env
 
 from benchmarks.common import integer_at_least, interleaved, machine, median, timed, update_doc_section, write_json
 from benchmarks.envs import bare_batch, batch_steps
+from experiments.swingup import SWINGUP_CONFIG, make_model
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVecEnv
-from sb3_wp.experiments.swingup import SWINGUP_CONFIG, make_model
 
 N_ENVS = 4
 

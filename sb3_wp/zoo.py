@@ -39,9 +39,9 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_wp.algorithm import WeightPerturbation
+from sb3_wp.cli import ArgumentParser
 from sb3_wp.distributions import NOISE_REGISTRY
 from sb3_wp.envs import make_batch_vec_env
-from sb3_wp.experiments.reproduce import _Parser
 from sb3_wp.shaping import BASELINES, FITNESS_SHAPINGS
 
 ALGO = "wp"
@@ -531,7 +531,9 @@ def plot(argv: list[str]) -> int:
     :param argv: command-line arguments (see ``sb3-wp plot --help``)
     :return: exit code
     """
-    parser = _Parser(prog="sb3-wp plot", description="Plot learning curves of runs saved by `sb3-wp train` into a PNG.")
+    parser = ArgumentParser(
+        prog="sb3-wp plot", description="Plot learning curves of runs saved by `sb3-wp train` into a PNG."
+    )
     parser.add_argument("--env", required=True, help="environment id")
     parser.add_argument("--algo", nargs="+", default=None, help="algorithms to include (default: all found)")
     parser.add_argument("-f", "--log-folder", default=DEFAULT_LOG_FOLDER, help="log folder given to `train -f`")

@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
+from experiments.swingup import FINE_GRID_CONFIG, SWINGUP_CONFIG, evaluate_swingup
 from sb3_wp import WeightPerturbation
-from sb3_wp.experiments.swingup import FINE_GRID_CONFIG, SWINGUP_CONFIG, angle_as_cos_sin, evaluate_swingup
+from sb3_wp.envs.wrappers import angle_as_cos_sin
 from sb3_wp.policies import BarycentricPolicy
 
 ACTION_SPACE = spaces.Box(-1.0, 1.0, shape=(1,), dtype=np.float32)

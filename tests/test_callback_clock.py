@@ -9,11 +9,11 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback, CheckpointCallback, EvalCallback, EveryNTimesteps
 from stable_baselines3.common.env_util import make_vec_env
 
+from experiments.plate import PLATE_CONFIG
+from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
 from sb3_wp.evaluation import OpenLoopEvaluator, VecEnvEvaluator
 from sb3_wp.evaluation.ray_workers import RayEvaluator
-from sb3_wp.experiments.plate import PLATE_CONFIG
-from sb3_wp.experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp.zoo import train
 
 PLATE = "sb3_wp/FlappingPlate-v0"

@@ -10,15 +10,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from sb3_wp.envs import CartPoleSwingUpEnv
-from sb3_wp.experiments.swingup import (
+from experiments.swingup import (
     SWINGUP_CONFIG,
-    angle_as_cos_sin,
     learning_curves,
     make_model,
     mean_curve,
     train_swingup,
 )
+from sb3_wp.envs import CartPoleSwingUpEnv
+from sb3_wp.envs.wrappers import angle_as_cos_sin
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
 CART_MASS, POLE_MASS, LENGTH, GRAVITY = 10.0, 1.0, 0.5, 9.81

@@ -11,8 +11,8 @@ import numpy as np
 from matplotlib.image import imread
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from sb3_wp import WeightPerturbation, demo
-from sb3_wp.cli import SUBCOMMANDS, main
+from sb3_wp import WeightPerturbation, cli, demo
+from sb3_wp.cli import STUDIES, SUBCOMMANDS, main
 from sb3_wp.demo import learning_curve_figure
 
 
@@ -42,9 +42,11 @@ def test_console_script_is_installed():
 
 
 def test_demo_writes_tensorboard_run_plot_and_model(tmp_path, capsys, monkeypatch):
-    trained_on, train_swingup = [], demo.train_swingup
+    trained_on, make_batch_vec_env = [], demo.make_batch_vec_env
     monkeypatch.setattr(
-        demo, "train_swingup", lambda **kwargs: trained_on.append(kwargs["env_id"]) or train_swingup(**kwargs)
+        demo,
+        "make_batch_vec_env",
+        lambda env_id, *args, **kwargs: trained_on.append(env_id) or make_batch_vec_env(env_id, *args, **kwargs),
     )
     # Several updates of 17 episodes of up to 200 steps: enough for the SNR callback's first values.
     assert main(["demo", "--out", str(tmp_path), "--timesteps", "20000"]) == 0
@@ -115,3 +117,19 @@ def test_bench_runs_the_named_benchmarks_with_their_arguments(tmp_path, capsys, 
     assert main(["bench", "--root", str(tmp_path)]) == 0
     assert json.loads((tmp_path / "first").read_text()) == []
     assert not (tmp_path / "mutation").exists(), "the hours-long mutation benchmark runs only when named"
+
+
+def test_studies_run_from_the_checkout_next_to_the_package_from_any_directory(tmp_path, monkeypatch, capsys):
+    # An editable install finds experiments/ beside sb3_wp/, wherever the command is run.
+    monkeypatch.chdir(tmp_path)
+    assert cli.source_checkout() == Path(__file__).resolve().parents[1]
+    script = Path(sys.executable).with_name("sb3-wp")
+    for name in STUDIES:
+        result = subprocess.run([str(script), name, "--help"], cwd=tmp_path, capture_output=True, text=True)
+        assert result.returncode == 0 and f"usage: sb3-wp {name}" in result.stdout
+    # Installed from a wheel and run outside a checkout: a one-line error, not an ImportError.
+    monkeypatch.setattr(cli, "source_checkout", lambda: None)
+    for name in STUDIES:
+        assert main([name, "--help"]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"sb3-wp {name}: ") and "source checkout" in err and len(err.splitlines()) == 1

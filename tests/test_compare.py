@@ -10,8 +10,7 @@ import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
-from sb3_wp import WeightPerturbation
-from sb3_wp.experiments.compare import (
+from experiments.compare import (
     DEFAULT_VARIANTS,
     LearningCurveRecorder,
     Metric,
@@ -21,7 +20,8 @@ from sb3_wp.experiments.compare import (
     steps_to_threshold,
     summarize,
 )
-from sb3_wp.experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
+from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
+from sb3_wp import WeightPerturbation
 
 BOWL = "sb3_wp/QuadraticBowl-v0"
 BUDGET = 200
@@ -268,7 +268,7 @@ def test_table_counts_final_episodes_that_touched_a_stop_over_seeds():
 
 
 def test_resume_reads_back_finished_runs_and_gives_the_same_curves(bowl_comparison, tmp_path, monkeypatch):
-    from sb3_wp.experiments import compare as compare_module
+    from experiments import compare as compare_module
 
     argv = ["--env", BOWL, "--algos", "wp-gaussian", "ars", "--budget", str(BUDGET), "--n-evals", "2",
             "--eval-episodes", "1", "--threshold", "0.5", "--resume", "--out", str(tmp_path)]  # fmt: skip

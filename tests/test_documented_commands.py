@@ -363,10 +363,10 @@ MODULES = {
     "sb3_wp.algorithm": ["WeightPerturbation.learn"],
     "stable_baselines3.common.on_policy_algorithm": ["OnPolicyAlgorithm.learn"],
     "sb3_contrib.ars.ars": ["ARS.learn"],
-    "sb3_wp.experiments.swingup": None,
-    "sb3_wp.experiments.plate": None,
-    "sb3_wp.experiments.fig4": None,
-    "sb3_wp.experiments.figures": ["RunOptions.__init__"],
+    "experiments.swingup": None,
+    "experiments.plate": None,
+    "experiments.fig4": None,
+    "experiments.figures": ["RunOptions.__init__"],
 }
 
 
@@ -515,7 +515,7 @@ def make_work_dir(work: Path) -> None:
         shutil.copy(page, work / "docs" / page.name)
     for name in ("README.md", "Makefile", "pyproject.toml"):
         shutil.copy(ROOT / name, work / name)
-    for name in ("sb3_wp", "zoo_configs", "tests"):
+    for name in ("sb3_wp", "experiments", "zoo_configs", "tests"):
         (work / name).symlink_to(ROOT / name)
     # The Makefile's venv is the one running this suite; its install targets are up to date by then.
     (work / ".venv").symlink_to(BIN.parent)
@@ -698,7 +698,7 @@ def test_the_shim_caps_the_budgets_of_python_code(tmp_path):
     environment["PYTHONPATH"] = environment["DOCUMENTED_COMMANDS_SHIM"]
     code = (
         "from sb3_wp import WeightPerturbation\n"
-        "from sb3_wp.experiments.plate import learning_curves\n"
+        "from experiments.plate import learning_curves\n"
         "model = WeightPerturbation('LinearPolicy', 'sb3_wp/QuadraticBowl-v0', n_perturbations=2, seed=0)\n"
         "model.learn(1_000_000)\n"
         "curves = learning_curves(('gaussian',), range(20), n_updates=20)\n"

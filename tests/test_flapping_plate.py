@@ -10,9 +10,9 @@ from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
+from experiments.plate import amplitude_sweep
 from sb3_wp.envs import FlappingPlateEnv
 from sb3_wp.envs.flapping_plate_v0 import ASSET
-from sb3_wp.experiments.plate import amplitude_sweep
 
 ENV_ID = "sb3_wp/FlappingPlate-v0"
 

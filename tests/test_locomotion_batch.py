@@ -10,11 +10,11 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
 
+from experiments.compare import main as compare_main
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVectorEnv, make_batch_vec_env, make_rollout_vec_env
 from sb3_wp.envs.locomotion import LOCOMOTION_TASKS
 from sb3_wp.envs.mujoco_batch import BATCH_TASKS
-from sb3_wp.experiments.compare import main as compare_main
 from sb3_wp.zoo import CONFIG_DIR, config_entries, train
 
 LOCOMOTION_IDS = ["Swimmer-v5", "Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5"]

@@ -22,16 +22,16 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecMonitor, VecNormalize
 
+from experiments import compare as compare_module
+from experiments import fig4 as fig4_module
+from experiments.compare import main as compare_main
+from experiments.plate import PLATE_CONFIG
+from experiments.reproduce import main as reproduce_main
+from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVecEnv
 from sb3_wp.evaluation import VecEnvEvaluator
 from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator
-from sb3_wp.experiments import compare as compare_module
-from sb3_wp.experiments import fig4 as fig4_module
-from sb3_wp.experiments.compare import main as compare_main
-from sb3_wp.experiments.plate import PLATE_CONFIG
-from sb3_wp.experiments.reproduce import main as reproduce_main
-from sb3_wp.experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp.zoo import train
 
 # The workers unpickle this module's env factories; they cannot import it by name.

@@ -9,16 +9,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from stable_baselines3.common.env_util import make_vec_env
 
+from experiments import reproduce as reproduce_module
+from experiments.bowl import BowlBatch, run_wp
+from experiments.fig1 import FIG1A
+from experiments.fig4 import fig4_run, local_quadratic, predicted_shell_gain
+from experiments.figures import RunOptions, chunks
+from experiments.plate import PLATE_CONFIG
+from experiments.reproduce import FIGURES, main, reproduce
 from sb3_wp import WeightPerturbation
 from sb3_wp.cli import main as cli_main
 from sb3_wp.distributions import make_distribution
-from sb3_wp.experiments import reproduce as reproduce_module
-from sb3_wp.experiments.bowl import BowlBatch, run_wp
-from sb3_wp.experiments.fig1 import FIG1A
-from sb3_wp.experiments.fig4 import fig4_run, local_quadratic, predicted_shell_gain
-from sb3_wp.experiments.figures import RunOptions, chunks
-from sb3_wp.experiments.plate import PLATE_CONFIG
-from sb3_wp.experiments.reproduce import FIGURES, main, reproduce
 
 #: Paper claims that our quick runs do not reproduce; docs/RESULTS.md ("Paper figures") gives the numbers
 #: and the reason: gradient descent on the same 150 random matrices is itself not monotone in N.
@@ -195,7 +195,7 @@ def test_fig4_noise_std_reaches_the_plate(monkeypatch, tmp_path):
     assert not np.allclose(fig4_run(0, "gaussian", 1, noise_std=0.5), same[0])
     calls = []
     monkeypatch.setattr(
-        "sb3_wp.experiments.fig4.learning_curve", lambda *args, **kwargs: calls.append(kwargs) or np.ones(6)
+        "experiments.fig4.learning_curve", lambda *args, **kwargs: calls.append(kwargs) or np.ones(6)
     )
     assert main(["fig4", "--quick", "--noise-std", "0.2", "--out", str(tmp_path)]) == 0
     assert calls and all(call["env_kwargs"] == {"noise_std": 0.2} for call in calls)

@@ -5,9 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from sb3_wp import snr
-from sb3_wp.experiments.reshape_cartpole import noise_corrected_cosines, participation_ratio
-from sb3_wp.experiments.reshape_map import (
+from experiments.reshape_cartpole import noise_corrected_cosines, participation_ratio
+from experiments.reshape_map import (
     ESTIMATORS,
     break_even,
     draw_gradient,
@@ -16,6 +15,7 @@ from sb3_wp.experiments.reshape_map import (
     gains,
     monte_carlo_point,
 )
+from sb3_wp import snr
 from sb3_wp.reshaping import optimal_variances
 
 

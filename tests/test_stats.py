@@ -6,7 +6,7 @@ import scipy.stats
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from sb3_wp.experiments.stats import bootstrap_ci, mean_difference_ci, mean_std, rank, spearman
+from experiments.stats import bootstrap_ci, mean_difference_ci, mean_std, rank, spearman
 
 
 @pytest.fixture

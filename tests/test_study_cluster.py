@@ -12,14 +12,14 @@ import ray
 import torch as th
 from threadpoolctl import threadpool_info
 
-from sb3_wp.experiments import compare as compare_module
-from sb3_wp.experiments import fig1, figures
-from sb3_wp.experiments import reproduce as reproduce_module
-from sb3_wp.experiments.compare import main as compare_main
-from sb3_wp.experiments.fig1 import fig1a_task
-from sb3_wp.experiments.figures import RunOptions, check_cluster, run_tasks
-from sb3_wp.experiments.reproduce import main as reproduce_main
-from sb3_wp.experiments.reshape_grid import grid_run
+from experiments import compare as compare_module
+from experiments import fig1, figures
+from experiments import reproduce as reproduce_module
+from experiments.compare import main as compare_main
+from experiments.fig1 import fig1a_task
+from experiments.figures import RunOptions, check_cluster, run_tasks
+from experiments.reproduce import main as reproduce_main
+from experiments.reshape_grid import grid_run
 
 # The Ray workers unpickle this module's task functions; they cannot import it by name.
 ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])

@@ -34,8 +34,8 @@ class BarycentricPolicy(PerturbablePolicy):
     index row-major over the dimensions, output last), initialised to zero. Since the output is
     linear in them, its gradient with respect to the parameters is the interpolation weights.
 
-    Grid for ``sb3_wp/CartPoleSwingUp-v0`` (observation ``x, θ, ẋ, θ̇``), used by
-    :data:`sb3_wp.experiments.swingup.SWINGUP_CONFIG`: ``low = (-2, 0, -4, -10)``,
+    Grid for ``sb3_wp/CartPoleSwingUp-v0`` (observation ``x, θ, ẋ, θ̇``), the first one studied (the packaged
+    ``wp.yml`` entry keeps its angle and ``θ̇`` vertices, with two on ``x`` and ``ẋ``): ``low = (-2, 0, -4, -10)``,
     ``high = (2, 2π, 4, 10)``, ``n_points = (5, 8, 5, 9)``, ``periodic = (False, True, False, False)``:
     the track in 1 m steps, the angle in 45° steps with upright (``π``) and hanging (``0``) on
     vertices, and ``θ̇`` up to the ≈ 8.9 rad/s the pole has at the bottom when it swings through

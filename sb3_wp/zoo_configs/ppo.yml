@@ -33,7 +33,7 @@ sb3_wp/CartPoleSwingUp-v0: &cartpole_swingup
   clip_range: 0.2
   use_sde: true
   sde_sample_freq: 4
-  env_wrapper: sb3_wp.experiments.swingup.angle_as_cos_sin
+  env_wrapper: sb3_wp.envs.wrappers.angle_as_cos_sin
 
 # The same task with the end stops ending the episode: v0's entry, unchanged.
 sb3_wp/CartPoleSwingUp-v1: *cartpole_swingup

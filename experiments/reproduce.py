@@ -5,14 +5,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib
-import math
 import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-from sb3_wp.evaluation import EVALUATORS
-from sb3_wp.experiments.figures import (
+from experiments.figures import (
     FigureResult,
     RunOptions,
     check_cluster,
@@ -20,29 +18,31 @@ from sb3_wp.experiments.figures import (
     ray_session,
     write_result,
 )
+from sb3_wp.cli import ArgumentParser, int_at_least, nonnegative_float
+from sb3_wp.evaluation import EVALUATORS
 
 #: figure -> (module:function taking RunOptions, one-line description)
 FIGURES: dict[str, tuple[str, str]] = {
-    "fig1a": ("sb3_wp.experiments.fig1:fig1a", "SNR and cost reduction after 100 updates vs N (quadratic bowl)"),
-    "fig1b": ("sb3_wp.experiments.fig1:fig1b", "SNR (Eq. 16) and first-update gain vs the variance split, N = 2"),
-    "fig2": ("sb3_wp.experiments.fig2:fig2", "cart-pole swing-up: Gaussian vs SNR-reshaped Gaussian of equal trace"),
-    "fig3": ("sb3_wp.experiments.fig3:fig3", "SNR vs shell radius under measurement noise, matched Gaussian"),
-    "fig4": ("sb3_wp.experiments.fig4:fig4", "flapping plate: shell vs Gaussian sampling, 20 updates"),
-    "shell-map": ("sb3_wp.experiments.fig3:shell_map", "SNR(shell) / SNR(Gaussian) over noise x radius, N = 2, 5, 10"),
+    "fig1a": ("experiments.fig1:fig1a", "SNR and cost reduction after 100 updates vs N (quadratic bowl)"),
+    "fig1b": ("experiments.fig1:fig1b", "SNR (Eq. 16) and first-update gain vs the variance split, N = 2"),
+    "fig2": ("experiments.fig2:fig2", "cart-pole swing-up: Gaussian vs SNR-reshaped Gaussian of equal trace"),
+    "fig3": ("experiments.fig3:fig3", "SNR vs shell radius under measurement noise, matched Gaussian"),
+    "fig4": ("experiments.fig4:fig4", "flapping plate: shell vs Gaussian sampling, 20 updates"),
+    "shell-map": ("experiments.fig3:shell_map", "SNR(shell) / SNR(Gaussian) over noise x radius, N = 2, 5, 10"),
     "reshape-map": (
-        "sb3_wp.experiments.reshape_map:reshape_map",
+        "experiments.reshape_map:reshape_map",
         "when reshaping helps: break-even cosine c*(N), tempering, floor, gradient estimators (bowl)",
     ),
     "reshape-cartpole": (
-        "sb3_wp.experiments.reshape_cartpole:reshape_cartpole",
+        "experiments.reshape_cartpole:reshape_cartpole",
         "gradient estimators for reshaping on the cart-pole: cosine to a large probe at fixed weights",
     ),
     "reshape-grid": (
-        "sb3_wp.experiments.reshape_grid:reshape_grid",
+        "experiments.reshape_grid:reshape_grid",
         "reshaping knobs (estimator x tempering) on the cart-pole and the plate, 10 seeds per cell",
     ),
     "reshape-duel": (
-        "sb3_wp.experiments.reshape_grid:reshape_duel",
+        "experiments.reshape_grid:reshape_duel",
         "the grid's best reshaped cell against the Gaussian on fresh seeds (50 cart-pole, 20 plate)",
     ),
 }
@@ -54,36 +54,6 @@ NOISE_STD_FIGURES = ("fig4",)
 #: figures whose runs ``--resume`` keeps under ``OUT/``, to read back those already there (the two
 #: reshaping studies share their runs: the duel reads the grid's back)
 RESUMABLE_FIGURES = {"reshape-grid": "reshape-runs", "reshape-duel": "reshape-runs"}
-
-
-class _Parser(argparse.ArgumentParser):
-    """Argument errors as one line (no usage dump), exit code 2."""
-
-    def error(self, message: str) -> None:
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def _int_at_least(minimum: int) -> Callable[[str], int]:
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
-        return value
-
-    return parse
-
-
-def _nonnegative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {value}")
-    return value
 
 
 def add_evaluator_argument(parser: argparse.ArgumentParser) -> None:
@@ -120,7 +90,7 @@ def add_cluster_argument(parser: argparse.ArgumentParser) -> None:
 def check_evaluator_and_workers(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
     """
     Ray workers and worker processes do not mix: each process would start a Ray of its own. Nor do Ray
-    workers and a cluster's tasks (:func:`~sb3_wp.experiments.figures.check_cluster`).
+    workers and a cluster's tasks (:func:`~experiments.figures.check_cluster`).
     """
     if args.evaluator == "ray" and args.workers > 1:
         parser.error("--evaluator ray runs each run's candidates in parallel: use it with --workers 1")
@@ -175,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     :return: 0 once every figure was written; 1 under ``--strict`` if a required check does not hold;
         2 for bad arguments
     """
-    parser = _Parser(
+    parser = ArgumentParser(
         prog="sb3-wp reproduce",
         description="Reproduce a figure of Roberts & Tedrake (NIPS 2008): write FIG.png, FIG.csv, FIG.json.\n\n"
         + "\n".join(f"  {name:<10} {text}" for name, (_, text) in FIGURES.items()),
@@ -184,12 +154,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("figure", choices=[*FIGURES, "all"], help="figure to make ('all': every figure in turn)")
     parser.add_argument("--quick", action="store_true", help="CI-sized run (at most 2 minutes each on 2 cores)")
     parser.add_argument(
-        "--seeds", type=_int_at_least(2), default=None, help="independent runs, or Monte Carlo samples per point"
+        "--seeds", type=int_at_least(2), default=None, help="independent runs, or Monte Carlo samples per point"
     )
     parser.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     parser.add_argument(
         "--workers",
-        type=_int_at_least(1),
+        type=int_at_least(1),
         default=1,
         help="worker processes (with --cluster local: the CPUs of its Ray)",
     )
@@ -198,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument(
         "--noise-std",
-        type=_nonnegative_float,
+        type=nonnegative_float,
         default=None,
         help=f"evaluation noise of the env (figures {', '.join(NOISE_STD_FIGURES)}; default: the figure's)",
     )

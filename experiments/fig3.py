@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments.bowl import distribution_sampler, identity_bowl_cost
+from experiments.figures import Check, FigureResult, RunOptions, new_figure, run_tasks
 from sb3_wp import snr
 from sb3_wp.distributions import GaussianPerturbation, ShellPerturbation, expected_gaussian_norm
-from sb3_wp.experiments.bowl import distribution_sampler, identity_bowl_cost
-from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure, run_tasks
 
 #: Fig. 3 noise variances σ_v² (the paper: "from 0 to .65")
 FIG3_NOISE_VARS = [0.0, 0.1, 0.2, 0.35, 0.5, 0.65]

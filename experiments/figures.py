@@ -22,7 +22,7 @@ import torch as th
 from threadpoolctl import threadpool_limits
 from tqdm.auto import tqdm
 
-from sb3_wp.experiments.stats import mean_std
+from experiments.stats import mean_std
 
 
 @dataclass(frozen=True)

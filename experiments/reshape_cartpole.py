@@ -1,6 +1,6 @@
 r"""The reshaping study's gradient estimators on the cart-pole: their cosine to a large probe at fixed weights.
 
-At the initial weights of :data:`~sb3_wp.experiments.swingup.SWINGUP_CONFIG` (288 parameters, ``n = 16``,
+At the initial weights of :data:`~experiments.swingup.SWINGUP_CONFIG` (288 parameters, ``n = 16``,
 the value baseline) the weights stay fixed while
 
 - two independent probes ``A`` and ``B`` of :class:`~sb3_wp.callbacks.SNRCallback`'s size (``2N + 4``
@@ -28,10 +28,10 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from experiments.figures import Check, FigureResult, RunOptions, new_figure
+from experiments.reshape_map import GRADIENT_FAMILIES, draw_gradient
+from experiments.swingup import SWINGUP_CONFIG, make_model
 from sb3_wp import snr
-from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure
-from sb3_wp.experiments.reshape_map import GRADIENT_FAMILIES, draw_gradient
-from sb3_wp.experiments.swingup import SWINGUP_CONFIG, make_model
 
 #: the distribution's default momentum β
 MOMENTUM = 0.9
@@ -79,7 +79,7 @@ def noise_corrected_cosines(agreement: float) -> tuple[float, float]:
 
 def estimator_cosines(config: dict[str, Any], n_updates: int, seed: int = 0) -> dict[str, Any]:
     """
-    :param config: the cart-pole configuration (:data:`~sb3_wp.experiments.swingup.SWINGUP_CONFIG` format)
+    :param config: the cart-pole configuration (:data:`~experiments.swingup.SWINGUP_CONFIG` format)
     :param n_updates: updates drawn at the fixed weights
     :param seed: seed of the model (perturbations and env)
     :return: the raw cosines to the reference, the probes' agreement and the corrected cosines (module doc)

@@ -56,10 +56,10 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from experiments.bowl import identity_bowl_cost
+from experiments.figures import Check, FigureResult, RunOptions, new_figure, run_tasks
 from sb3_wp import snr
 from sb3_wp.distributions import ReshapedGaussianPerturbation
-from sb3_wp.experiments.bowl import identity_bowl_cost
-from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure, run_tasks
 from sb3_wp.reshaping import optimal_variances, temper_variances
 
 GRADIENT_FAMILIES = ("gaussian", "cauchy")

@@ -6,9 +6,9 @@ from typing import Any
 
 import numpy as np
 
-from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure, per_seed_rows, plot_band, run_tasks
-from sb3_wp.experiments.stats import mean_difference_ci
-from sb3_wp.experiments.swingup import FINE_GRID_CONFIG, LearningCurveCallback, make_model
+from experiments.figures import Check, FigureResult, RunOptions, new_figure, per_seed_rows, plot_band, run_tasks
+from experiments.stats import mean_difference_ci
+from experiments.swingup import FINE_GRID_CONFIG, LearningCurveCallback, make_model
 
 SIGMA = FINE_GRID_CONFIG["noise_kwargs"]["sigma"]
 
@@ -28,7 +28,7 @@ NOISES: dict[str, dict[str, Any]] = {
 
 def fig2_run(seed: int, noise: str, n_updates: int, evaluator: str | None = None) -> dict[str, Any]:
     """
-    One WP run of the swing-up on the fine grid (:data:`~sb3_wp.experiments.swingup.FINE_GRID_CONFIG`).
+    One WP run of the swing-up on the fine grid (:data:`~experiments.swingup.FINE_GRID_CONFIG`).
 
     :param seed: seed of the run
     :param noise: ``"gaussian"`` or ``"reshaped"`` (same ``σ₀``, hence the same trace ``N σ₀²``)

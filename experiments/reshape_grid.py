@@ -4,8 +4,8 @@ and the plate (``reshape-grid``), then the grid's best reshaped cell against the
 fresh seeds (``reshape-duel``).
 
 Every cell trains ``WeightPerturbation`` from the task's own configuration at its comparison budget
-(:data:`~sb3_wp.experiments.swingup.SWINGUP_CONFIG`, 1 M env steps, and
-:data:`~sb3_wp.experiments.plate.PLATE_CONFIG`, 20 updates), changing the sampling distribution only:
+(:data:`~experiments.swingup.SWINGUP_CONFIG`, 1 M env steps, and
+:data:`~experiments.plate.PLATE_CONFIG`, 20 updates), changing the sampling distribution only:
 same ``σ₀`` (hence the same trace ``N σ₀²``), same learning rate, same seeds. The knobs are those the
 bowl study (``reshape-map``) singled out: the estimator of the gradient (the paper's momentum of
 updates or the whitened ``Σ⁻¹ Δw``) and the tempering ``α``; then the floor and the momentum of the
@@ -14,7 +14,7 @@ reshaped cell (highest mean final score over the grid's seeds) against the Gauss
 on seeds the grid did not use, so that picking the best of several cells does not flatter it.
 
 Each finished run is kept as a JSON file in the options' ``run_cache`` folder
-(:func:`~sb3_wp.experiments.figures.run_tasks`), so a stopped study resumes where it stopped and the
+(:func:`~experiments.figures.run_tasks`), so a stopped study resumes where it stopped and the
 worker count can change in between.
 """
 
@@ -27,10 +27,10 @@ import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
 
+from experiments import plate, swingup
+from experiments.figures import Check, FigureResult, RunOptions, new_figure, plot_band, run_tasks
+from experiments.stats import ConfidenceInterval, mean_difference_ci, mean_std
 from sb3_wp.envs.cartpole_swingup_v1 import EPISODE_STEPS
-from sb3_wp.experiments import plate, swingup
-from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure, plot_band, run_tasks
-from sb3_wp.experiments.stats import ConfidenceInterval, mean_difference_ci, mean_std
 
 
 @dataclass(frozen=True)
@@ -131,7 +131,7 @@ def _with_cell(config: dict[str, Any], cell: str) -> dict[str, Any]:
 
 def cartpole_run(cell: str, seed: int, n_updates: int | None = None) -> dict[str, Any]:
     """
-    One run of :data:`~sb3_wp.experiments.swingup.SWINGUP_CONFIG` (``sb3_wp/CartPoleSwingUp-v0``, 288
+    One run of :data:`~experiments.swingup.SWINGUP_CONFIG` (``sb3_wp/CartPoleSwingUp-v0``, 288
     parameters) with the cell's distribution, its cost measured before every update (Fig. 2's protocol).
 
     :param cell: a key of :data:`CELLS`
@@ -157,7 +157,7 @@ def cartpole_run(cell: str, seed: int, n_updates: int | None = None) -> dict[str
 
 def plate_run(cell: str, seed: int, n_updates: int | None = None) -> dict[str, Any]:
     """
-    One run of :data:`~sb3_wp.experiments.plate.PLATE_CONFIG` (``sb3_wp/FlappingPlate-v0`` with its
+    One run of :data:`~experiments.plate.PLATE_CONFIG` (``sb3_wp/FlappingPlate-v0`` with its
     evaluation noise, 5 parameters) with the cell's distribution.
 
     :param cell: a key of :data:`CELLS`

@@ -9,12 +9,12 @@ from typing import Any
 import numpy as np
 import torch as th
 
+from experiments.figures import Check, FigureResult, RunOptions, new_figure, per_seed_rows, plot_band, run_tasks
+from experiments.plate import PLATE_CONFIG, learning_curve, make_model
+from experiments.stats import mean_difference_ci
 from sb3_wp import snr
 from sb3_wp.distributions import expected_gaussian_norm
 from sb3_wp.envs.flapping_plate_v0 import FlappingPlateEnv
-from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, new_figure, per_seed_rows, plot_band, run_tasks
-from sb3_wp.experiments.plate import PLATE_CONFIG, learning_curve, make_model
-from sb3_wp.experiments.stats import mean_difference_ci
 
 #: Shell radius = E|z| of the Gaussian: ShellPerturbation's default for the same ``noise_kwargs``.
 NOISES = ("gaussian", "shell")

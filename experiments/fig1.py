@@ -11,11 +11,11 @@ from __future__ import annotations
 import numpy as np
 import torch as th
 
+from experiments.bowl import BowlBatch, run_gradient_descent, run_wp, sample_batch, wp_step
+from experiments.figures import Check, FigureResult, RunOptions, chunks, new_figure, run_tasks
+from experiments.stats import spearman
 from sb3_wp import snr
 from sb3_wp.distributions import GaussianPerturbation
-from sb3_wp.experiments.bowl import BowlBatch, run_gradient_descent, run_wp, sample_batch, wp_step
-from sb3_wp.experiments.figures import Check, FigureResult, RunOptions, chunks, new_figure, run_tasks
-from sb3_wp.experiments.stats import spearman
 
 #: Fig. 1a protocol. σ is small enough for the linear regime the SNR formulas assume (second-order
 #: terms change the SNR by < 0.1% at w₀ = 1); η σ² = 0.01 is the expected step of WP and the step of

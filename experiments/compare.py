@@ -30,16 +30,15 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, unwrap_vec_normalize, unwrap_vec_wrapper
 
-from sb3_wp.distributions import NOISE_REGISTRY
-from sb3_wp.experiments.figures import _jsonable, check_cluster, close_figure, new_figure, run_tasks
-from sb3_wp.experiments.reproduce import (
-    _int_at_least,
-    _Parser,
+from experiments.figures import _jsonable, check_cluster, close_figure, new_figure, run_tasks
+from experiments.reproduce import (
     add_cluster_argument,
     add_evaluator_argument,
     check_evaluator_and_workers,
 )
-from sb3_wp.experiments.stats import mean_std
+from experiments.stats import mean_std
+from sb3_wp.cli import ArgumentParser, int_at_least
+from sb3_wp.distributions import NOISE_REGISTRY
 from sb3_wp.zoo import (
     ALGO,
     ConfigError,
@@ -516,7 +515,7 @@ def compare(
         (same env, variant, seed, budget and evaluations), so a stopped comparison continues where it
         stopped; a run's zoo config is not part of the key, so change ``out`` after editing it
     :param cluster: run every run as a Ray task there (``"local"``, ``"auto"`` or ``"HOST:PORT"``,
-        :func:`~sb3_wp.experiments.figures.run_tasks`); None: in ``workers`` local processes
+        :func:`~experiments.figures.run_tasks`); None: in ``workers`` local processes
     :return: the files written, by kind
     """
     check_cluster(cluster, workers, evaluator)
@@ -574,7 +573,7 @@ def main(argv: list[str] | None = None) -> int:
     :param argv: arguments after ``compare``
     :return: exit code
     """
-    parser = _Parser(prog="sb3-wp compare", description=__doc__.splitlines()[0])
+    parser = ArgumentParser(prog="sb3-wp compare", description=__doc__.splitlines()[0])
     parser.add_argument("--env", required=True, help="environment id (with entries in the packaged zoo configs)")
     parser.add_argument(
         "--algos",
@@ -585,17 +584,17 @@ def main(argv: list[str] | None = None) -> int:
         "entry with the update of the env's ARS entry "
         f"(default: {' '.join(DEFAULT_VARIANTS)})",
     )
-    parser.add_argument("--seeds", type=_int_at_least(1), default=5, help="seeds per algorithm")
-    parser.add_argument("--budget", type=_int_at_least(1), default=None, help="env steps per run (default: wp.yml's)")
+    parser.add_argument("--seeds", type=int_at_least(1), default=5, help="seeds per algorithm")
+    parser.add_argument("--budget", type=int_at_least(1), default=None, help="env steps per run (default: wp.yml's)")
     parser.add_argument("--out", type=Path, default=Path("runs/compare"), help="output folder")
     parser.add_argument(
         "--workers",
-        type=_int_at_least(1),
+        type=int_at_least(1),
         default=1,
         help="worker processes (with --cluster local: the CPUs of its Ray)",
     )
-    parser.add_argument("--n-evals", type=_int_at_least(1), default=10, help="evaluations per run, besides the first")
-    parser.add_argument("--eval-episodes", type=_int_at_least(1), default=5, help="episodes per evaluation")
+    parser.add_argument("--n-evals", type=int_at_least(1), default=10, help="evaluations per run, besides the first")
+    parser.add_argument("--eval-episodes", type=int_at_least(1), default=5, help="episodes per evaluation")
     parser.add_argument("--threshold", type=float, default=None, help="metric threshold for 'env steps to threshold'")
     parser.add_argument(
         "--resume",

@@ -1,1 +1,0 @@
-"""Experiments: the paper's figures (``sb3-wp reproduce``), importable and tested."""
