@@ -11,6 +11,9 @@ weight-perturbation update in the linear regime is ``E[Δw] = η Σ ∇R`` (pape
 - :class:`GaussianPerturbation`: ``z ~ N(0, σ² I)``, ``Σ = σ² I``.
 - :class:`ShellPerturbation`: ``z = r u`` with ``u`` uniform on the unit sphere, ``Σ = (r² / N) I``.
 - :class:`ReshapedGaussianPerturbation`: ``z_i ~ N(0, x_i)`` with SNR-optimal ``x``, ``Σ = diag(x)``.
+
+Each also knows the closed-form SNR of its updates (:meth:`PerturbationDistribution.theoretical_snr_moments`,
+from :mod:`sb3_wp.snr`), which :class:`sb3_wp.callbacks.SNRCallback` logs beside the measured one.
 """
 
 from __future__ import annotations
@@ -21,8 +24,10 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import torch as th
 
+from sb3_wp import snr
 from sb3_wp.reshaping import SOLVERS as RESHAPING_SOLVERS
 from sb3_wp.reshaping import optimal_variances, temper_variances
 
@@ -140,6 +145,37 @@ class PerturbationDistribution(ABC):
     def noise_scale(self) -> float:
         """The distribution's scale (σ or radius) at the current progress, logged as ``train/noise_scale``."""
 
+    def theory_state(self) -> np.ndarray:
+        """
+        What the closed-form SNR of the next sample depends on, to record before each update (an
+        adaptive distribution changes in :meth:`update`).
+
+        :return: the variances per parameter, float64 array of shape ``(n_params,)``
+        """
+        return self.variances().numpy()
+
+    def state_variances(self, states: np.ndarray) -> np.ndarray:
+        """
+        :param states: recorded :meth:`theory_state` values, shape ``(..., len(state))``
+        :return: their variances ``E[z_i²]``, of the same shape (an isotropic state keeps its length)
+        """
+        return states
+
+    def theoretical_snr_moments(
+        self, states: np.ndarray, grads: np.ndarray, noise_vars: np.ndarray, n_perturbations: int = 1
+    ) -> tuple[np.ndarray, np.ndarray] | None:
+        """
+        Linear-regime expected squared parallel and perpendicular norms of updates drawn from the
+        recorded states (:mod:`sb3_wp.snr`), the closed form a measured SNR is compared with.
+
+        :param states: one :meth:`theory_state` per update, shape ``(M, len(state))``
+        :param grads: the reward gradient at each update, shape ``(M, n_params)``
+        :param noise_vars: the noise term ``s²`` of each update's returns, shape ``(M,)``
+        :param n_perturbations: perturbations averaged per update ``n`` (1: the single-perturbation SNR)
+        :return: ``(E|Δw_∥|², E|Δw_⊥|²)``, each of shape ``(M,)``; None where no closed form is known
+        """
+        return None
+
     def update(  # noqa: B027  (a hook, deliberately a no-op: stateless distributions need not override it)
         self,
         update: th.Tensor,
@@ -209,6 +245,12 @@ class GaussianPerturbation(PerturbationDistribution):
     def variances(self) -> th.Tensor:
         return th.full((self._require_setup(),), self.sigma**2, dtype=th.float64)
 
+    def theoretical_snr_moments(
+        self, states: np.ndarray, grads: np.ndarray, noise_vars: np.ndarray, n_perturbations: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        # Eq. 14 for equal variances, Eq. 16 for the reshaped ones.
+        return snr.anisotropic_moments(states, grads, noise_vars, n_perturbations)
+
 
 class ShellPerturbation(PerturbationDistribution):
     """
@@ -243,6 +285,19 @@ class ShellPerturbation(PerturbationDistribution):
     def variances(self) -> th.Tensor:
         n_params = self._require_setup()
         return th.full((n_params,), self.radius**2 / n_params, dtype=th.float64)
+
+    def theory_state(self) -> np.ndarray:
+        """:return: the radius, shape ``(1,)`` (the shell's closed form is in ``r``, as it was sampled)"""
+        return np.array([self.radius])
+
+    def state_variances(self, states: np.ndarray) -> np.ndarray:
+        return states**2 / self._require_setup()
+
+    def theoretical_snr_moments(
+        self, states: np.ndarray, grads: np.ndarray, noise_vars: np.ndarray, n_perturbations: int = 1
+    ) -> tuple[np.ndarray, np.ndarray]:
+        grad_norms = np.linalg.norm(grads, axis=1)
+        return snr.shell_moments(self._require_setup(), states[:, 0], grad_norms, noise_vars, n_perturbations)
 
 
 NOISE_REGISTRY: dict[str, type[PerturbationDistribution]] = {

@@ -7,10 +7,12 @@ import pytest
 import torch as th
 from scipy import stats
 
+from sb3_wp import snr
 from sb3_wp.distributions import (
     NOISE_REGISTRY,
     GaussianPerturbation,
     PerturbationDistribution,
+    ReshapedGaussianPerturbation,
     ShellPerturbation,
     expected_gaussian_norm,
     make_distribution,
@@ -170,3 +172,71 @@ def test_loading_a_state_non_strictly_ignores_nothing_it_knows():
     # The covariance is diagonal with the variances on it, every entry off the diagonal exactly zero.
     covariance = target.covariance().numpy()
     np.testing.assert_array_equal(covariance, np.diag(np.full(2, 0.09)))
+
+
+THEORY_GRAD = np.array([2.0, -1.0, 0.5, 0.25])
+
+#: One distribution of each kind on 4 parameters, the reshaped one anisotropic from its first sample.
+THEORY_DISTRIBUTIONS = {
+    "gaussian": lambda: GaussianPerturbation(sigma=0.05),
+    "shell": lambda: ShellPerturbation(radius=0.1),
+    "reshaped": lambda: ReshapedGaussianPerturbation(sigma=0.05, start_after=0, gradient_estimate=THEORY_GRAD),
+}
+
+
+def test_theory_distributions_cover_the_registry():
+    assert set(THEORY_DISTRIBUTIONS) == set(NOISE_REGISTRY)
+
+
+@pytest.mark.parametrize("name", sorted(THEORY_DISTRIBUTIONS))
+@pytest.mark.parametrize("n_perturbations", [1, 4])
+def test_theoretical_snr_is_the_snr_of_the_distributions_own_samples(name, n_perturbations):
+    # A linear cost is the linear regime exactly: the closed form must match a Monte Carlo of the samples.
+    distribution = THEORY_DISTRIBUTIONS[name]()
+    distribution.setup(len(THEORY_GRAD))
+    generator = th.Generator().manual_seed(0)
+
+    def sample(rng, n, n_params):
+        return distribution.sample(n, generator).numpy()
+
+    noise_std = 0.05
+    states = distribution.theory_state()[None, :]
+    parallel, perpendicular = distribution.theoretical_snr_moments(
+        states, THEORY_GRAD[None, :], np.array([noise_std**2]), n_perturbations
+    )
+    estimate = snr.monte_carlo_snr(
+        lambda w: w @ THEORY_GRAD, np.zeros(4), THEORY_GRAD, sample, 100_000, 0.0, noise_std, n_perturbations
+    )
+    assert abs(float(parallel[0] / perpendicular[0]) - estimate) < 4 * estimate.stderr
+
+
+@pytest.mark.parametrize("name", sorted(THEORY_DISTRIBUTIONS))
+def test_theory_state_gives_the_variances_and_the_closed_forms_of_sb3_wp_snr(name):
+    distribution = THEORY_DISTRIBUTIONS[name]()
+    distribution.setup(len(THEORY_GRAD))
+    states = np.stack([distribution.theory_state()] * 2)
+    variances = distribution.variances().numpy()
+    np.testing.assert_allclose(np.broadcast_to(distribution.state_variances(states), (2, 4)), [variances] * 2)
+    parallel, perpendicular = distribution.theoretical_snr_moments(states, np.stack([THEORY_GRAD] * 2), np.zeros(2))
+    if name == "shell":
+        expected = snr.shell_snr(4, 0.1, float(np.linalg.norm(THEORY_GRAD)))
+    else:
+        expected = snr.anisotropic_snr(variances, THEORY_GRAD)
+    np.testing.assert_allclose(parallel / perpendicular, [expected] * 2, rtol=1e-12)
+
+
+def test_a_distribution_without_a_closed_form_has_no_theory():
+    class Uniform(PerturbationDistribution):
+        noise_scale = 1.0
+
+        def sample(self, n, generator):
+            return 2 * th.rand(n, self._require_setup(), generator=generator, dtype=th.float64) - 1
+
+        def variances(self):
+            return th.full((self._require_setup(),), 1 / 3, dtype=th.float64)
+
+    distribution = Uniform()
+    distribution.setup(3)
+    states = distribution.theory_state()[None, :]
+    np.testing.assert_array_equal(distribution.state_variances(states), [[1 / 3] * 3])
+    assert distribution.theoretical_snr_moments(states, np.ones((1, 3)), np.zeros(1)) is None
