@@ -15,20 +15,35 @@ default on CPU) and by the torch forward it reproduces bit for bit. Runs are int
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import numpy as np
 import torch as th
 from gymnasium import spaces
 
-from benchmarks.common import integer_at_least, interleaved, machine, median, timed, write_json
-from benchmarks.envs import update_section
+from benchmarks.common import (
+    Target,
+    add_from_results,
+    conditions_text,
+    end_conditions,
+    integer_at_least,
+    interleaved,
+    median,
+    publish,
+    start_conditions,
+    timed,
+)
 from experiments.swingup import SWINGUP_CONFIG
 from sb3_wp.policies import BarycentricPolicy, LinearPolicy
 from sb3_wp.policies.base import PerturbablePolicy
 
 CANDIDATES = (1, 8, 64)
+#: K of the barycentric policy's per-vector-step forward (the WP batch of the swing-up)
+K_SWINGUP = 17
+TARGETS = {
+    "barycentric_actions_us_per_state_k17": Target(2.0, at_most=True),
+    "linear_actions_us_per_call": Target(10.0, at_most=True),
+}
 
 
 def make_policy() -> BarycentricPolicy:
@@ -68,7 +83,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=integer_at_least(1), default=7)
     parser.add_argument("--calls", type=integer_at_least(1), default=2_000, help="batched calls per run")
+    add_from_results(parser)
     args = parser.parse_args(argv)
+    if args.from_results:
+        return publish("barycentric")
+    conditions = start_conditions()
     start = time.perf_counter()
 
     policy = make_policy()
@@ -117,50 +136,62 @@ def main(argv: list[str] | None = None) -> dict:
         "median_states_per_second": medians,
         "batched_over_loop": {str(k): v for k, v in speedups.items()},
         "actions_us_per_call": call_us,
-        "barycentric_actions_us_per_state_k17": call_us["actions barycentric 17 numpy"] / 17,
-        "targets": {"barycentric_actions_us_per_state_k17": 2.0, "linear_actions_us_per_call": 10.0},
-        "load_average_1min": os.getloadavg()[0],
-        "machine": machine(),
+        "barycentric_actions_us_per_state_k17": call_us["actions barycentric 17 numpy"] / K_SWINGUP,
+        "targets": {key: target.bound for key, target in TARGETS.items()},
+        "wall_seconds": time.perf_counter() - start,
+        "conditions": end_conditions(conditions),
     }
+    publish("barycentric", result)
+    print(markdown(result))
+    return result
+
+
+def markdown(result: dict) -> str:
+    """:return: the docs subsections of a stored result"""
+    medians, rates = result["median_states_per_second"], result["states_per_second"]
+    call_us = result["actions_us_per_call"]
+    speedups, n_params = result["batched_over_loop"], result["n_params"]
     rows = "\n".join(
         f"| {k} | {medians[f'batched {k}']:,.0f} | {1e6 * k / medians[f'batched {k}']:.0f} | "
-        f"{medians[f'loop {k}']:,.0f} | {speedups[k]:.1f} |"
+        f"{medians[f'loop {k}']:,.0f} | {speedups[str(k)]:.1f} |"
         for k in CANDIDATES
     )
-    table = f"""
+    repeats = result["repeats"]
+    threads = result.get("conditions", {}).get("machine", {}).get("torch_threads", "?")
+    per_state = result["barycentric_actions_us_per_state_k17"]
+    bary_numpy, bary_torch = call_us["actions barycentric 17 numpy"], call_us["actions barycentric 17 torch"]
+    linear_numpy, linear_torch = call_us["actions linear 4 numpy"], call_us["actions linear 4 torch"]
+    # Every repeat's µs per state (resp. per call) of the numpy forward, the default.
+    bary_status = TARGETS["barycentric_actions_us_per_state_k17"].status(
+        1e6 / rate / K_SWINGUP for rate in rates["actions barycentric 17 numpy"]
+    )
+    linear_status = TARGETS["linear_actions_us_per_call"].status(1e6 / rate for rate in rates["actions linear 4 numpy"])
+    return f"""
 ### Barycentric policy: batched forward
 
-`python -m benchmarks.barycentric --repeats {args.repeats} --calls {args.calls}` (swing-up grid, {policy.n_params}
-parameters, float32, {result["machine"]["torch_threads"]} torch threads; median of {args.repeats} interleaved repeats).
+`python -m benchmarks.barycentric --repeats {repeats} --calls {result["calls_per_run"]}` (swing-up grid, {n_params}
+parameters, float32, {threads} torch threads; median of {repeats} interleaved repeats; a target is met where every
+repeat meets it).
+
+{conditions_text(result)}
 
 | K (states per call) | batched states/s | µs per batched call | K single calls, states/s | batched / loop |
 |---|---|---|---|---|
 {rows}
-"""
-    per_state = result["barycentric_actions_us_per_state_k17"]
-    bary_numpy, bary_torch = call_us["actions barycentric 17 numpy"], call_us["actions barycentric 17 torch"]
-    linear_numpy, linear_torch = call_us["actions linear 4 numpy"], call_us["actions linear 4 torch"]
-    bary_verdict = "met" if per_state <= 2 else "MISSED"
-    linear_verdict = "met" if linear_numpy <= 10 else "MISSED"
-    table += f"""
+
 ### Policy forward per vector step
 
-`batched_actions` (observations in, actions out), µs per call, same run as above. Load average
-{result["load_average_1min"]:.1f} on {result["machine"]["cores"]} cores.
+`batched_actions` (observations in, actions out), µs per call, same run as above.
 
 | policy | K | numpy forward (default) | torch forward | target | |
 |---|---|---|---|---|---|
-| barycentric, swing-up grid ({swingup_policy.n_params} parameters) | 17 | {bary_numpy:.1f} | {bary_torch:.1f} \
-| {per_state:.2f} µs per state ≤ 2 | {bary_verdict} |
-| linear, Pendulum-v1 shapes | 4 | {linear_numpy:.1f} | {linear_torch:.1f} | {linear_numpy:.1f} µs per call ≤ 10 \
-| {linear_verdict} |
+| barycentric, swing-up grid ({n_params} parameters) | {K_SWINGUP} | {bary_numpy:.1f} | {bary_torch:.1f} \
+| {per_state:.2f} µs per state {TARGETS["barycentric_actions_us_per_state_k17"]} | {bary_status} |
+| linear, Pendulum-v1 shapes | 4 | {linear_numpy:.1f} | {linear_torch:.1f} \
+| {linear_numpy:.1f} µs per call {TARGETS["linear_actions_us_per_call"]} | {linear_status} |
+
+Wall time of this benchmark: {result["wall_seconds"]:.0f} s.
 """
-    table += f"\nWall time of this benchmark: {time.perf_counter() - start:.0f} s.\n"
-    result["markdown"] = table.strip() + "\n"
-    write_json("barycentric", result)
-    update_section()
-    print(table)
-    return result
 
 
 if __name__ == "__main__":

@@ -11,17 +11,27 @@ callback's hooks over the run's time (robust to machine noise).
 from __future__ import annotations
 
 import argparse
-import os
 import tempfile
 import time
 from pathlib import Path
 
-from benchmarks.common import integer_at_least, interleaved, machine, median, update_doc_section, write_json
+from benchmarks.common import (
+    Target,
+    add_from_results,
+    conditions_text,
+    end_conditions,
+    integer_at_least,
+    interleaved,
+    median,
+    publish,
+    start_conditions,
+)
 from benchmarks.reshape import Stopwatch
 from sb3_wp.callbacks import SNRCallback
 from sb3_wp.demo import train_demo
 
-HEADING = "Demo: the cost of measuring the SNR live"
+#: The share of the demo's training time spent inside the SNR callback's hooks
+TARGET = Target(0.10, at_most=True)
 HOOKS = ("on_step", "on_rollout_start", "on_rollout_end", "on_training_start", "on_training_end")
 
 
@@ -52,7 +62,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--timesteps", type=integer_at_least(1), default=1_000_000, help="training budget of each run (the demo's)"
     )
+    add_from_results(parser)
     args = parser.parse_args(argv)
+    if args.from_results:
+        return publish("demo")
+    conditions = start_conditions()
 
     start = time.perf_counter()
     runs = interleaved(
@@ -64,36 +78,44 @@ def main(argv: list[str] | None = None) -> dict:
     )
     without = [run[0] for run in runs["without"]]
     with_snr = [run[0] for run in runs["with"]]
+    inside = [inside / wall for wall, inside in runs["with"]]
     result = {
         "timesteps": args.timesteps,
         "repeats": args.repeats,
         "without_seconds": without,
         "with_seconds": with_snr,
         "median_wall_ratio": median([value / reference for value, reference in zip(with_snr, without)]),
-        "median_inside_fraction": median([inside / wall for wall, inside in runs["with"]]),
-        "target_overhead": 0.10,
-        "load_average": os.getloadavg(),
+        "inside_fractions": inside,
+        "median_inside_fraction": median(inside),
+        "target_overhead": TARGET.bound,
         "wall_seconds": time.perf_counter() - start,
-        "machine": machine(),
+        "conditions": end_conditions(conditions),
     }
-    write_json("demo", result)
-    cores, cpu = result["machine"]["cores"], result["machine"]["cpu"]
-    table = f"""
-`python -m benchmarks.demo --repeats {args.repeats} --timesteps {args.timesteps}`
-({cores}-core {cpu}, torch {result["machine"]["torch"]}, load average {result["load_average"][0]:.1f} at the end;
-interleaved repeats of the demo's training, `sb3_wp.demo.train_demo`, evaluations and TensorBoard included).
+    publish("demo", result)
+    print(markdown(result))
+    return result
+
+
+def markdown(result: dict) -> str:
+    """:return: the docs section of a stored result"""
+    without, with_snr = result["without_seconds"], result["with_seconds"]
+    return f"""
+`python -m benchmarks.demo --repeats {result["repeats"]} --timesteps {result["timesteps"]}` (interleaved repeats of
+the demo's training, `sb3_wp.demo.train_demo`, evaluations and TensorBoard included).
+
+{conditions_text(result)}
 
 | demo training | median s | per-repeat s |
 |---|---|---|
 | without `SNRCallback` | {median(without):.1f} | {", ".join(f"{value:.1f}" for value in without)} |
 | with `SNRCallback()` (as the demo) | {median(with_snr):.1f} | {", ".join(f"{value:.1f}" for value in with_snr)} |
 
-With ÷ without, median of the per-repeat ratios: {result["median_wall_ratio"]:.3f}; time inside the
-callback's hooks: {result["median_inside_fraction"]:.2%} of the run (target < 10 %).
+| measure | value | target | |
+|---|---|---|---|
+| with ÷ without, median of the per-repeat ratios | {result["median_wall_ratio"]:.3f} | | |
+| time inside the callback's hooks, share of the run | {result["median_inside_fraction"]:.2%} \
+| ≤ {TARGET.bound:.0%} | {TARGET.status(result.get("inside_fractions"))} |
 """
-    update_doc_section(HEADING, table)
-    print(table)
-    return result
 
 
 if __name__ == "__main__":

@@ -17,8 +17,6 @@ medians of the repeats (of per-repeat ratios for the ratios).
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import time
 from collections.abc import Callable
 
@@ -31,28 +29,27 @@ from stable_baselines3.common.vec_env import SubprocVecEnv
 
 import sb3_wp  # noqa: F401  (registers the env)
 from benchmarks.common import (
-    RESULTS,
+    Target,
+    add_from_results,
+    conditions_text,
+    end_conditions,
     integer_at_least,
     interleaved,
-    machine,
     median,
+    publish,
+    start_conditions,
     timed,
-    update_doc_section,
-    write_json,
 )
 from sb3_wp.envs import RolloutVecEnv
 
 ENVS = ("sb3_wp/CartPoleSwingUp-v0", "InvertedPendulum-v5")
-SECTION = "Cart-pole env and barycentric policy"
-#: The benchmarks whose tables share the section, in order; each stores its table in its JSON.
-SECTION_PARTS = ("envs", "barycentric")
-
-
-def update_section() -> None:
-    """Rewrite the docs section from the tables stored in the JSON results that exist."""
-    parts = [RESULTS / f"{name}.json" for name in SECTION_PARTS]
-    tables = [json.loads(path.read_text())["markdown"] for path in parts if path.exists()]
-    update_doc_section(SECTION, "\n".join(tables))
+CARTPOLE = "sb3_wp/CartPoleSwingUp-v0"
+TARGETS = {
+    "env_over_raw_time": Target(1.5, at_most=True),
+    "subproc_2_over_1": Target(1.7),
+    "batched_over_raw_batch_time": Target(1.2, at_most=True),
+    "batched_2_over_1_threads": Target(1.7),
+}
 
 
 def make_unwrapped(env_id: str) -> gym.Env:
@@ -121,7 +118,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=integer_at_least(1), default=7)
     parser.add_argument("--steps", type=integer_at_least(1), default=20_000, help="control steps per run")
+    add_from_results(parser)
     args = parser.parse_args(argv)
+    if args.from_results:
+        return publish("envs")
+    conditions = start_conditions()
     start = time.perf_counter()
 
     envs = {env_id: make_unwrapped(env_id) for env_id in ENVS}
@@ -148,62 +149,82 @@ def main(argv: list[str] | None = None) -> dict:
     for vec_env in [*vec_envs.values(), *batched.values(), dummy]:
         vec_env.close()
 
-    overhead = {
-        env_id: median([raw / env for env, raw in zip(rates[f"{env_id} env"], rates[f"{env_id} raw"])])
-        for env_id in envs
-    }
-    scaling = median([two / one for one, two in zip(rates["subproc 1"], rates["subproc 2"])])
-    batched_over_raw = {
-        n_threads: median(
-            [raw / env for env, raw in zip(rates[f"batched {n_threads}"], rates[f"raw batch {n_threads}"])]
-        )
-        for n_threads in batched
-    }
-    batched_scaling = median([two / one for one, two in zip(rates["batched 1"], rates["batched 2"])])
-    raw_scaling = median([two / one for one, two in zip(rates["raw batch 1"], rates["raw batch 2"])])
-    batched_over_dummy = median([env / dummy for env, dummy in zip(rates["batched 1"], rates["dummy"])])
-    cartpole = envs["sb3_wp/CartPoleSwingUp-v0"]
+    ratios = per_repeat_ratios(rates)
     result = {
         "steps_per_run": args.steps,
         "repeats": args.repeats,
         "frame_skip": {env_id: env.frame_skip for env_id, env in envs.items()},
+        "cartpole_timestep": envs[CARTPOLE].model.opt.timestep,
+        "bare_physics": "mujoco.batch.Batch",
         "steps_per_second": rates,
         "median_steps_per_second": {name: median(values) for name, values in rates.items()},
-        "env_over_raw_time": overhead,
-        "subproc_2_over_1": scaling,
-        "batched_over_raw_batch_time": batched_over_raw,
-        "batched_2_over_1_threads": batched_scaling,
-        "raw_batch_2_over_1_threads": raw_scaling,
-        "batched_over_dummy_steps_per_second": batched_over_dummy,
-        "targets": {
-            "env_over_raw_time": 1.5,
-            "subproc_2_over_1": 1.7,
-            "batched_over_raw_batch_time": 1.2,
-            "batched_2_over_1_threads": 1.7,
-        },
-        "load_average_1min": os.getloadavg()[0],
-        "machine": machine(),
+        "env_over_raw_time": {env_id: median(ratios[f"{env_id} env_over_raw_time"]) for env_id in envs},
+        "subproc_2_over_1": median(ratios["subproc_2_over_1"]),
+        "batched_over_raw_batch_time": {str(n): median(ratios[f"batched_over_raw_batch_time {n}"]) for n in batched},
+        "batched_2_over_1_threads": median(ratios["batched_2_over_1_threads"]),
+        "raw_batch_2_over_1_threads": median(ratios["raw_batch_2_over_1_threads"]),
+        "batched_over_dummy_steps_per_second": median(ratios["batched_over_dummy_steps_per_second"]),
+        "targets": {key: target.bound for key, target in TARGETS.items()},
+        "wall_seconds": time.perf_counter() - start,
+        "conditions": end_conditions(conditions),
     }
-    medians = result["median_steps_per_second"]
-    met_overhead = "met" if overhead["sb3_wp/CartPoleSwingUp-v0"] <= 1.5 else "MISSED"
-    met_scaling = "met" if scaling >= 1.7 else "MISSED"
-    met_batched = {n: "met" if ratio <= 1.2 else "MISSED" for n, ratio in batched_over_raw.items()}
-    met_batched_scaling = "met" if batched_scaling >= 1.7 else "MISSED"
-    cartpole_id = "sb3_wp/CartPoleSwingUp-v0"
-    raw_us = 1e6 / medians[f"{cartpole_id} raw"]
-    python_us = 1e6 / medians[f"{cartpole_id} env"] - raw_us
+    publish("envs", result)
+    print(markdown(result))
+    return result
+
+
+def per_repeat_ratios(rates: dict[str, list[float]]) -> dict[str, list[float]]:
+    """:return: the measured ratios, round by round (times as inverse rates)"""
+
+    def over(numerator: str, denominator: str) -> list[float]:
+        return [n / d for n, d in zip(rates[numerator], rates[denominator])]
+
+    ratios = {f"{env_id} env_over_raw_time": over(f"{env_id} raw", f"{env_id} env") for env_id in ENVS}
+    for n_threads in (1, 2):
+        ratios[f"batched_over_raw_batch_time {n_threads}"] = over(f"raw batch {n_threads}", f"batched {n_threads}")
+    return {
+        **ratios,
+        "subproc_2_over_1": over("subproc 2", "subproc 1"),
+        "batched_2_over_1_threads": over("batched 2", "batched 1"),
+        "raw_batch_2_over_1_threads": over("raw batch 2", "raw batch 1"),
+        "batched_over_dummy_steps_per_second": over("batched 1", "dummy"),
+    }
+
+
+def markdown(result: dict) -> str:
+    """:return: the docs subsection of a stored result"""
+    medians, ratios = result["median_steps_per_second"], per_repeat_ratios(result["steps_per_second"])
+    overhead, scaling = result["env_over_raw_time"], result["subproc_2_over_1"]
+    batched_over_raw = result["batched_over_raw_batch_time"]
+    batched_scaling, raw_scaling = result["batched_2_over_1_threads"], result["raw_batch_2_over_1_threads"]
+    status = {
+        "overhead": TARGETS["env_over_raw_time"].status(ratios[f"{CARTPOLE} env_over_raw_time"]),
+        "scaling": TARGETS["subproc_2_over_1"].status(ratios["subproc_2_over_1"]),
+        **{
+            n: TARGETS["batched_over_raw_batch_time"].status(ratios[f"batched_over_raw_batch_time {n}"])
+            for n in ("1", "2")
+        },
+        "batched_scaling": TARGETS["batched_2_over_1_threads"].status(ratios["batched_2_over_1_threads"]),
+    }
+    raw_us = 1e6 / medians[f"{CARTPOLE} raw"]
+    python_us = 1e6 / medians[f"{CARTPOLE} env"] - raw_us
+    physics = result["bare_physics"]
     rows = "\n".join(
-        f"| `{env_id}` | {envs[env_id].frame_skip} | {medians[f'{env_id} env']:,.0f} | {medians[f'{env_id} raw']:,.0f} "
+        f"| `{env_id}` | {frame_skip} | {medians[f'{env_id} env']:,.0f} | {medians[f'{env_id} raw']:,.0f} "
         f"| {1e6 / medians[f'{env_id} env']:.1f} | {1e6 / medians[f'{env_id} raw']:.1f} | {overhead[env_id]:.2f} |"
-        for env_id in envs
+        for env_id, frame_skip in result["frame_skip"].items()
     )
-    table = f"""
+    note = f"*{result['note']}*\n\n" if "note" in result else ""
+    repeats = result["repeats"]
+    return f"""
 ### Env step overhead and SubprocVecEnv scaling
 
-`python -m benchmarks.envs --repeats {args.repeats} --steps {args.steps}` (median of {args.repeats} interleaved
-repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]}, MuJoCo {result["machine"]["mujoco"]}).
+{note}`python -m benchmarks.envs --repeats {repeats} --steps {result["steps_per_run"]}` (median of {repeats}
+interleaved repeats; a target is met where every repeat meets it).
 *raw* is `mujoco.mj_step(model, data, nstep=frame_skip)` on the env's own model: the physics alone
-({cartpole.model.opt.timestep} s RK4 steps for the cart-pole).
+({result["cartpole_timestep"]} s RK4 steps for the cart-pole).
+
+{conditions_text(result)}
 
 | env | frame_skip | env steps/s | raw steps/s | µs per env step | µs per raw step | env / raw time |
 |---|---|---|---|---|---|---|
@@ -211,38 +232,34 @@ repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]}, MuJoCo {r
 
 | measure | value | target | |
 |---|---|---|---|
-| cart-pole env / raw `mj_step` time | {overhead["sb3_wp/CartPoleSwingUp-v0"]:.2f} | ≤ 1.5 | {met_overhead} |
-| `SubprocVecEnv` 2 workers / 1 worker, steps/s | {scaling:.2f} | ≥ 1.7 | {met_scaling} |
-| batched env / raw `mujoco.batch.Batch`, time ({BATCH} sub-envs, calling thread: the default) \
-| {batched_over_raw[1]:.2f} | ≤ 1.2 | {met_batched[1]} |
-| batched env / raw `mujoco.batch.Batch`, time ({BATCH} sub-envs, 2 threads) \
-| {batched_over_raw[2]:.2f} | ≤ 1.2 | {met_batched[2]} |
-| batched env 2 threads / calling thread, steps/s | {batched_scaling:.2f} | ≥ 1.7 | {met_batched_scaling} |
-| bare `Batch.step` calls 2 threads / calling thread, steps/s | {raw_scaling:.2f} | | |
+| cart-pole env / raw `mj_step` time | {overhead[CARTPOLE]:.2f} | {TARGETS["env_over_raw_time"]} \
+| {status["overhead"]} |
+| `SubprocVecEnv` 2 workers / 1 worker, steps/s | {scaling:.2f} | {TARGETS["subproc_2_over_1"]} | {status["scaling"]} |
+| batched env / raw `{physics}`, time ({BATCH} sub-envs, calling thread: the default) \
+| {batched_over_raw["1"]:.2f} | {TARGETS["batched_over_raw_batch_time"]} | {status["1"]} |
+| batched env / raw `{physics}`, time ({BATCH} sub-envs, 2 threads) \
+| {batched_over_raw["2"]:.2f} | {TARGETS["batched_over_raw_batch_time"]} | {status["2"]} |
+| batched env 2 threads / calling thread, steps/s | {batched_scaling:.2f} | {TARGETS["batched_2_over_1_threads"]} \
+| {status["batched_scaling"]} |
+| bare `{physics}` calls 2 threads / calling thread, steps/s | {raw_scaling:.2f} | | |
 
 `SubprocVecEnv`: {medians["subproc 1"]:,.0f} steps/s with 1 worker, {medians["subproc 2"]:,.0f} with 2.
 {BATCH} cart-poles: `RolloutVecEnv` {medians["batched 1"]:,.0f} env steps/s on the calling thread,
-{medians["batched 2"]:,.0f} on 2 threads; the bare `Batch.step` calls {medians["raw batch 1"]:,.0f} and
+{medians["batched 2"]:,.0f} on 2 threads; the bare `{physics}` calls {medians["raw batch 1"]:,.0f} and
 {medians["raw batch 2"]:,.0f}; `DummyVecEnv` {medians["dummy"]:,.0f} (batched on the calling thread / Dummy:
-{batched_over_dummy:.1f}×). Fixed zero actions; one `Batch.rollout` call per control step (the cart-pole's task
-reads every physics step). Between two env steps the batch's threads wait while the Python of the step runs,
-then must be woken, on the same two cores; the env's default (`default_threads`) keeps a batch this small on the
-calling thread.
-Load average during the run: {result["load_average_1min"]:.1f} on {result["machine"]["cores"]} cores.
+{result["batched_over_dummy_steps_per_second"]:.1f}×). Fixed zero actions; one `Batch.rollout` call per control
+step (the cart-pole's task reads every physics step). Between two env steps the batch's threads wait while the
+Python of the step runs, then must be woken, on the same two cores; the env's default (`default_threads`) keeps a
+batch this small on the calling thread.
 
 The cart-pole's step adds {python_us:.1f} µs of Python to {raw_us:.1f} µs of physics (action check,
 instability check, the three cost terms, the success counter, the `info` dict); its physics step is
 cheap (two degrees of freedom, no contacts), so the fixed cost weighs more than in InvertedPendulum,
 whose physics step is slower. A `SubprocVecEnv` step is a pipe round trip per worker, which costs
-more than this env's physics; two workers only approach 2× when two cores are free, which a loaded
-machine does not give them.
+more than this env's physics; two workers approach 2× only where two cores are free.
+
+Wall time of this benchmark: {result["wall_seconds"]:.0f} s.
 """
-    table += f"\nWall time of this benchmark: {time.perf_counter() - start:.0f} s.\n"
-    result["markdown"] = table.strip() + "\n"
-    write_json("envs", result)
-    update_section()
-    print(table)
-    return result
 
 
 if __name__ == "__main__":

@@ -23,7 +23,17 @@ import sys
 import time
 from pathlib import Path
 
-from benchmarks.common import RESULTS, ROOT, integer_at_least, machine, update_doc_section, write_json
+from benchmarks.common import (
+    RESULTS,
+    ROOT,
+    add_from_results,
+    conditions_text,
+    end_conditions,
+    integer_at_least,
+    publish,
+    start_conditions,
+    write_json,
+)
 
 # name -> (files or folders mutated, tests that exercise them)
 MODULES: dict[str, tuple[list[str], list[str]]] = {
@@ -87,7 +97,6 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
         ],
     ),
 }
-HEADING = "Mutation score"
 RESULT = RESULTS / "mutation.json"
 
 
@@ -210,24 +219,35 @@ def measure(name: str, max_children: int, recheck: bool = False) -> dict:
     }
 
 
-def table(results: dict[str, dict]) -> str:
+def markdown(result: dict) -> str:
+    """:return: the docs section of the stored result, the modules in the order of :data:`MODULES`"""
+    results = [result["modules"][name] for name in MODULES if name in result["modules"]]
     lines = [
         "mutmut 3 over each module with the tests that exercise it (`make mutation`, i.e. "
         "`nice -n 10 python -m benchmarks.mutation [NAME ...]`; `--recheck` retests the survivors, and every "
         "mutant of a file changed since, against the current code and tests). Score = killed / (mutants - "
-        "skipped), timeouts counted as killed. The run times "
-        "are wall-clock on the shared 2-core machine, rechecks included (the load of each run is in the next "
-        "section); `python -m benchmarks.mutation --list-survivors` prints every survivor's diff.",
+        "skipped), timeouts counted as killed. The run times are wall-clock, rechecks included; the date and the "
+        "1-minute load average (/proc/loadavg, at the start → at the end) are those of each module's last run; "
+        "`python -m benchmarks.mutation --list-survivors` prints every survivor's diff.",
         "",
-        "| module | mutants | killed | timeout | survived | no tests | score | timeouts as survivors | run time |",
-        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| module | mutants | killed | timeout | survived | no tests | score | timeouts as survivors | run time "
+        "| last run | load |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|",
     ]
-    for r in results.values():
+    for r in results:
+        conditions = r.get("conditions", {})
+        date = conditions["date"][:10] if "date" in conditions else "not recorded"
+        load = (
+            f"{conditions['load_before'][0]:.2f} → {conditions['load_after'][0]:.2f}" if conditions else "not recorded"
+        )
         lines.append(
             f"| `{', '.join(r['paths'])}` | {r['total']} | {r['killed']} | {r['timeout']} | {r['survived']} "
             f"| {r['no_tests']} | {100 * r['score']:.1f} % | {100 * r['killed'] / (r['total'] - r['skipped']):.1f} % "
-            f"| {r['seconds'] / 60:.0f} min |"
+            f"| {r['seconds'] / 60:.0f} min | {date} | {load} |"
         )
+    recorded = [r for r in results if "conditions" in r]
+    latest = max(recorded, key=lambda r: r["conditions"]["date"]) if recorded else {}
+    lines += ["", f"The latest run's machine: {conditions_text(latest)}" if latest else conditions_text({})]
     return "\n".join(lines)
 
 
@@ -241,7 +261,11 @@ def main(argv: list[str] | None = None) -> None:
         action="store_true",
         help="retest the survivors of the last run (and every mutant of a changed file) against the current code",
     )
+    add_from_results(parser)
     args = parser.parse_args(argv)
+    if args.from_results:
+        publish("mutation")
+        return
     unknown = sorted(set(args.names) - set(MODULES))
     if unknown:
         parser.error(f"unknown module(s) {unknown}; available: {list(MODULES)}")
@@ -255,14 +279,15 @@ def main(argv: list[str] | None = None) -> None:
     for name in names:
         print(f"== mutation: {name}", flush=True)
         previous = stored().get(name, {}).get("seconds", 0.0) if args.recheck else 0.0
+        conditions = start_conditions()
         result = measure(name, args.max_children, args.recheck)
         result["seconds"] += previous
+        result["conditions"] = end_conditions(conditions)
         print(f"   {100 * result['score']:.1f} % killed of {result['total']}", flush=True)
         # Read again before writing: runs of other modules may have finished meanwhile.
         results = {**stored(), name: result}
-        write_json("mutation", {"machine": machine(), "modules": results})
-    results = stored()
-    update_doc_section(HEADING, table({name: results[name] for name in MODULES if name in results}))
+        write_json("mutation", {"modules": results})
+    publish("mutation")
 
 
 def stored() -> dict[str, dict]:

@@ -18,7 +18,6 @@ Runs are interleaved and the median of the repeats is reported.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import mujoco
@@ -27,11 +26,23 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
-from benchmarks.common import integer_at_least, interleaved, machine, median, timed, update_doc_section, write_json
+from benchmarks.common import (
+    Target,
+    add_from_results,
+    conditions_text,
+    end_conditions,
+    integer_at_least,
+    interleaved,
+    median,
+    publish,
+    start_conditions,
+    timed,
+)
 from sb3_wp.evaluation import OpenLoopEvaluator, VecEnvEvaluator
 from sb3_wp.policies import SplinePolicy, smoothed_square_wave
 
 ENV_ID = "sb3_wp/FlappingPlate-v0"
+TARGETS = {"fast_path_over_raw_rollout": Target(0.8), "fast_path_over_step_api": Target(10.0)}
 
 
 def no_stop(n_env_steps: int, step_locals: dict) -> bool:
@@ -42,7 +53,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=integer_at_least(1), default=5)
     parser.add_argument("--candidates", type=integer_at_least(1), default=16)
+    add_from_results(parser)
     args = parser.parse_args(argv)
+    if args.from_results:
+        return publish("plate")
     n_candidates = args.candidates
 
     step_env = make_vec_env(ENV_ID, n_envs=n_candidates, seed=0)
@@ -82,8 +96,6 @@ def main(argv: list[str] | None = None) -> dict:
         raw_pool.rollout(model, raw_data, initial_state, controls, initial_warmstart=np.zeros((n_candidates, model.nv)))
         return (n_candidates,)
 
-    load_before = os.getloadavg()[0]
-
     def raw_rollout_one_thread() -> tuple[int]:
         single_thread_pool.rollout(
             model, raw_data[0], initial_state, controls, initial_warmstart=np.zeros((n_candidates, model.nv))
@@ -96,27 +108,12 @@ def main(argv: list[str] | None = None) -> dict:
         "raw_rollout": raw_rollout,
         "raw_rollout_one_thread": raw_rollout_one_thread,
     }
+    conditions = start_conditions()
     start = time.perf_counter()
     measured = interleaved({name: (lambda run=run: timed(run)[0]) for name, run in runs.items()}, args.repeats)
     wall = time.perf_counter() - start
     raw_pool.close()
     single_thread_pool.close()
-    medians = {name: median(values) for name, values in measured.items()}
-    ratios = {
-        "fast_path_over_raw_rollout": median(
-            [f / r for f, r in zip(measured["fast_path"], measured["raw_rollout"], strict=True)]
-        ),
-        "fast_path_over_step_api": median(
-            [f / s for f, s in zip(measured["fast_path"], measured["step_api"], strict=True)]
-        ),
-        "raw_rollout_over_step_api": median(
-            [r / s for r, s in zip(measured["raw_rollout"], measured["step_api"], strict=True)]
-        ),
-        "raw_rollout_one_thread_over_step_api": median(
-            [r / s for r, s in zip(measured["raw_rollout_one_thread"], measured["step_api"], strict=True)]
-        ),
-    }
-    targets = {"fast_path_over_raw_rollout": 0.8, "fast_path_over_step_api": 10.0}
     result = {
         "env": ENV_ID,
         "candidates": n_candidates,
@@ -125,24 +122,46 @@ def main(argv: list[str] | None = None) -> dict:
         "rollout_threads": n_threads,
         "repeats": args.repeats,
         "candidates_per_second": measured,
-        "median_candidates_per_second": medians,
-        "median_ratios": ratios,
-        "targets": targets,
-        "machine": machine(),
-        "load_average_before": load_before,
+        "median_candidates_per_second": {name: median(values) for name, values in measured.items()},
+        "median_ratios": {name: median(values) for name, values in per_repeat_ratios(measured).items()},
+        "targets": {key: target.bound for key, target in TARGETS.items()},
         "wall_seconds": wall,
+        "conditions": end_conditions(conditions),
     }
-    write_json("plate", result)
-    verdict = {key: "met" if ratios[key] >= target else "MISSED" for key, target in targets.items()}
-    physics_steps = plate.episode_steps * plate.frame_skip
-    over_raw, over_step = "fast_path_over_raw_rollout", "fast_path_over_step_api"
-    one_thread = "raw_rollout_one_thread_over_step_api"
+    publish("plate", result)
+    print(markdown(result))
+    return result
+
+
+def per_repeat_ratios(measured: dict[str, list[float]]) -> dict[str, list[float]]:
+    """:return: the ratios of the runs' candidates per second, round by round"""
+
+    def over(numerator: str, denominator: str) -> list[float]:
+        return [n / d for n, d in zip(measured[numerator], measured[denominator], strict=True)]
+
+    return {
+        "fast_path_over_raw_rollout": over("fast_path", "raw_rollout"),
+        "fast_path_over_step_api": over("fast_path", "step_api"),
+        "raw_rollout_over_step_api": over("raw_rollout", "step_api"),
+        "raw_rollout_one_thread_over_step_api": over("raw_rollout_one_thread", "step_api"),
+        "raw_rollout_over_one_thread": over("raw_rollout", "raw_rollout_one_thread"),
+    }
+
+
+def markdown(result: dict) -> str:
+    """:return: the docs section of a stored result"""
+    medians, ratios = result["median_candidates_per_second"], result["median_ratios"]
+    per_repeat = per_repeat_ratios(result["candidates_per_second"])
+    status = {key: target.status(per_repeat[key]) for key, target in TARGETS.items()}
+    n_candidates, repeats, n_threads = result["candidates"], result["repeats"], result["rollout_threads"]
+    one_thread = ratios["raw_rollout_one_thread_over_step_api"]
     table = f"""
-`python -m benchmarks.plate --repeats {args.repeats} --candidates {n_candidates}` ({n_candidates} spline
-candidates, one {plate.episode_steps}-step episode each = {physics_steps:,} physics steps of 0.5 ms; median of
-{args.repeats} interleaved repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]}, MuJoCo
-{result["machine"]["mujoco"]}, {n_threads} rollout threads, 1-minute load average {load_before:.1f} before the run
-(other jobs shared the cores), {wall:.0f} s wall for the timed repeats; JSON in `benchmarks/results/plate.json`).
+`python -m benchmarks.plate --repeats {repeats} --candidates {n_candidates}` ({n_candidates} spline
+candidates, one {result["episode_steps"]}-step episode each = {result["physics_steps_per_episode"]:,} physics steps
+of 0.5 ms; median of {repeats} interleaved repeats; {n_threads} rollout threads; {result["wall_seconds"]:.0f} s wall
+for the timed repeats; a target is met where every repeat meets it; JSON in `benchmarks/results/plate.json`).
+
+{conditions_text(result)}
 
 | runner | candidates/s (median) |
 |---|---|
@@ -153,27 +172,23 @@ candidates, one {plate.episode_steps}-step episode each = {physics_steps:,} phys
 
 | ratio (median of per-repeat ratios) | measured | target | |
 |---|---|---|---|
-| fast path / raw rollout | {ratios["fast_path_over_raw_rollout"]:.2f} | ≥ 0.8 | {verdict[over_raw]} |
-| fast path / step API | {ratios["fast_path_over_step_api"]:.2f} | ≥ 10 | {verdict[over_step]} |
+| fast path / raw rollout | {ratios["fast_path_over_raw_rollout"]:.2f} | {TARGETS["fast_path_over_raw_rollout"]} \
+| {status["fast_path_over_raw_rollout"]} |
+| fast path / step API | {ratios["fast_path_over_step_api"]:.2f} | {TARGETS["fast_path_over_step_api"]} \
+| {status["fast_path_over_step_api"]} |
 | raw rollout / step API (the ceiling of any fast path) | {ratios["raw_rollout_over_step_api"]:.2f} | | |
-| raw rollout on one thread / step API (what removing Python alone buys) | {ratios[one_thread]:.2f} | | |
+| raw rollout on one thread / step API (what removing Python alone buys) | {one_thread:.2f} | | |
 """
-    if ratios["raw_rollout_over_step_api"] < targets["fast_path_over_step_api"]:
-        one = ratios[one_thread]
-        thread_gain = median(
-            [t / o for t, o in zip(measured["raw_rollout"], measured["raw_rollout_one_thread"], strict=True)]
-        )
+    if ratios["raw_rollout_over_step_api"] < TARGETS["fast_path_over_step_api"].bound:
+        thread_gain = median(per_repeat["raw_rollout_over_one_thread"])
         table += f"""
 The 10× target is out of reach on this machine: even `mujoco.rollout` alone, with no Python at all,
 is only {ratios["raw_rollout_over_step_api"]:.2f}× the step API. Removing Python alone (one-thread rollout)
-buys {one:.2f}×, so the step API spends about {100 / one:.0f} % of its time inside MuJoCo (the fluid model
-on four geoms, implicitfast, 20 physics steps per control step). The C threads can multiply that by
-at most {n_threads} (this machine's cores), i.e. to ≤ {n_threads * one:.1f}×; in this run they added
-{thread_gain:.2f}× because other jobs kept the cores busy.
+buys {one_thread:.2f}×, so the step API spends about {100 / one_thread:.0f} % of its time inside MuJoCo (the fluid
+model on four geoms, implicitfast, 20 physics steps per control step). The C threads can multiply that by
+at most {n_threads}, i.e. to ≤ {n_threads * one_thread:.1f}×; in this run they added {thread_gain:.2f}×.
 """
-    update_doc_section("Flapping plate fast path", table)
-    print(table)
-    return result
+    return table
 
 
 if __name__ == "__main__":

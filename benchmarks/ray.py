@@ -27,7 +27,6 @@ import argparse
 import math
 import os
 import pickle
-import subprocess
 import time
 from typing import Any
 
@@ -36,14 +35,25 @@ import ray
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
-from benchmarks.common import ROOT, integer_at_least, interleaved, machine, median, update_doc_section, write_json
+from benchmarks.common import (
+    ROOT,
+    Target,
+    add_from_results,
+    conditions_text,
+    end_conditions,
+    integer_at_least,
+    interleaved,
+    median,
+    publish,
+    start_conditions,
+)
 from experiments.plate import PLATE_CONFIG
 from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
 from sb3_wp.evaluation.base import queue_clock, replay_episodes
 from sb3_wp.evaluation.ray_workers import RayEvaluator, job_seeds
 
-SECTION = "Ray workers"
+TARGETS = {"ray_2_over_ray_1": Target(1.8), "ray_1_over_local": Target(0.9)}
 FIGURE = ROOT / "docs" / "figures" / "ray_scaling.png"
 POPULATION = 1_000
 MAX_WORKERS = 1_000
@@ -235,8 +245,11 @@ def main(argv: list[str] | None = None) -> dict:
         default=3,
         help="updates per round and configuration",
     )
+    add_from_results(parser)
     args = parser.parse_args(argv)
-    uptime_before = subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip()
+    if args.from_results:
+        return publish("ray")
+    conditions = start_conditions()
     started = time.perf_counter()
     # One logical CPU more than the cores: the 1-worker and 2-worker models keep their workers side by
     # side for the interleaved rounds (idle between calls), which Ray would otherwise queue.
@@ -267,10 +280,7 @@ def main(argv: list[str] | None = None) -> dict:
         parts["max_speedup"] = float(speedup.max())
     plot(models, {"cart-pole (288 parameters)": cartpole["ray_2_over_ray_1"]}, FIGURE)
     result = {
-        "machine": machine(),
-        "uptime_before": uptime_before,
-        "uptime_after": subprocess.run(["uptime"], capture_output=True, text=True).stdout.strip(),
-        "load_average_1min": os.getloadavg()[0],
+        "conditions": end_conditions(conditions),
         "repeats": args.repeats,
         "updates_per_round": args.updates,
         "wall_time_s": round(time.perf_counter() - started, 1),
@@ -278,29 +288,41 @@ def main(argv: list[str] | None = None) -> dict:
         "model": {"population": POPULATION, "mlp_driver_s": mlp_driver, "curves": models},
         "figure": str(FIGURE.relative_to(ROOT)),
     }
-    write_json("ray", result)
-    update_doc_section(SECTION, markdown(result))
+    publish("ray", result)
     print(markdown(result))
     return result
 
 
+def per_repeat_ratios(task: dict[str, Any]) -> dict[str, list[float]]:
+    """:return: the task's ratios of updates per second, round by round"""
+
+    def over(numerator: str, denominator: str) -> list[float]:
+        return [n / d for n, d in zip(task[numerator]["updates_per_s"], task[denominator]["updates_per_s"])]
+
+    return {"ray_2_over_ray_1": over("ray_2", "ray_1"), "ray_1_over_local": over("ray_1", "local")}
+
+
 def markdown(result: dict) -> str:
+    """:return: the docs section of a stored result"""
     lines = [
         "`python -m benchmarks.ray` (one command; results in `benchmarks/results/ray.json`). Measured "
         f"{result['repeats']} interleaved rounds of {result['updates_per_round']} updates per configuration, "
         "medians. Each Ray worker gets its share of the envs (17 envs: 17 on 1 worker, 9 on each of 2).",
+        "The ratios are those of the medians; a target is met where every round's ratio meets it.",
         "",
-        f"Load: `{result['uptime_before']}` before, `{result['uptime_after']}` after "
-        "(the 2-core machine was shared with other jobs: the Ray scaling numbers are depressed).",
+        conditions_text(result),
         "",
-        "| task | local updates/s | Ray 1 worker | Ray 2 workers | Ray 2 ÷ Ray 1 (target ≥ 1.8) "
-        "| Ray 1 ÷ local (target ≥ 0.9) |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| task | local updates/s | Ray 1 worker | Ray 2 workers | Ray 2 ÷ Ray 1 | target | "
+        "| Ray 1 ÷ local | target | |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, task in result["tasks"].items():
+        status = {key: target.status(per_repeat_ratios(task)[key]) for key, target in TARGETS.items()}
         lines.append(
             f"| {name} | {task['local']['median']:.2f} | {task['ray_1']['median']:.2f} "
-            f"| {task['ray_2']['median']:.2f} | {task['ray_2_over_ray_1']:.2f} | {task['ray_1_over_local']:.2f} |"
+            f"| {task['ray_2']['median']:.2f} | {task['ray_2_over_ray_1']:.2f} | {TARGETS['ray_2_over_ray_1']} "
+            f"| {status['ray_2_over_ray_1']} | {task['ray_1_over_local']:.2f} | {TARGETS['ray_1_over_local']} "
+            f"| {status['ray_1_over_local']} |"
         )
     lines += [
         "",
@@ -341,10 +363,10 @@ def markdown(result: dict) -> str:
         "",
         f"![speed-up vs workers]({os.path.relpath(ROOT / result['figure'], ROOT / 'docs')})",
         "",
-        f"Reading: the load average was {result['load_average_1min']:.0f} on {result['machine']['cores']} cores "
-        "at the end of this run. Where it exceeds the cores, 2 workers do not get a second core's worth of CPU "
-        "and the 2-worker ratios say little about scaling; the Ray overhead (1 worker ÷ local, and the driver's "
-        "milliseconds next to the worker's hundreds) is what such a run measures. "
+        "Reading: where the load average nears the cores, 2 workers do not get a second core's worth of CPU "
+        "and the 2-worker ratios say little about scaling (the load this run recorded is above); the Ray overhead "
+        "(1 worker ÷ local, and the driver's milliseconds next to the worker's hundreds) is what such a run "
+        "measures. "
         "The model's `episode` is the per-episode cost of a worker stepping its envs batched (17 or 9 per "
         "policy forward); with a few episodes per worker it is higher. It leaves out network latency between "
         "machines. What bends the curves down is the driver: `W · per_worker` for the cart-pole, whose "

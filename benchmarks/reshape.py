@@ -22,7 +22,17 @@ from collections.abc import Callable
 import numpy as np
 from stable_baselines3.common.env_util import make_vec_env
 
-from benchmarks.common import integer_at_least, interleaved, machine, median, update_doc_section, write_json
+from benchmarks.common import (
+    Target,
+    add_from_results,
+    conditions_text,
+    end_conditions,
+    integer_at_least,
+    interleaved,
+    median,
+    publish,
+    start_conditions,
+)
 from experiments.swingup import SWINGUP_CONFIG, make_model
 from sb3_wp import WeightPerturbation
 from sb3_wp.callbacks import SNRCallback
@@ -30,7 +40,7 @@ from sb3_wp.reshaping import solve_slsqp, solve_structured
 from sb3_wp.snr import anisotropic_snr
 
 SIZES = (10, 30, 100, 300, 1000, 2000)
-HEADING = "Reshaping solver and SNR callback overhead"
+TARGETS = {"slsqp_seconds_at_1000": Target(0.5, at_most=True), "snr_callback_overhead": Target(0.10, at_most=True)}
 
 
 def solve_times(sizes: tuple[int, ...], slsqp_max: int, repeats: int) -> dict[str, dict]:
@@ -133,6 +143,7 @@ def overheads(name: str, build: Callable[[str], WeightPerturbation], steps: int,
         return {
             "wall_seconds": wall,
             "median_wall_ratio": median([value / reference for value, reference in zip(wall, base)]),
+            "inside_fractions": inside,
             "median_inside_fraction": median(inside),
             "updates": runs[key][0][2],
         }
@@ -157,7 +168,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--cartpole-steps", type=integer_at_least(1), default=17 * 200 * 6, help="cart-pole env steps per run"
     )
+    add_from_results(parser)
     args = parser.parse_args(argv)
+    if args.from_results:
+        return publish("reshape")
+    conditions = start_conditions()
 
     start = time.perf_counter()
     solvers = solve_times(SIZES, args.slsqp_max, args.solver_repeats)
@@ -170,17 +185,26 @@ def main(argv: list[str] | None = None) -> dict:
         "training": training,
         "repeats": args.repeats,
         "solver_repeats": args.solver_repeats,
-        "targets": {"slsqp_seconds_at_1000": 0.5, "snr_callback_overhead": 0.10},
+        "slsqp_max": args.slsqp_max,
+        "targets": {key: target.bound for key, target in TARGETS.items()},
         "wall_seconds": time.perf_counter() - start,
-        "machine": machine(),
+        "conditions": end_conditions(conditions),
     }
-    write_json("reshape", result)
+    publish("reshape", result)
+    print(markdown(result))
+    return result
 
+
+def markdown(result: dict) -> str:
+    """:return: the docs section of a stored result"""
+    solvers, training = result["solvers"], result["training"]
     rows = []
     for n_params, entry in solvers.items():
         slsqp = entry.get("slsqp")
         slsqp_cells = (
-            f"{slsqp['median_seconds']:.4f} | {slsqp['snr']:.5g}" if slsqp else f"not run (N > {args.slsqp_max}) | —"
+            f"{slsqp['median_seconds']:.4f} | {slsqp['snr']:.5g}"
+            if slsqp
+            else f"not run (N > {result['slsqp_max']}) | —"
         )
         structured = entry["structured"]
         rows.append(
@@ -188,54 +212,61 @@ def main(argv: list[str] | None = None) -> dict:
             f"| {entry['isotropic_snr']:.4g} |"
         )
     at_1000 = solvers.get("1000", {}).get("slsqp")
-    verdict = "—" if at_1000 is None else ("met" if at_1000["median_seconds"] < 0.5 else "MISSED")
+    slsqp_target = TARGETS["slsqp_seconds_at_1000"]
+    if at_1000 is None:
+        slsqp_verdict = "not measured (`--slsqp-max` below 1000)"
+    else:
+        slsqp_verdict = (
+            f"**{slsqp_target.status(at_1000['seconds'])}** ({at_1000['median_seconds']:.3g} s, "
+            f"{at_1000['median_seconds'] / slsqp_target.bound:.3g}× the target)"
+        )
+    callback_target = TARGETS["snr_callback_overhead"]
     training_rows = []
     for entry in training:
         for key, label in (
             ("reshaped", 'reshaping (`noise="reshaped"` vs `"gaussian"`)'),
             ("snr_callback", "`SNRCallback()`"),
         ):
+            status = callback_target.status(entry[key].get("inside_fractions")) if key == "snr_callback" else ""
             training_rows.append(
                 f"| {entry['env']} | {label} | {entry['gaussian_median_seconds']:.2f} "
-                f"| {entry[key]['median_wall_ratio'] - 1:+.1%} | {entry[key]['median_inside_fraction']:.2%} |"
+                f"| {entry[key]['median_wall_ratio'] - 1:+.1%} | {entry[key]['median_inside_fraction']:.2%} "
+                f"| {f'≤ {callback_target.bound:.0%} inside' if status else ''} | {status} |"
             )
-    cores, cpu = result["machine"]["cores"], result["machine"]["cpu"]
-    table = f"""
-`python -m benchmarks.reshape --repeats {args.repeats} --solver-repeats {args.solver_repeats} \
---slsqp-max {args.slsqp_max}`
-({cores}-core {cpu}, torch {result["machine"]["torch"]}; medians of interleaved repeats;
-the whole run took {result["wall_seconds"] / 60:.0f} min).
+    repeats = result["repeats"]
+    bowl, cartpole = training
+    return f"""
+`python -m benchmarks.reshape --repeats {repeats} --solver-repeats {result["solver_repeats"]} \
+--slsqp-max {result["slsqp_max"]}`
+(medians of interleaved repeats; a target is met where every repeat meets it; the whole run took
+{result["wall_seconds"] / 60:.0f} min).
+
+{conditions_text(result)}
+
 One solve at a random gradient estimate, trace N, floor 0.05:
 
 | N | SLSQP s | SLSQP SNR | structured s | structured SNR | isotropic SNR |
 |---|---|---|---|---|---|
 {chr(10).join(rows)}
 
-SLSQP at N = 1000 against the 0.5 s target: **{verdict}**. The structured solver reaches the SLSQP
-optimum (same SNR to the digits shown; `tests/test_reshaping.py` checks it to 1e-7 on random problems)
-in O(N log N) and is faster at every N, which is why it is the default (`solver="structured"`).
+SLSQP at N = 1000 against its target ({slsqp_target} s): {slsqp_verdict}.
+The structured solver reaches the SLSQP optimum (same SNR to the digits shown; `tests/test_reshaping.py` checks it
+to 1e-7 on random problems) in O(N log N), which is why it is the default (`solver="structured"`).
 
-Training overhead ({args.repeats} interleaved repeats; bowl: {args.bowl_steps} env steps per run, cart-pole:
-{args.cartpole_steps}). *Wall* is the median ratio to the plain Gaussian run minus 1 (machine noise
-included); *inside* is the time spent in the reshaping solve or the callback's hooks over the run's time.
+Training overhead ({repeats} interleaved repeats; bowl: {bowl["steps"]} env steps per run, cart-pole:
+{cartpole["steps"]}). *Wall* is the median ratio to the plain Gaussian run minus 1 (machine noise
+included); *inside* is the time spent in the reshaping solve or the callback's hooks over the run's time, the
+measure of the callback's target (< 10 % of training time).
 
-| env | what | Gaussian run s | wall | inside |
-|---|---|---|---|---|
+| env | what | Gaussian run s | wall | inside | target | |
+|---|---|---|---|---|---|---|
 {chr(10).join(training_rows)}
 
-Target for the callback: < 10 % of training time.
-
-SLSQP's QP subproblems are dense over all N bounds, so its time grows roughly as N³ and misses the
-0.5 s target at N = 1000 by more than two orders of magnitude; the structured solver stays in the
-millisecond range up to N = 2000. On the bowl an update is nine one-step rollouts (a few ms), so even
-a sub-millisecond solve is a visible fraction of it; on the cart-pole (200-step episodes) it is lost
-in the noise. The machine was shared with other jobs while this ran (load average about 10 on 2
-cores): single timings move by up to 10× between runs, and the *inside* fractions are the robust
-numbers.
+SLSQP's QP subproblems are dense over all N bounds, so its time grows roughly as N³; the structured solver's
+grows as N log N. On the bowl an update is nine one-step rollouts (a few ms), so even a sub-millisecond solve is
+a visible fraction of it; on the cart-pole (200-step episodes) it is lost in the noise. The *inside* fractions
+are the measure that machine noise moves least.
 """
-    update_doc_section(HEADING, table)
-    print(table)
-    return result
 
 
 if __name__ == "__main__":

@@ -19,12 +19,18 @@ import time
 import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
-from benchmarks.common import integer_at_least, machine, update_doc_section, write_json
+from benchmarks.common import (
+    add_from_results,
+    conditions_text,
+    end_conditions,
+    integer_at_least,
+    publish,
+    start_conditions,
+)
 from sb3_wp import WeightPerturbation, snr
 from sb3_wp.callbacks import SNRCallback
 
 SIGMA = 0.01
-HEADING = "SNR estimators: error and spread over seeds"
 # (gradient source, n_params, noise on, n_perturbations, scored updates)
 CONFIGS = (
     [("probe", n, noise, 32, 200) for n in (2, 5, 10) for noise in (False, True)]
@@ -86,7 +92,12 @@ def main(argv: list[str] | None = None) -> None:
         default=None,
         help="scored updates of every configuration's window (default: each configuration's own, 200 to 800)",
     )
+    add_from_results(parser)
     args = parser.parse_args(argv)
+    if args.from_results:
+        publish("snr_estimators")
+        return
+    conditions = start_conditions()
     start = time.perf_counter()
     results = []
     for source, n_params, noise, n_perturbations, config_updates in CONFIGS:
@@ -103,24 +114,37 @@ def main(argv: list[str] | None = None) -> None:
             f", update {entry['update']['mean']:+.3f} ± {entry['update']['std']:.3f}",
             flush=True,
         )
-    write_json("snr_estimators", {"machine": machine(), "seeds": args.seeds, "configs": results})
-    updates = f" --updates {args.updates}" if args.updates else ""
+    result = {
+        "seeds": args.seeds,
+        "updates": args.updates,
+        "configs": results,
+        "wall_seconds": time.perf_counter() - start,
+        "conditions": end_conditions(conditions),
+    }
+    publish("snr_estimators", result)
+
+
+def markdown(result: dict) -> str:
+    """:return: the docs section of a stored result"""
+    updates = f" --updates {result['updates']}" if result["updates"] else ""
     lines = [
-        f"Relative error of the logged SNR against the closed form, mean ± standard deviation over {args.seeds} "
-        f"seeds (one window each; `python -m benchmarks.snr_estimators --seeds {args.seeds}{updates}`, "
-        f"{time.perf_counter() - start:.0f} s). φ = 1 where noisy.",
+        f"Relative error of the logged SNR against the closed form, mean ± standard deviation over {result['seeds']} "
+        f"seeds (one window each; `python -m benchmarks.snr_estimators --seeds {result['seeds']}{updates}`, "
+        f"{result['wall_seconds']:.0f} s). φ = 1 where noisy.",
+        "",
+        conditions_text(result),
         "",
         "| gradient | N | noise | n | updates | `snr/measured_single` | `snr/measured` (update) |",
         "|---|---:|---|---:|---:|---:|---:|",
     ]
-    for entry in results:
+    for entry in result["configs"]:
         lines.append(
             f"| {entry['source']} | {entry['n_params']} | {'φ = 1' if entry['noise'] else 'none'} "
             f"| {entry['n_perturbations']} | {entry['n_updates']} "
             f"| {entry['single']['mean']:+.3f} ± {entry['single']['std']:.3f} "
             f"| {entry['update']['mean']:+.3f} ± {entry['update']['std']:.3f} |"
         )
-    update_doc_section(HEADING, "\n".join(lines))
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

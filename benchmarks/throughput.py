@@ -22,7 +22,6 @@ their constraint solves included, with all of WP, the policy and the env's task 
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from unittest import mock
 
@@ -31,7 +30,18 @@ import numpy as np
 from sb3_contrib import ARS
 from stable_baselines3.common.env_util import make_vec_env
 
-from benchmarks.common import integer_at_least, interleaved, machine, median, timed, update_doc_section, write_json
+from benchmarks.common import (
+    Target,
+    add_from_results,
+    conditions_text,
+    end_conditions,
+    integer_at_least,
+    interleaved,
+    median,
+    publish,
+    start_conditions,
+    timed,
+)
 from benchmarks.envs import bare_batch, batch_steps
 from experiments.swingup import SWINGUP_CONFIG, make_model
 from sb3_wp import WeightPerturbation
@@ -77,6 +87,11 @@ def steps_of(env) -> int:
 
 EPISODE_STEPS = 200
 CANDIDATES = 16
+TARGETS = {
+    "wp_over_ars": Target(1.5),
+    "wp_over_bare_loop": Target(0.8),
+    "wp_cartpole_over_raw_physics": Target(0.6),
+}
 
 
 def run_wp(budget: int, env_id: str = "Pendulum-v1") -> tuple[int, int]:
@@ -181,7 +196,11 @@ def main(argv: list[str] | None = None) -> dict:
         default=34_000,
         help="cart-pole env steps per run (10 updates of 17 x 200)",
     )
+    add_from_results(parser)
     args = parser.parse_args(argv)
+    if args.from_results:
+        return publish("throughput")
+    conditions = start_conditions()
 
     physics_env = RolloutVecEnv("sb3_wp/CartPoleSwingUp-v0", SWINGUP_CONFIG["n_envs"], n_threads=CARTPOLE_THREADS)
     recorded_states, recorded_controls = record_cartpole_physics(args.cartpole_steps)
@@ -202,27 +221,7 @@ def main(argv: list[str] | None = None) -> dict:
     )
     measured = {name: [rate[0] for rate in values] for name, values in rates.items()}
     useful = {name: [rate[-1] for rate in values] for name, values in rates.items()}
-    medians = {name: median(values) for name, values in measured.items()}
-    useful_medians = {name: median(values) for name, values in useful.items()}
-
-    def vector_step_us(rate: float) -> float:
-        return N_ENVS / rate * 1e6
-
-    # WP's own cost per vector step: its run on the cost-free env less the bare loop's there, round by round.
-    cost_free = zip(measured["wp_cost_free"], measured["bare_loop_cost_free"])
-    wp_own_us = median([vector_step_us(w) - vector_step_us(b) for w, b in cost_free])
-    bare_step_us = median([vector_step_us(b) for b in measured["bare_loop"]])
-    ratios = {
-        "wp_over_ars": median([w / a for w, a in zip(measured["wp"], measured["ars"])]),
-        "wp_over_bare_loop": median([w / b for w, b in zip(measured["wp"], measured["bare_loop"])]),
-        "candidate_steps_wp_over_ars": median([w / a for w, a in zip(useful["wp"], useful["ars"])]),
-        "wp_cartpole_over_raw_physics": median(
-            [w / r for w, r in zip(measured["wp_cartpole"], measured["raw_cartpole"])]
-        ),
-        "wp_cartpole_over_replayed_physics": median(
-            [w / r for w, r in zip(measured["wp_cartpole"], measured["replayed_cartpole"])]
-        ),
-    }
+    ratios = {name: median(values) for name, values in per_repeat_ratios(measured, useful).items()}
     result = {
         "env": "Pendulum-v1",
         "n_envs": N_ENVS,
@@ -230,26 +229,73 @@ def main(argv: list[str] | None = None) -> dict:
         "steps_per_run": args.steps,
         "repeats": args.repeats,
         "steps_per_second": measured,
-        "median_steps_per_second": medians,
+        "median_steps_per_second": {name: median(values) for name, values in measured.items()},
         "candidate_steps_per_second": useful,
-        "median_candidate_steps_per_second": useful_medians,
+        "median_candidate_steps_per_second": {name: median(values) for name, values in useful.items()},
         "median_ratios": ratios,
-        "wp_own_us_per_vector_step": wp_own_us,
+        "wp_own_us_per_vector_step": median(own_us_per_vector_step(measured)),
         "wp_cartpole_env_step_shares": env_shares,
-        "bare_loop_us_per_vector_step": bare_step_us,
-        "targets": {"wp_over_ars": 1.5, "wp_over_bare_loop": 0.8, "wp_cartpole_over_raw_physics": 0.6},
+        "bare_loop_us_per_vector_step": median([vector_step_us(b) for b in measured["bare_loop"]]),
+        "targets": {key: target.bound for key, target in TARGETS.items()},
         "cartpole_steps_per_run": args.cartpole_steps,
         "cartpole_threads": CARTPOLE_THREADS,
-        "load_average_1min": os.getloadavg()[0],
-        "machine": machine(),
+        "bare_physics": "mujoco.batch.Batch.step",
+        "conditions": end_conditions(conditions),
     }
-    write_json("throughput", result)
-    verdict = {key: "met" if ratios[key] >= target else "MISSED" for key, target in result["targets"].items()}
-    table = f"""
-`python -m benchmarks.throughput --repeats {args.repeats} --steps {args.steps}` (Pendulum-v1, linear policy,
-{N_ENVS} DummyVecEnv sub-envs, 16 candidates per update, steps counted by a wrapper; median of
-{args.repeats} interleaved repeats; {result["machine"]["cores"]}-core {result["machine"]["cpu"]},
-torch {result["machine"]["torch"]}, {result["machine"]["torch_threads"]} torch threads).
+    publish("throughput", result)
+    print(markdown(result))
+    return result
+
+
+def vector_step_us(rate: float) -> float:
+    """:return: the µs of one vector step of :data:`N_ENVS` sub-envs, at ``rate`` env steps per second"""
+    return N_ENVS / rate * 1e6
+
+
+def per_repeat_ratios(measured: dict[str, list[float]], useful: dict[str, list[float]]) -> dict[str, list[float]]:
+    """:return: the ratios of the runs, round by round"""
+
+    def over(numerator: str, denominator: str, rates: dict[str, list[float]] = measured) -> list[float]:
+        return [n / d for n, d in zip(rates[numerator], rates[denominator])]
+
+    return {
+        "wp_over_ars": over("wp", "ars"),
+        "wp_over_bare_loop": over("wp", "bare_loop"),
+        "candidate_steps_wp_over_ars": over("wp", "ars", useful),
+        "wp_cartpole_over_raw_physics": over("wp_cartpole", "raw_cartpole"),
+        "wp_cartpole_over_replayed_physics": over("wp_cartpole", "replayed_cartpole"),
+    }
+
+
+def own_us_per_vector_step(measured: dict[str, list[float]]) -> list[float]:
+    """WP's own cost per vector step: its run on the cost-free env less the bare loop's there, round by round."""
+    cost_free = zip(measured["wp_cost_free"], measured["bare_loop_cost_free"])
+    return [vector_step_us(w) - vector_step_us(b) for w, b in cost_free]
+
+
+def markdown(result: dict) -> str:
+    """:return: the docs section of a stored result"""
+    measured, medians = result["steps_per_second"], result["median_steps_per_second"]
+    useful_medians = result["median_candidate_steps_per_second"]
+    ratios = result["median_ratios"]
+    status = {
+        key: target.status(per_repeat_ratios(measured, result["candidate_steps_per_second"])[key])
+        for key, target in TARGETS.items()
+    }
+    # The 0.8 target leaves WP's own cost a quarter of the bare loop's vector step, round by round.
+    own_status = Target(0.0, at_most=True).status(
+        own - vector_step_us(bare) / 4 for own, bare in zip(own_us_per_vector_step(measured), measured["bare_loop"])
+    )
+    wp_own_us, bare_step_us = result["wp_own_us_per_vector_step"], result["bare_loop_us_per_vector_step"]
+    env_shares = result["wp_cartpole_env_step_shares"]
+    n_envs, repeats = result["n_envs"], result["repeats"]
+    note = f"*{result['note']}*\n\n" if "note" in result else ""
+    return f"""
+{note}`python -m benchmarks.throughput --repeats {repeats} --steps {result["steps_per_run"]}` (Pendulum-v1, linear
+policy, {n_envs} DummyVecEnv sub-envs, 16 candidates per update, steps counted by a wrapper; median of {repeats}
+interleaved repeats; a target is met where every repeat meets it).
+
+{conditions_text(result)}
 
 | runner | env steps/s (median) | candidate steps/s (median) |
 |---|---|---|
@@ -259,12 +305,13 @@ torch {result["machine"]["torch"]}, {result["machine"]["torch_threads"]} torch t
 
 | ratio (median of per-repeat ratios) | value | target | |
 |---|---|---|---|
-| WP / ARS | {ratios["wp_over_ars"]:.2f} | ≥ 1.5 | {verdict["wp_over_ars"]} |
-| WP / bare loop | {ratios["wp_over_bare_loop"]:.2f} | ≥ 0.8 | {verdict["wp_over_bare_loop"]} |
+| WP / ARS | {ratios["wp_over_ars"]:.2f} | {TARGETS["wp_over_ars"]} | {status["wp_over_ars"]} |
+| WP / bare loop | {ratios["wp_over_bare_loop"]:.2f} | {TARGETS["wp_over_bare_loop"]} | {status["wp_over_bare_loop"]} |
 | WP / ARS, candidate steps/s | {ratios["candidate_steps_wp_over_ars"]:.2f} | | |
-| WP's own cost per vector step (4 sub-envs), µs | {wp_own_us:.1f} | ≤ {bare_step_us / 4:.1f} (for the 0.8) | |
-| cart-pole: WP training / raw batched physics, env steps/s | {ratios["wp_cartpole_over_raw_physics"]:.2f} | ≥ 0.6 \
-| {verdict["wp_cartpole_over_raw_physics"]} |
+| WP's own cost per vector step ({n_envs} sub-envs), µs | {wp_own_us:.1f} | ≤ {bare_step_us / 4:.1f} (for the 0.8) \
+| {own_status} |
+| cart-pole: WP training / raw batched physics, env steps/s | {ratios["wp_cartpole_over_raw_physics"]:.2f} \
+| {TARGETS["wp_cartpole_over_raw_physics"]} | {status["wp_cartpole_over_raw_physics"]} |
 | cart-pole: WP training / its own physics replayed, env steps/s | \
 {ratios["wp_cartpole_over_replayed_physics"]:.2f} | | |
 | cart-pole: share of WP's training time inside the batch env's step | {median(env_shares):.2f} | | |
@@ -277,17 +324,13 @@ The bare loop's Pendulum vector step takes {bare_step_us:.1f} µs, so the 0.8 ta
 {ratios["wp_over_bare_loop"]:.2f} means the same Pendulum steps take
 {vector_step_us(medians["wp"]) - bare_step_us - wp_own_us:.1f} µs more inside WP's loop than in the bare one.
 
-Cart-pole (`--cartpole-steps {args.cartpole_steps}`): WP with `SWINGUP_CONFIG` on `RolloutVecEnv`
+Cart-pole (`--cartpole-steps {result["cartpole_steps_per_run"]}`): WP with `SWINGUP_CONFIG` on `RolloutVecEnv`
 (on the calling thread, its default) trains at {medians["wp_cartpole"]:,.0f} env steps/s, evaluations and updates
-included; bare `mujoco.batch.Batch.step` calls advance the same 17 cart-poles at {medians["raw_cartpole"]:,.0f}
+included; bare `{result["bare_physics"]}` calls advance the same 17 cart-poles at {medians["raw_cartpole"]:,.0f}
 env steps/s on the same thread from rest with zero controls, and at {medians["replayed_cartpole"]:,.0f} env steps/s
 when they replay the start states and controls of a training run (its end-stop contacts and constraint solves
-included). Of WP's time, {median(env_shares):.0%} is spent inside the batch env's step. Load average during the
-run: {result["load_average_1min"]:.1f} on {result["machine"]["cores"]} cores.
+included). Of WP's time, {median(env_shares):.0%} is spent inside the batch env's step.
 """
-    update_doc_section("Throughput: WP vs ARS vs a bare VecEnv loop", table)
-    print(table)
-    return result
 
 
 if __name__ == "__main__":
