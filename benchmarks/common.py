@@ -26,6 +26,7 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "Throughput: WP vs ARS vs a bare VecEnv loop": ("throughput",),
     "Reshaping solver and SNR callback overhead": ("reshape",),
     "Cart-pole env and barycentric policy": ("envs", "barycentric"),
+    "Batch env: WP's closed loop against the physics": ("batch",),
     "Flapping plate fast path": ("plate",),
     "Demo: the cost of measuring the SNR live": ("demo",),
     "Mutation score": ("mutation",),

@@ -12,6 +12,9 @@ BENCHMARKS = sorted(
 SCRIPTS = [name for name in BENCHMARKS if name != "common"]
 
 REFUSED = [
+    ("batch", ["--repeats", "0"], "argument --repeats: expected an integer >= 1, got '0'"),
+    ("batch", ["--steps", "1000"], "argument --steps: expected an integer >= 16000, got '1000'"),
+    ("batch", ["--cartpole-steps", "0"], "argument --cartpole-steps: expected an integer >= 1, got '0'"),
     ("barycentric", ["--repeats", "0"], "argument --repeats: expected an integer >= 1, got '0'"),
     ("barycentric", ["--calls", "0"], "argument --calls: expected an integer >= 1, got '0'"),
     ("demo", ["--repeats", "0"], "argument --repeats: expected an integer >= 1, got '0'"),
