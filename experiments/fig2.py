@@ -56,11 +56,12 @@ def fig2(options: RunOptions) -> FigureResult:
     """
     Fig. 2: cost vs update, mean ± std over seeds, Gaussian vs reshaped Gaussian with equal trace.
 
-    :param options: ``seeds`` = runs per curve (full 50, the paper averaged 200; quick 2)
+    :param options: ``seeds`` = runs per curve (full 50, the paper averaged 200; quick 2); ``updates`` = updates
+        per run (full 40; quick 8, the first reshaped one)
     :return: the figure
     """
     n_seeds = options.count(full=50, quick=2)
-    n_updates = FIRST_RESHAPED_UPDATE if options.quick else N_UPDATES
+    n_updates = options.update_count(full=N_UPDATES, quick=FIRST_RESHAPED_UPDATE)
     tasks = [
         dict(seed=seed, noise=noise, n_updates=n_updates, evaluator=options.evaluator)
         for noise in NOISES

@@ -124,12 +124,12 @@ def fig4(options: RunOptions) -> FigureResult:
     """
     Fig. 4: return vs update, mean ± std over seeds, shell (radius ``E|z|``) vs Gaussian.
 
-    :param options: ``seeds`` = runs per curve (full 20, the paper ran 5; quick 2); ``noise_std`` = the
-        plate's evaluation noise (None: the env's default)
+    :param options: ``seeds`` = runs per curve (full 20, the paper ran 5; quick 2); ``updates`` = updates per
+        run (full 20; quick 5); ``noise_std`` = the plate's evaluation noise (None: the env's default)
     :return: the figure
     """
     n_seeds = options.count(full=20, quick=2)
-    n_updates = 5 if options.quick else 20
+    n_updates = options.update_count(full=20, quick=5)
     tasks = [
         dict(seed=seed, noise=noise, n_updates=n_updates, noise_std=options.noise_std, evaluator=options.evaluator)
         for noise in NOISES

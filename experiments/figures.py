@@ -32,6 +32,8 @@ class RunOptions:
 
     :param quick: the CI-sized run (≤ 2 minutes on a 2-core machine) instead of the full one
     :param seeds: independent runs (or Monte Carlo samples per point) overriding the figure's default
+    :param updates: WP updates per run overriding the figure's default, for the figures that train WP on an env
+        (fig2, fig4, reshape-grid, reshape-duel); None: the figure's
     :param workers: worker processes for the figure's tasks (1: run in this process); with ``cluster="local"``,
         the CPUs of the Ray started for them
     :param noise_std: the env's evaluation noise, for the figures that have one (fig4); None for the
@@ -46,6 +48,7 @@ class RunOptions:
 
     quick: bool = False
     seeds: int | None = None
+    updates: int | None = None
     workers: int = 1
     noise_std: float | None = None
     evaluator: str | None = None
@@ -63,6 +66,16 @@ class RunOptions:
         """
         if self.seeds is not None:
             return self.seeds
+        return quick if self.quick else full
+
+    def update_count(self, full: int | None, quick: int) -> int | None:
+        """
+        :param full: the figure's full-run updates per run (None: the task's own budget)
+        :param quick: its quick-run updates
+        :return: ``updates`` if given, else the updates for this mode
+        """
+        if self.updates is not None:
+            return self.updates
         return quick if self.quick else full
 
 

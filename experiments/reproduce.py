@@ -51,6 +51,9 @@ FIGURES: dict[str, tuple[str, str]] = {
 #: figures whose env has an evaluation noise that ``--noise-std`` sets
 NOISE_STD_FIGURES = ("fig4",)
 
+#: figures that train WP on an env, whose updates per run ``--updates`` sets
+UPDATES_FIGURES = ("fig2", "fig4", "reshape-grid", "reshape-duel")
+
 #: figures whose runs ``--resume`` keeps under ``OUT/``, to read back those already there (the two
 #: reshaping studies share their runs: the duel reads the grid's back)
 RESUMABLE_FIGURES = {"reshape-grid": "reshape-runs", "reshape-duel": "reshape-runs"}
@@ -134,7 +137,7 @@ def reproduce(name: str, options: RunOptions, out: Path) -> FigureResult:
 
 def main(argv: list[str] | None = None) -> int:
     """
-    ``sb3-wp reproduce FIG [--quick] [--seeds N] [--out DIR] [--workers K] [--cluster C] [--strict]``.
+    ``sb3-wp reproduce FIG [--quick] [--seeds N] [--updates U] [--out DIR] [--workers K] [--cluster C] [--strict]``.
 
     A figure that was produced is a success, whatever its checks say: a paper claim that does not hold
     in our setting is a finding (docs/RESULTS.md reports several), printed as such. ``--strict`` turns
@@ -155,6 +158,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="CI-sized run (at most 2 minutes each on 2 cores)")
     parser.add_argument(
         "--seeds", type=int_at_least(2), default=None, help="independent runs, or Monte Carlo samples per point"
+    )
+    parser.add_argument(
+        "--updates",
+        type=int_at_least(1),
+        default=None,
+        help=f"WP updates per run (figures {', '.join(UPDATES_FIGURES)}; default: the figure's, fewer with --quick)",
     )
     parser.add_argument("--out", type=Path, default=Path("runs/reproduce"), help="output folder")
     parser.add_argument(
@@ -184,12 +193,15 @@ def main(argv: list[str] | None = None) -> int:
     check_evaluator_and_workers(parser, args)
     if args.noise_std is not None and args.figure not in NOISE_STD_FIGURES:
         parser.error(f"--noise-std applies to {', '.join(NOISE_STD_FIGURES)} only, not {args.figure!r}")
+    if args.updates is not None and args.figure not in UPDATES_FIGURES:
+        parser.error(f"--updates applies to {', '.join(UPDATES_FIGURES)} only, not {args.figure!r}")
     if args.resume and args.figure not in RESUMABLE_FIGURES:
         parser.error(f"--resume applies to {', '.join(RESUMABLE_FIGURES)} only, not {args.figure!r}")
 
     options = RunOptions(
         quick=args.quick,
         seeds=args.seeds,
+        updates=args.updates,
         workers=args.workers,
         noise_std=args.noise_std,
         evaluator=args.evaluator,

@@ -200,7 +200,7 @@ def _summary(scores: np.ndarray) -> dict[str, float]:
 
 def _n_updates(options: RunOptions) -> int | None:
     # Quick: one update past the eighth, the first reshaped one, so that the cells differ.
-    return 9 if options.quick else None
+    return options.update_count(full=None, quick=9)
 
 
 def _sign(task: Task) -> float:
@@ -332,7 +332,8 @@ def reshape_grid(options: RunOptions) -> FigureResult:
     """
     The knob grid on the cart-pole and the plate: every cell on the same seeds, at the comparison budget.
 
-    :param options: ``seeds`` = seeds per cell (full 10; quick 2, 9 updates); ``run_cache`` keeps finished runs
+    :param options: ``seeds`` = seeds per cell (full 10; quick 2, 9 updates); ``updates`` = updates per run
+        (full: the task's budget; quick 9); ``run_cache`` keeps finished runs
     :return: the figure: per task, the final scores per cell and the mean training curves; checks the
         paper's claim that the reshaped Gaussian (its own setting) beats the isotropic one
     """
@@ -358,7 +359,7 @@ def reshape_duel(options: RunOptions) -> FigureResult:
 
     :param options: ``seeds`` overrides both the grid's seeds per cell and the head-to-head's per arm
         (full: 10 per cell; 50 per arm on the cart-pole, 20 on the plate; quick: 2 each, 9 updates);
-        ``run_cache`` keeps finished runs
+        ``updates`` = updates per run (full: the task's budget; quick 9); ``run_cache`` keeps finished runs
     :return: the figure: per task, the final scores and the training curves of both arms
     """
     figure, axes = new_figure(2, width=6.5, height=4.2, n_rows=len(TASKS))

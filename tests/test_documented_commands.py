@@ -23,6 +23,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from experiments.reproduce import UPDATES_FIGURES
+
 ROOT = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 
@@ -43,6 +45,14 @@ KEEP = object()
 FLAG = object()
 #: The port of the Ray head the test starts (a free one, found when the run begins).
 FREE_PORT = object()
+
+#: ``sb3-wp reproduce FIG``: a figure's quick run at the fewest seeds (or Monte Carlo samples per point) it takes;
+#: the quick run's own are sized to resolve its claims, which this test does not read.
+REPRODUCE = {
+    "--quick": FLAG,
+    "--seeds": "2",
+    **dict.fromkeys(("--workers", "--out", "--resume", "--noise-std", "--evaluator", "--strict", "--cluster"), KEEP),
+}
 
 #: Command (its first words, after ``nice -n N`` and ``.venv/bin/``) -> option -> the value it runs with here
 #: (added where the page leaves the option to its default), or KEEP. An option a page gives that its command's
@@ -70,12 +80,9 @@ TINY: dict[str, dict] = {
         "--eval-episodes": "1",
         **dict.fromkeys(("--env", "--algos", "--workers", "--out", "--resume", "--evaluator", "--cluster"), KEEP),
     },
-    "sb3-wp reproduce": {
-        "--quick": FLAG,
-        **dict.fromkeys(
-            ("--workers", "--out", "--resume", "--noise-std", "--evaluator", "--strict", "--cluster"), KEEP
-        ),
-    },
+    "sb3-wp reproduce": REPRODUCE,
+    # The figures that train WP on an env: one update per run.
+    **{f"sb3-wp reproduce {figure}": {**REPRODUCE, "--updates": "1"} for figure in UPDATES_FIGURES},
     # Two updates: the demo's SNR panel plots the standard error of a window, which one update does not have.
     "sb3-wp demo": {"--timesteps": "6800", "--out": KEEP, "--n-threads": KEEP},
     "sb3-wp bench": {"--": KEEP},  # only the tiny form of NOT_RUN's, which names its benchmark
@@ -580,9 +587,21 @@ def stop_head(ray_dir: Path) -> None:
             time.sleep(0.5)
 
 
+def waiting_for(groups: list[Group], index: int) -> set[int]:
+    """:return: the groups that wait for group ``index``, directly or through others"""
+    found: set[int] = set()
+    frontier = {index}
+    while frontier:
+        frontier = {other for other, group in enumerate(groups) if group.after & frontier} - found
+        found |= frontier
+    return found
+
+
 def run_groups(groups: list[Group], work: Path, environment: dict[str, str], cluster: Path, port: int) -> list[str]:
     """
-    Run the groups, two at a time, each after the groups whose outputs it reads.
+    Run the groups, two at a time, each after the groups whose outputs it reads. Of the groups ready to run,
+    those that more groups wait for start first, then those of more commands: a chain (the benchmarks, one after
+    another) or a long block then runs beside the other groups instead of alone after them.
 
     :param cluster: Ray's temporary folder for the group that starts a Ray head (the others use their own)
     :param port: the head's port: the commands after ``ray start`` in its group join it there
@@ -607,7 +626,9 @@ def run_groups(groups: list[Group], work: Path, environment: dict[str, str], clu
         if "RAY_ADDRESS" in env:  # the page's ``ray stop``, on the head of this group only (see NOT_RUN)
             stop_head(cluster)
 
-    pending = list(range(len(groups)))
+    pending = sorted(
+        range(len(groups)), key=lambda index: (-len(waiting_for(groups, index)), -len(groups[index].commands))
+    )
     while pending or running:
         for index, thread in list(running.items()):
             if not thread.is_alive():
@@ -667,7 +688,10 @@ def test_shrinking_sets_every_budget_and_keeps_the_rest():
         "--n-evals 1 --eval-episodes 1"
     )
     assert shrink("nice -n 10 .venv/bin/sb3-wp reproduce fig4 --workers 2 --out runs/p") == (
-        "nice -n 10 sb3-wp reproduce fig4 --workers 2 --out runs/p --quick"
+        "nice -n 10 sb3-wp reproduce fig4 --workers 2 --out runs/p --quick --seeds 2 --updates 1"
+    )
+    assert shrink("sb3-wp reproduce fig3 --seeds 500 --out runs/f") == (
+        "sb3-wp reproduce fig3 --out runs/f --quick --seeds 2"
     )
     assert shrink("ray start --head --port=6379", port=4321) == (
         "ray start --head --port=4321 --num-cpus 3 --include-dashboard false"

@@ -141,6 +141,8 @@ def test_same_seed_same_numbers_whatever_the_workers(tmp_path):
         (["fig4", "--noise-std", "loud"], "expected a finite number >= 0, got 'loud'"),
         (["fig3", "--noise-std", "0.2"], "--noise-std applies to fig4 only, not 'fig3'"),
         (["fig2", "--resume"], "--resume applies to reshape-grid, reshape-duel only, not 'fig2'"),
+        (["fig4", "--updates", "0"], "expected an integer >= 1, got 0"),
+        (["fig3", "--updates", "2"], "--updates applies to fig2, fig4, reshape-grid, reshape-duel only, not 'fig3'"),
     ],
 )
 def test_bad_arguments_give_a_one_line_error(argv, message, capsys):
@@ -156,6 +158,9 @@ def test_chunks_cover_the_range():
     assert chunks(7, 3) == [(0, 3), (3, 6), (6, 7)]
     assert RunOptions(quick=True).count(full=10, quick=2) == 2
     assert RunOptions(seeds=5).count(full=10, quick=2) == 5
+    assert RunOptions(quick=True).update_count(full=None, quick=9) == 9
+    assert RunOptions().update_count(full=None, quick=9) is None
+    assert RunOptions(quick=True, updates=3).update_count(full=20, quick=5) == 3
 
 
 def run_cli(*argv: str) -> subprocess.CompletedProcess:
@@ -188,15 +193,26 @@ def test_an_error_while_making_a_figure_exits_non_zero(tmp_path):
     assert "Error" in failed.stderr
 
 
+def test_updates_sets_the_updates_of_every_run(monkeypatch, tmp_path):
+    calls = []
+
+    def curve(seed, n_updates, **kwargs):
+        calls.append(n_updates)
+        return np.ones(n_updates + 1)
+
+    monkeypatch.setattr("experiments.fig4.learning_curve", curve)
+    assert main(["fig4", "--quick", "--updates", "3", "--out", str(tmp_path)]) == 0
+    assert calls == [3] * 4  # 2 seeds of each distribution
+    assert json.loads((tmp_path / "fig4.json").read_text())["options"]["updates"] == 3
+
+
 def test_fig4_noise_std_reaches_the_plate(monkeypatch, tmp_path):
     # The noise level is the env's: equal at equal noise, different at another, and the run records it.
     same = [fig4_run(0, "gaussian", 1, noise_std=0.0) for _ in range(2)]
     np.testing.assert_array_equal(*same)
     assert not np.allclose(fig4_run(0, "gaussian", 1, noise_std=0.5), same[0])
     calls = []
-    monkeypatch.setattr(
-        "experiments.fig4.learning_curve", lambda *args, **kwargs: calls.append(kwargs) or np.ones(6)
-    )
+    monkeypatch.setattr("experiments.fig4.learning_curve", lambda *args, **kwargs: calls.append(kwargs) or np.ones(6))
     assert main(["fig4", "--quick", "--noise-std", "0.2", "--out", str(tmp_path)]) == 0
     assert calls and all(call["env_kwargs"] == {"noise_std": 0.2} for call in calls)
     assert json.loads((tmp_path / "fig4.json").read_text())["summary"]["protocol"]["noise_std"] == 0.2
