@@ -253,8 +253,9 @@ class RolloutVecEnv(VecEnv):
         ended = dones.nonzero()[0]
         if self._infos_at_ends_only:
             infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-            for index, info in zip(ended.tolist(), _step_infos(columns, masks, ended), strict=True):
-                infos[index] = info
+            if len(ended):
+                for index, info in zip(ended.tolist(), _step_infos(columns, masks, ended), strict=True):
+                    infos[index] = info
         else:
             infos = _step_infos(columns, masks, slice(None))
         for index in ended:
