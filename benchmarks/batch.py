@@ -15,14 +15,20 @@ physics, episode ends, sub-env resets), SB3's ``VecMonitor`` and the rest (the c
 callbacks' hook, the update). The timers add about a microsecond per call to the run they split, which is why that
 run is not one of the timed ones.
 
+*make demo before and after* (``--demo-before REF``) is the wall time of ``sb3-wp demo`` (training, evaluation, plot
+and GIF) run from this checkout and from a ``git worktree`` of commit ``REF``, each on its own code, interleaved.
+
 Runs are interleaved; medians of the repeats; a target is met where every repeat meets it.
 
-    python -m benchmarks.batch [--repeats 5] [--steps 32000] [--cartpole-steps 34000]
+    python -m benchmarks.batch [--repeats 5] [--steps 32000] [--cartpole-steps 34000] [--demo-before REF]
 """
 
 from __future__ import annotations
 
 import argparse
+import subprocess
+import sys
+import tempfile
 import time
 from collections import defaultdict
 from collections.abc import Callable, Iterator
@@ -37,6 +43,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecMonitor
 
 from benchmarks.common import (
+    ROOT,
     Target,
     add_from_results,
     conditions_text,
@@ -182,6 +189,34 @@ def breakdown(make: Callable[[], WeightPerturbation], budget: int) -> dict[str, 
     return shares
 
 
+def demo_seconds(checkout: str, out: str) -> float:
+    """:return: the wall time of ``sb3-wp demo`` run from ``checkout`` (whose own ``sb3_wp`` it imports)"""
+    command = [sys.executable, "-m", "sb3_wp.cli", "demo", "--out", out]
+    start = time.perf_counter()
+    subprocess.run(command, cwd=checkout, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    return time.perf_counter() - start
+
+
+def demo_before_after(reference: str, repeats: int) -> dict[str, Any]:
+    """:return: the commit ``reference`` names and ``sb3-wp demo``'s wall times there and here, interleaved"""
+    commit = subprocess.run(
+        ["git", "rev-parse", reference], cwd=ROOT, check=True, capture_output=True, text=True
+    ).stdout.strip()
+    with tempfile.TemporaryDirectory() as scratch:
+        before = f"{scratch}/before"
+        worktree = ["git", "worktree", "add", "--detach", before, commit]
+        subprocess.run(worktree, cwd=ROOT, check=True, capture_output=True)
+        try:
+            runs = {
+                "before": lambda: demo_seconds(before, f"{scratch}/out-before"),
+                "after": lambda: demo_seconds(str(ROOT), f"{scratch}/out-after"),
+            }
+            seconds_of = interleaved(runs, repeats)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", before], cwd=ROOT, check=True)
+    return {"before_commit": commit, "seconds": seconds_of}
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=integer_at_least(1), default=5)
@@ -194,6 +229,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--cartpole-steps", type=integer_at_least(1), default=34_000, help="cart-pole env steps of the split run"
     )
+    parser.add_argument(
+        "--demo-before", default=None, metavar="REF", help="also time `sb3-wp demo` here and at commit REF"
+    )
+    parser.add_argument("--demo-repeats", type=integer_at_least(1), default=2, help="repeats of each demo")
     add_from_results(parser)
     args = parser.parse_args(argv)
     if args.from_results:
@@ -227,8 +266,10 @@ def main(argv: list[str] | None = None) -> dict:
             f"{HALFCHEETAH} (linear, {N_HALFCHEETAHS} sub-envs)": breakdown(halfcheetah_batch, args.steps),
         },
         "targets": {key: str(target) for key, target in TARGETS.items()},
-        "conditions": end_conditions(conditions),
     }
+    if args.demo_before is not None:
+        result["demo"] = demo_before_after(args.demo_before, args.demo_repeats)
+    result["conditions"] = end_conditions(conditions)
     publish("batch", result)
     print(markdown(result))
     return result
@@ -277,8 +318,22 @@ def markdown(result: dict) -> str:
         + " |"
         for category in CATEGORIES
     )
+    demo = result.get("demo")
+    command = f"python -m benchmarks.batch --repeats {repeats} --steps {steps}"
+    command += f" --cartpole-steps {result['cartpole_steps']}"
+    if demo:
+        command += f" --demo-before {demo['before_commit'][:7]}"
+    demo_text = (
+        f"""
+`sb3-wp demo` (training, evaluation, plot and GIF), wall time, median of {len(demo["seconds"]["after"])}: \
+{median(demo["seconds"]["before"]):.0f} s at commit {demo["before_commit"][:7]} (the batch env on `mujoco.rollout`), \
+{median(demo["seconds"]["after"]):.0f} s on this code.
+"""
+        if demo
+        else ""
+    )
     return f"""
-`python -m benchmarks.batch --repeats {repeats} --steps {steps} --cartpole-steps {result["cartpole_steps"]}`
+`{command}`
 ({result["env"]}, WP with a linear policy on {result["n_envs"]} sub-envs, 16 candidates per update; median of
 {repeats} interleaved repeats, the range beside it; a target is met where every repeat meets it).
 
@@ -299,7 +354,7 @@ and the update):
 | share of the run's time | {split_header} |
 |---|{"---|" * len(result["breakdown"])}
 {split_rows}
-"""
+{demo_text}"""
 
 
 if __name__ == "__main__":
