@@ -13,7 +13,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from sb3_wp import WeightPerturbation, snr
 from sb3_wp.callbacks import SNRCallback
-from sb3_wp.distributions import ReshapedGaussianPerturbation, ShellPerturbation
+from sb3_wp.distributions import PerturbationDistribution, ReshapedGaussianPerturbation, ShellPerturbation
 
 SIGMA = 0.01
 
@@ -86,6 +86,39 @@ def test_theory_follows_the_distribution(noise):
     assert logged["snr/theory_single"] == pytest.approx(expected, rel=0.01)
     assert logged["snr/measured_single"] == pytest.approx(expected, rel=0.05)
     assert abs(logged["snr/measured"] - logged["snr/theory"]) < 4 * logged["snr/measured_stderr"]
+
+
+def test_antithetic_theory_takes_the_half_difference_noise():
+    # An antithetic pair's term carries σ_v²/2 (the baseline cancels), one candidate's term 2σ_v² (value baseline).
+    n_params, n_perturbations, noise_std = 3, 8, 0.05
+    model, steps = bowl_model(n_params, n_perturbations, noise_std, antithetic=True)
+    logged = train(model, SNRCallback(window=20), 20, steps)
+    signal = SIGMA**2 * 4 * n_params  # σ²|g|² at w = 1, where w stays (η = 1e-3)
+    expected = snr.noisy_gaussian_snr(n_params, noise_std**2 / 2 / signal, n_perturbations)
+    assert logged["snr/theory"] == pytest.approx(expected, rel=0.01)
+    assert logged["snr/theory_single"] == pytest.approx(
+        snr.noisy_gaussian_snr(n_params, 2 * noise_std**2 / signal), rel=0.01
+    )
+
+
+class UniformPerturbation(PerturbationDistribution):
+    """Uniform in a cube: zero mean, known variances, no closed-form SNR."""
+
+    noise_scale = SIGMA
+
+    def sample(self, n, generator):
+        return SIGMA * (2 * th.rand(n, self._require_setup(), generator=generator, dtype=th.float64) - 1)
+
+    def variances(self):
+        return th.full((self._require_setup(),), SIGMA**2 / 3, dtype=th.float64)
+
+
+@pytest.mark.parametrize("gradient", ["exact", "pairwise"])
+def test_a_distribution_without_a_closed_form_is_measured_without_theory(gradient):
+    model, steps = bowl_model(3, 8, noise_std=0.01, noise=UniformPerturbation(), noise_kwargs=None)
+    logged = train(model, SNRCallback(window=10, gradient=gradient), 20, steps)
+    assert math.isfinite(logged["snr/measured_single"]) and logged["snr/window"] == 10
+    assert not {"snr/theory", "snr/theory_single", "snr/phi"} & set(logged)
 
 
 @functools.cache
