@@ -1,0 +1,53 @@
+"""rl_zoo3 integration: ``sb3-wp train``, ``sb3-wp enjoy`` and ``sb3-wp plot``.
+
+rl_zoo3 has no algorithm plugin mechanism, so :func:`register` writes :class:`~sb3_wp.WeightPerturbation`
+into its tables under the name ``wp`` (``ALGOS``, ``HYPERPARAMS_SAMPLER``, ``HYPERPARAMS_CONVERTER``) and
+then hands over to rl_zoo3's own ``train()`` and ``enjoy()``: every rl_zoo3 flag keeps working. Only some
+defaults differ from rl_zoo3's: ``--algo wp``; ``-conf`` the packaged ``zoo_configs/<algo>.yml`` when
+it has an entry for the env (always for ``wp``), otherwise rl_zoo3's own file; ``--gym-packages sb3_wp``;
+and for ``enjoy`` the log folder ``-f logs`` that ``train`` writes to.
+
+Zoo configs are evaluated as Python (rl_zoo3 evaluates ``policy_kwargs`` strings and ``-params`` values;
+here ``noise_kwargs`` and ``evaluator_kwargs`` strings too) and saved models are pickles: use only files you trust.
+"""
+
+from sb3_wp.zoo.ars import wp_hyperparams_from_ars
+from sb3_wp.zoo.commands import DEFAULT_LOG_FOLDER, enjoy, plot, train
+from sb3_wp.zoo.configs import (
+    ALGO,
+    CONFIG_DIR,
+    DEFAULT_ENTRY,
+    UPDATE_ARGUMENTS,
+    config_entries,
+    describe_defaults,
+    packaged_entry,
+    zoo_config,
+)
+from sb3_wp.zoo.curves import learning_curves
+from sb3_wp.zoo.errors import CONFIG_ERRORS, ConfigError
+from sb3_wp.zoo.manager import ZooExperimentManager
+from sb3_wp.zoo.registration import register
+from sb3_wp.zoo.sampler import convert_wp_params, sample_wp_params
+
+__all__ = [
+    "ALGO",
+    "CONFIG_DIR",
+    "CONFIG_ERRORS",
+    "DEFAULT_ENTRY",
+    "DEFAULT_LOG_FOLDER",
+    "UPDATE_ARGUMENTS",
+    "ConfigError",
+    "ZooExperimentManager",
+    "config_entries",
+    "convert_wp_params",
+    "describe_defaults",
+    "enjoy",
+    "learning_curves",
+    "packaged_entry",
+    "plot",
+    "register",
+    "sample_wp_params",
+    "train",
+    "wp_hyperparams_from_ars",
+    "zoo_config",
+]
