@@ -15,7 +15,7 @@ from experiments.fig1 import FIG1A
 from experiments.fig4 import fig4_run, local_quadratic, predicted_shell_gain
 from experiments.figures import RunOptions, chunks
 from experiments.plate import PLATE_CONFIG
-from experiments.reproduce import FIGURES, main, reproduce
+from experiments.reproduce import FIGURES, RESUMABLE_FIGURES, main, reproduce
 from sb3_wp import WeightPerturbation
 from sb3_wp.cli import main as cli_main
 from sb3_wp.distributions import make_distribution
@@ -92,12 +92,21 @@ HEADLINES = {
 }
 
 
-#: The grids' quick runs (2 seeds of 8 cells on 2 tasks) share the machine's two cores, as a user would run them.
-QUICK_OPTIONS = {"reshape-grid": ["--workers", "2"], "reshape-duel": ["--workers", "2"]}
+#: The grids' quick runs (2 seeds of 8 cells on 2 tasks) share the machine's two cores, as a user would run them,
+#: and one run cache (``--resume`` into one folder): the grid's runs are made once, by whichever of the two
+#: studies runs first, and read back by the other.
+QUICK_OPTIONS = {"reshape-grid": ["--workers", "2", "--resume"], "reshape-duel": ["--workers", "2", "--resume"]}
+
+
+@pytest.fixture(scope="module")
+def reshape_out(tmp_path_factory):
+    """:return: the output folder that the reshaping studies share with their run cache"""
+    return tmp_path_factory.mktemp("reshape")
 
 
 @pytest.mark.parametrize("name", sorted(FIGURES))
-def test_quick_figure_writes_outputs_and_passes_its_checks(name, tmp_path, monkeypatch):
+def test_quick_figure_writes_outputs_and_passes_its_checks(name, tmp_path, monkeypatch, reshape_out):
+    out = reshape_out if name in RESUMABLE_FIGURES else tmp_path
     results = []
 
     def recorded(*args):
@@ -105,11 +114,11 @@ def test_quick_figure_writes_outputs_and_passes_its_checks(name, tmp_path, monke
         return results[-1]
 
     monkeypatch.setattr(reproduce_module, "reproduce", recorded)
-    code = main([name, "--quick", "--out", str(tmp_path), *QUICK_OPTIONS.get(name, [])])
+    code = main([name, "--quick", "--out", str(out), *QUICK_OPTIONS.get(name, [])])
     (result,) = results
     for suffix in ("png", "csv", "json"):
-        assert (tmp_path / f"{name}.{suffix}").stat().st_size > 0
-    report = json.loads((tmp_path / f"{name}.json").read_text())
+        assert (out / f"{name}.{suffix}").stat().st_size > 0
+    report = json.loads((out / f"{name}.json").read_text())
     assert report["options"]["quick"] is True
     assert report["wall_time_s"] > 0
     assert len(report["checks"]) == len(result.checks) >= 2
