@@ -14,20 +14,21 @@ settings.register_profile("sb3_wp", deadline=None, suppress_health_check=[Health
 settings.load_profile("sb3_wp")
 
 
-class StepCounter(gym.Wrapper):
-    """Counts the env steps really taken, independently of any library counter (read with ``get_attr``)."""
+@pytest.fixture
+def steps_taken():
+    """
+    :return: a function of a VecEnv made by SB3's ``make_vec_env``: the env steps its sub-envs really took, as their
+        SB3 ``Monitor`` counted them, independently of the project's own counter
+    """
 
-    def __init__(self, env: gym.Env) -> None:
-        super().__init__(env)
-        self.steps_taken = 0
+    def count(venv) -> int:
+        return int(sum(venv.get_attr("total_steps")))
 
-    def step(self, action):
-        self.steps_taken += 1
-        return super().step(action)
+    return count
 
 
-def steps_taken(venv) -> int:
-    return int(sum(venv.get_attr("steps_taken")))
+#: A deterministic env whose episode length depends on the policy: what the evaluators' queue is tested on.
+DRIFT_ENV = "tests/Drift-v0"
 
 
 class DriftEnv(gym.Env):
@@ -50,6 +51,14 @@ class DriftEnv(gym.Env):
         self.t += 1
         reward = -((self.x - 1.0) ** 2)
         return self._obs(), reward, abs(self.x) > 2, self.t >= 20, {}
+
+
+@pytest.fixture(scope="session", autouse=True)
+def test_envs():
+    """Register the tests' own envs with gymnasium: :data:`DRIFT_ENV`."""
+    gym.register(DRIFT_ENV, entry_point=DriftEnv, disable_env_checker=True)
+    yield
+    gym.registry.pop(DRIFT_ENV)
 
 
 # An OpenGL backend is chosen when the process starts (MUJOCO_GL), so rendering runs in a subprocess per backend.
@@ -100,7 +109,7 @@ def rendering_backend() -> str:
     pytest.skip(f"no OpenGL backend renders here ({'; '.join(map(str, errors))})")
 
 
-def check_rgb_array(env_id: str, module: str, tmp_path) -> None:
+def _check_rgb_array(env_id: str, module: str, tmp_path) -> None:
     """Frames of ``env_id`` in ``rgb_array`` mode are the scene: not blank, moving with the state, and equal to a
     bare MuJoCo render from the documented camera. Fails (not skips) when a backend exists and the env's render fails.
     """
@@ -115,7 +124,19 @@ def check_rgb_array(env_id: str, module: str, tmp_path) -> None:
     np.testing.assert_array_equal(after, frames["reference"])
 
 
-def run_render_script(script: str) -> None:
-    """Run a rendering script, which prints "ok" at its end, in a fresh interpreter under a backend that renders."""
-    result = run_python(rendering_backend(), "-c", script)
-    assert result.returncode == 0 and result.stdout.strip().endswith("ok"), result.stderr
+@pytest.fixture
+def check_rgb_array():
+    """:return: :func:`_check_rgb_array`, the check of an env's ``rgb_array`` frames"""
+    return _check_rgb_array
+
+
+@pytest.fixture
+def run_render_script():
+    """:return: a function running a rendering script, which prints "ok" at its end, in a fresh interpreter under a
+    backend that renders"""
+
+    def run(script: str) -> None:
+        result = run_python(rendering_backend(), "-c", script)
+        assert result.returncode == 0 and result.stdout.strip().endswith("ok"), result.stderr
+
+    return run

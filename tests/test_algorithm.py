@@ -1,15 +1,16 @@
 import warnings
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
-from conftest import DriftEnv, StepCounter, steps_taken
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from sb3_wp import WeightPerturbation
 from sb3_wp.distributions import NOISE_REGISTRY
 
+DRIFT_ENV = "tests/Drift-v0"  # tests/conftest.py registers it
 POLICIES = ["LinearPolicy", "MlpPolicy"]
 
 
@@ -19,19 +20,18 @@ def make_bowl(n_envs=1, n_params=3, vec_env_cls=DummyVecEnv, seed=0, **env_kwarg
         n_envs=n_envs,
         seed=seed,
         env_kwargs=dict(n_params=n_params, **env_kwargs),
-        wrapper_class=StepCounter,
         vec_env_cls=vec_env_cls,
     )
 
 
 def make_pendulum(n_envs=1, vec_env_cls=DummyVecEnv, seed=0):
-    return make_vec_env("Pendulum-v1", n_envs=n_envs, seed=seed, wrapper_class=StepCounter, vec_env_cls=vec_env_cls)
+    return make_vec_env("Pendulum-v1", n_envs=n_envs, seed=seed, vec_env_cls=vec_env_cls)
 
 
 @pytest.mark.parametrize("policy", POLICIES)
 @pytest.mark.parametrize("noise", sorted(NOISE_REGISTRY))
 @pytest.mark.parametrize("n_envs", [1, 2, 3])
-def test_every_policy_noise_and_env_count(policy, noise, n_envs):
+def test_every_policy_noise_and_env_count(policy, noise, n_envs, steps_taken):
     env = make_pendulum(n_envs)
     policy_kwargs = dict(net_arch=[8]) if policy == "MlpPolicy" else None
     model = WeightPerturbation(
@@ -59,7 +59,7 @@ def test_learn_stops_at_first_update_boundary_after_budget():
     assert model._n_updates == 5
 
 
-def test_idle_subenvs_are_counted():
+def test_idle_subenvs_are_counted(steps_taken):
     # 5 one-step jobs on 3 envs: two vector steps, the second with one sub-env idle.
     env = make_bowl(3)
     model = WeightPerturbation("LinearPolicy", env, n_perturbations=4, seed=0)
@@ -69,7 +69,7 @@ def test_idle_subenvs_are_counted():
 
 def test_subenvs_take_next_candidates_and_returns_match_naive_loop():
     """Batched evaluation on 3 sub-envs, with episodes of different lengths, equals a naive loop."""
-    env = make_vec_env(DriftEnv, n_envs=3)
+    env = make_vec_env(DRIFT_ENV, n_envs=3)
     model = WeightPerturbation("MlpPolicy", env, policy_kwargs=dict(net_arch=[4]), seed=3)
     generator = th.Generator().manual_seed(0)
     candidates = model.policy.flat_parameters().double() + th.randn(7, model.policy.n_params, generator=generator)
@@ -77,7 +77,7 @@ def test_subenvs_take_next_candidates_and_returns_match_naive_loop():
     assert result.episode_returns.shape == (7, 2)
     assert len(np.unique(result.episode_lengths)) > 1
 
-    reference_env = DriftEnv()
+    reference_env = gym.make(DRIFT_ENV)
     for index, candidate in enumerate(candidates):
         model.policy.set_flat_parameters(candidate)
         obs, _ = reference_env.reset()
@@ -104,7 +104,7 @@ def test_the_step_hook_sees_each_steps_jobs_and_keeps_them():
             self.steps.append((self.locals["jobs"], self.locals["dones"].copy()))
             return True
 
-    env = make_vec_env(DriftEnv, n_envs=3)
+    env = make_vec_env(DRIFT_ENV, n_envs=3)
     model = WeightPerturbation("MlpPolicy", env, policy_kwargs=dict(net_arch=[4]), seed=3)
     candidates = model.policy.flat_parameters().double() + th.randn(
         7, model.policy.n_params, generator=th.Generator().manual_seed(0)
@@ -228,7 +228,7 @@ def test_wp_cuts_bowl_cost_by_90_percent():
 
 
 @pytest.mark.parametrize("vec_env_cls", [DummyVecEnv, SubprocVecEnv])
-def test_vec_env_kinds_and_vecnormalize(vec_env_cls):
+def test_vec_env_kinds_and_vecnormalize(vec_env_cls, steps_taken):
     env = make_pendulum(2, vec_env_cls=vec_env_cls)
     norm_env = VecNormalize(env, norm_reward=False)
     model = WeightPerturbation("LinearPolicy", norm_env, n_perturbations=2, learning_rate=0.01, seed=0)
@@ -288,7 +288,7 @@ def test_learning_rate_schedule_is_followed():
     ],
     ids=["gaussian-sigma", "shell-radius"],
 )
-def test_noise_schedule_follows_the_steps_taken(noise, noise_kwargs, scale):
+def test_noise_schedule_follows_the_steps_taken(noise, noise_kwargs, scale, steps_taken):
     # The reference progress of every update is recomputed from the env steps really taken before it
     # (StepCounter), and the drawn perturbations are measured directly, not read from the distribution.
     from stable_baselines3.common.callbacks import BaseCallback

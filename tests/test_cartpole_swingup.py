@@ -4,7 +4,6 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from conftest import check_rgb_array
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -240,7 +239,7 @@ def test_instability_truncates_and_is_flagged():
     assert not env.step(np.zeros(1, dtype=np.float32))[4]["physics_unstable"]
 
 
-def test_rgb_array_rendering(tmp_path):
+def test_rgb_array_rendering(tmp_path, check_rgb_array):
     check_rgb_array("sb3_wp/CartPoleSwingUp-v0", "sb3_wp.envs.cartpole_swingup_v0", tmp_path)
 
 

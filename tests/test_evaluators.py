@@ -26,7 +26,6 @@ from sb3_wp.evaluation import (
 from sb3_wp.evaluation.base import EpisodeRecorder, merge_clocks, queue_clock, replay_episodes
 from sb3_wp.evaluation.open_loop import find_monitor
 from sb3_wp.policies import SplinePolicy, smoothed_square_wave
-from tests.conftest import DriftEnv
 
 
 def test_names_resolve_to_their_classes_and_classes_pass_through():
@@ -127,6 +126,9 @@ def test_each_job_plays_the_episode_of_its_own_seed_on_any_sub_env():
         np.testing.assert_allclose(evaluation.episode_returns, expected, rtol=1e-5)
 
 
+DRIFT_ENV = "tests/Drift-v0"  # tests/conftest.py registers it
+
+
 class StepLog:
     """A hook that keeps every call: env steps, ``jobs``, ``dones``, ``rewards`` and ``infos``."""
 
@@ -147,7 +149,7 @@ class StepLog:
 def drift_run():
     """The VecEnv loop on DriftEnv, whose episodes end when |x| > 2: sub-envs finish out of step, some idle."""
     n_candidates, n_episodes, n_envs = 5, 2, 3
-    env = make_vec_env(DriftEnv, n_envs=n_envs)
+    env = make_vec_env(DRIFT_ENV, n_envs=n_envs)
     model = WeightPerturbation("LinearPolicy", env, seed=0)
     candidates = 0.8 * th.randn(n_candidates, model.policy.n_params, generator=th.Generator().manual_seed(2))
     log = StepLog()
@@ -179,7 +181,7 @@ def test_the_queue_clock_is_the_clock_of_the_vec_env_loop(drift_run):
 
 def test_the_recorded_clock_is_the_loops(drift_run):
     _, evaluation, n_envs = drift_run
-    env = make_vec_env(DriftEnv, n_envs=n_envs)
+    env = make_vec_env(DRIFT_ENV, n_envs=n_envs)
     model = WeightPerturbation("LinearPolicy", env, seed=0)
     candidates = 0.8 * th.randn(5, model.policy.n_params, generator=th.Generator().manual_seed(2))
     recorder = EpisodeRecorder(10, env.observation_space.shape)
@@ -365,10 +367,10 @@ def test_open_loop_jobs_draw_the_noise_of_their_own_seeds_on_the_first_sub_env_o
 def test_jobs_of_different_lengths_are_handed_out_and_booked_as_one_env_would_run_them():
     # DriftEnv's episodes end when |x| > 2: their lengths differ by candidate, so sub-envs finish out of step.
     n_candidates, n_episodes, n_envs = 5, 2, 3
-    env = DummyVecEnv([DriftEnv] * n_envs)
+    env = DummyVecEnv([lambda: gym.make(DRIFT_ENV)] * n_envs)
     model = WeightPerturbation("LinearPolicy", env, seed=0)
     candidates = 0.8 * th.randn(n_candidates, model.policy.n_params, generator=th.Generator().manual_seed(2))
-    single = DriftEnv()
+    single = gym.make(DRIFT_ENV)
     expected_returns = np.zeros((n_candidates, n_episodes))
     expected_lengths = np.zeros((n_candidates, n_episodes), dtype=int)
     for episode in range(n_episodes):

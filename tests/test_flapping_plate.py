@@ -5,7 +5,6 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from conftest import check_rgb_array
 from gymnasium.utils import seeding
 from gymnasium.utils.env_checker import check_env as gym_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
@@ -329,7 +328,7 @@ def test_pickle():
         assert np.array_equal(env.step(action)[0], clone.step(action)[0])
 
 
-def test_rgb_array(tmp_path):
+def test_rgb_array(tmp_path, check_rgb_array):
     check_rgb_array(ENV_ID, "sb3_wp.envs.flapping_plate_v0", tmp_path)
 
 

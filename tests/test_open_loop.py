@@ -1,3 +1,4 @@
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch as th
@@ -8,7 +9,6 @@ from sb3_wp import WeightPerturbation
 from sb3_wp.envs import FlappingPlateEnv
 from sb3_wp.evaluation import OpenLoopEvaluator, VecEnvEvaluator, make_evaluator
 from sb3_wp.policies import LinearPolicy, SplinePolicy, smoothed_square_wave
-from tests.conftest import DriftEnv
 
 ENV_ID = "sb3_wp/FlappingPlate-v0"
 
@@ -102,7 +102,7 @@ def test_make_evaluator_picks_the_fast_path_only_where_it_applies():
     assert isinstance(make_evaluator(env, spline), OpenLoopEvaluator)
     assert isinstance(make_evaluator(env, LinearPolicy(env.observation_space, env.action_space)), VecEnvEvaluator)
     assert isinstance(make_evaluator(VecNormalize(env), spline), VecEnvEvaluator)
-    drift = DummyVecEnv([DriftEnv])
+    drift = DummyVecEnv([lambda: gym.make("tests/Drift-v0")])
     assert isinstance(make_evaluator(drift, SplinePolicy(drift.observation_space, drift.action_space)), VecEnvEvaluator)
     with pytest.raises(ValueError, match="open-loop"):
         OpenLoopEvaluator(env, LinearPolicy(env.observation_space, env.action_space))

@@ -7,7 +7,6 @@ import mujoco
 import numpy as np
 import pytest
 import torch as th
-from conftest import run_render_script
 from gymnasium.envs.mujoco import MujocoEnv
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -356,7 +355,7 @@ print("ok")
 """
 
 
-def test_rendering_shows_the_batch_state():
+def test_rendering_shows_the_batch_state(run_render_script):
     run_render_script(RENDER_SCRIPT)
 
 

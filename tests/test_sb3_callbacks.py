@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-from conftest import StepCounter, steps_taken
 from stable_baselines3.common.callbacks import (
     BaseCallback,
     CallbackList,
@@ -18,8 +17,8 @@ from stable_baselines3.common.env_util import make_vec_env
 from sb3_wp import WeightPerturbation
 
 
-def pendulum(n_envs=2, wrapper_class=None):
-    return make_vec_env("Pendulum-v1", n_envs=n_envs, seed=0, wrapper_class=wrapper_class)
+def pendulum(n_envs=2):
+    return make_vec_env("Pendulum-v1", n_envs=n_envs, seed=0)
 
 
 class CountingCallback(BaseCallback):
@@ -46,8 +45,8 @@ class CountingCallback(BaseCallback):
         self.events.append("training_end")
 
 
-def test_callback_false_stops_training_at_once():
-    env = pendulum(2, wrapper_class=StepCounter)
+def test_callback_false_stops_training_at_once(steps_taken):
+    env = pendulum(2)
     model = WeightPerturbation("LinearPolicy", env, n_perturbations=4, seed=0)
     callback = CountingCallback(stop_at_call=5)
     weights_before = model.policy.parameters_to_vector()
