@@ -250,7 +250,7 @@ One solve at a random gradient estimate, trace N, floor 0.05:
 {chr(10).join(rows)}
 
 SLSQP at N = 1000 against its target ({slsqp_target} s): {slsqp_verdict}.
-The structured solver reaches the SLSQP optimum (same SNR to the digits shown; `tests/test_reshaping.py` checks it
+The structured solver reaches the SLSQP optimum (same SNR to the digits shown; `tests/core/test_reshaping.py` checks it
 to 1e-7 on random problems) in O(N log N), which is why it is the default (`solver="structured"`).
 
 Training overhead ({repeats} interleaved repeats; bowl: {bowl["steps"]} env steps per run, cart-pole:

@@ -4,7 +4,7 @@ On the quadratic bowl (``w = 1``, ``σ = 0.01``, η = 1e-3, so ``w`` barely move
 the start), each configuration trains with ``SNRCallback(gradient=...)`` once per seed and scores one
 window; the error of the single-perturbation SNR (``snr/measured_single``) and of the update-level SNR
 (``snr/measured``) is taken relative to ``noisy_gaussian_snr``. The mean and the sample standard
-deviation of the errors over the seeds size the per-configuration tolerances of tests/test_callbacks.py.
+deviation of the errors over the seeds size the per-configuration tolerances of tests/core/test_callbacks.py.
 
     python -m benchmarks.snr_estimators [--seeds 6] [--updates N]
 """

@@ -7,7 +7,7 @@ is the one :class:`sb3_wp.WeightPerturbation` applies (reward form, value baseli
 
 with perturbations drawn by the same :class:`~sb3_wp.distributions.PerturbationDistribution` objects; a
 batch of one run seeded like the algorithm draws the same perturbations and follows the same weights
-(``tests/test_reproduce.py`` checks it).
+(``tests/studies/test_reproduce.py`` checks it).
 """
 
 from __future__ import annotations

@@ -12,7 +12,7 @@ default:
   n_timesteps: !!float 1e6
 
 # The paper's quadratic bowl (§4.1), N = 10, from w0 = 1: the configuration of the core bowl result in
-# docs/RESULTS.md ("Quadratic bowl (core)") and of tests/test_algorithm.py's 90 % cost-reduction test.
+# docs/RESULTS.md ("Quadratic bowl (core)") and of tests/core/test_algorithm.py's 90 % cost-reduction test.
 sb3_wp/QuadraticBowl-v0:
   n_envs: 4
   n_timesteps: 4000

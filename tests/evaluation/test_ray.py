@@ -372,7 +372,7 @@ def test_without_ray_asking_for_it_fails_at_construction_with_one_line():
         "except ImportError as error:\n"
         "    print(error)\n"
     )
-    environment = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    environment = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=environment, check=True)
     assert result.stdout == 'evaluator="ray" needs Ray, which is not installed: pip install "sb3_wp[ray]"\n'
 

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 from setuptools.config.pyprojecttoml import read_configuration
 
-ROOT = Path(__file__).parents[1]
+ROOT = Path(__file__).parents[2]
 PACKAGE = ROOT / "sb3_wp"
 #: the checkout's folders that use the library and are not installed with it
 OUTSIDE = ("experiments", "benchmarks")

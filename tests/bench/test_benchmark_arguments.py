@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 BENCHMARKS = sorted(
-    path.stem for path in (Path(__file__).parent.parent / "benchmarks").glob("*.py") if path.stem != "__init__"
+    path.stem for path in (Path(__file__).parents[2] / "benchmarks").glob("*.py") if path.stem != "__init__"
 )
 SCRIPTS = [name for name in BENCHMARKS if name != "common"]
 

@@ -10,7 +10,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from experiments.compare import _check_runs, train_and_evaluate, variant_hyperparams
 from sb3_wp import WeightPerturbation
 from sb3_wp.zoo import ConfigError, config_entries, wp_hyperparams_from_ars, zoo_config
-from tests.test_fitness_shaping import N_PARAMS, RecordingEvaluator, bowl
+from tests.core.test_fitness_shaping import N_PARAMS, RecordingEvaluator, bowl
 
 
 def ars_step(plus, minus, deltas, learning_rate, n_top):

@@ -5,7 +5,7 @@ from pathlib import Path
 from packaging.requirements import Requirement
 from setuptools.config.pyprojecttoml import read_configuration
 
-PYPROJECT = Path(__file__).parents[1] / "pyproject.toml"
+PYPROJECT = Path(__file__).parents[2] / "pyproject.toml"
 
 
 def test_torch_has_a_floor_and_no_ceiling():

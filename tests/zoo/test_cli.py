@@ -122,7 +122,7 @@ def test_bench_runs_the_named_benchmarks_with_their_arguments(tmp_path, capsys, 
 def test_studies_run_from_the_checkout_next_to_the_package_from_any_directory(tmp_path, monkeypatch, capsys):
     # An editable install finds experiments/ beside sb3_wp/, wherever the command is run.
     monkeypatch.chdir(tmp_path)
-    assert cli.source_checkout() == Path(__file__).resolve().parents[1]
+    assert cli.source_checkout() == Path(__file__).resolve().parents[2]
     script = Path(sys.executable).with_name("sb3-wp")
     for name in STUDIES:
         result = subprocess.run([str(script), name, "--help"], cwd=tmp_path, capture_output=True, text=True)
