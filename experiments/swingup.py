@@ -16,7 +16,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from experiments.stats import mean_std
 from sb3_wp.algorithm import WeightPerturbation
 from sb3_wp.demo import ENV_KEYS, LearningCurveCallback, SwingUpResult, evaluate_swingup
-from sb3_wp.envs import make_rollout_vec_env
+from sb3_wp.envs import make_batch_vec_env
 from sb3_wp.envs.wrappers import angle_as_cos_sin
 from sb3_wp.zoo import packaged_entry
 
@@ -27,7 +27,7 @@ ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
 #: ``n_timesteps``, ``vec_env``, ``n_threads``) next to the algorithm's. The update has no 1/σ² factor: the rate
 #: is η / σ² with η = 0.05 (the expected step is η ∇R). 17 sub-envs run the 16 candidates and the unperturbed
 #: weights of an update side by side, stepped as one batch by :class:`~sb3_wp.envs.RolloutVecEnv`
-#: (``"vec_env": "rollout"``, on ``n_threads`` C threads, None: the calling thread, the fastest for this small
+#: (``"vec_env": "batch"``, on ``n_threads`` C threads, None: the calling thread, the fastest for this small
 #: batch; ``"dummy"`` gives SB3's DummyVecEnv, with the same weights bit for bit). The grid has two vertices on
 #: x and on ẋ, so the policy is linear in them and its 288 parameters resolve the angle and the angular
 #: velocity: fewer parameters, a higher SNR (:func:`~sb3_wp.snr.gaussian_snr`, ``(n + 2)/(N − 1)``).
@@ -53,7 +53,7 @@ PPO_SWINGUP_CONFIG: dict[str, Any] = {
 }
 
 #: The values of a config's ``vec_env`` key.
-VEC_ENVS = ("rollout", "dummy")
+VEC_ENVS = ("batch", "dummy")
 
 
 def make_model(
@@ -75,21 +75,21 @@ def make_model(
     """
     config = dict(SWINGUP_CONFIG if config is None else config)
     env = make_swingup_vec_env(
-        config["n_envs"], seed, config.get("vec_env", "rollout"), config.get("n_threads"), env_id=env_id
+        config["n_envs"], seed, config.get("vec_env", "batch"), config.get("n_threads"), env_id=env_id
     )
     hyperparameters = {key: value for key, value in config.items() if key not in ENV_KEYS}
     return WeightPerturbation(env=env, seed=seed, tensorboard_log=tensorboard_log, verbose=verbose, **hyperparameters)
 
 
 def make_swingup_vec_env(
-    n_envs: int, seed: int | None, vec_env: str = "rollout", n_threads: int | None = None, env_id: str = ENV_ID
+    n_envs: int, seed: int | None, vec_env: str = "batch", n_threads: int | None = None, env_id: str = ENV_ID
 ) -> VecEnv:
     """
     The swing-up's training env, with episode statistics.
 
     :param n_envs: number of sub-envs
     :param seed: seed of the first reset (sub-env ``i`` gets ``seed + i``), or None
-    :param vec_env: ``"rollout"`` (:func:`~sb3_wp.envs.make_rollout_vec_env`: one ``mujoco.batch.Batch``
+    :param vec_env: ``"batch"`` (:func:`~sb3_wp.envs.make_batch_vec_env`: one ``mujoco.batch.Batch``
         call per step) or ``"dummy"`` (SB3's ``make_vec_env``); both give the same trajectories bit for bit
     :param n_threads: threads of the batch (None: the batch env's default, the calling thread for the
         cart-pole); ignored by ``"dummy"``
@@ -98,8 +98,8 @@ def make_swingup_vec_env(
     """
     if vec_env not in VEC_ENVS:
         raise ValueError(f"vec_env must be one of {VEC_ENVS}, got {vec_env!r}")
-    if vec_env == "rollout":
-        return make_rollout_vec_env(env_id, n_envs, seed=seed, n_threads=n_threads)
+    if vec_env == "batch":
+        return make_batch_vec_env(env_id, n_envs, seed=seed, n_threads=n_threads)
     return make_vec_env(env_id, n_envs=n_envs, seed=seed)
 
 

@@ -30,12 +30,12 @@ sb3_wp/QuadraticBowl-v0:
 # The cart-pole swing-up (docs/RESULTS.md, "Cart-pole swing-up"; the studies' SWINGUP_CONFIG): the
 # barycentric policy on a 2 x 8 x 2 x 9 grid (288 parameters), sigma = 0.3, rate = 0.05 / sigma^2 (the
 # update has no 1/sigma^2): the issue's calibration values, balanced in 10 of 10 seeds within 1e6 steps.
-# vec_env: rollout steps the 17 sub-envs with one mujoco.batch.Batch call per step (sb3_wp.envs.RolloutVecEnv;
+# vec_env: batch steps the 17 sub-envs with one mujoco.batch.Batch call per step (sb3_wp.envs.RolloutVecEnv;
 # n_threads: C threads, default: the calling thread for this small batch); `-params vec_env:"'dummy'"` gives DummyVecEnv, same weights.
 sb3_wp/CartPoleSwingUp-v0: &cartpole_swingup
   n_envs: 17
   n_timesteps: !!float 1e6
-  vec_env: rollout
+  vec_env: batch
   n_threads: null
   policy: BarycentricPolicy
   learning_rate: 0.5555555555555556  # 0.05 / 0.3**2 in double precision
