@@ -89,9 +89,14 @@ def halfcheetah_model(vec_env: str) -> WeightPerturbation:
     return WeightPerturbation("LinearPolicy", env, **HALFCHEETAH_WP)
 
 
+#: Threads of the cart-pole runs, the physics and WP's alike: the env's default, the calling thread (the fastest
+#: for this batch, benchmarks/envs.py).
+CARTPOLE_THREADS = 0
+
+
 def cartpole_model() -> WeightPerturbation:
-    """:return: WP with the cart-pole's packaged entry on its batch env, on the calling thread"""
-    return make_model(0, {**SWINGUP_CONFIG, "n_threads": 0})
+    """:return: WP with the cart-pole's packaged entry on its batch env, on :data:`CARTPOLE_THREADS`"""
+    return make_model(0, {**SWINGUP_CONFIG, "n_threads": CARTPOLE_THREADS})
 
 
 def trained(make: Callable[[], WeightPerturbation], budget: int) -> WeightPerturbation:

@@ -30,6 +30,7 @@ import numpy as np
 from sb3_contrib import ARS
 from stable_baselines3.common.env_util import make_vec_env
 
+from benchmarks.batch import CARTPOLE_THREADS, cartpole_model, record_physics
 from benchmarks.common import (
     Target,
     add_from_results,
@@ -43,7 +44,7 @@ from benchmarks.common import (
     timed,
 )
 from benchmarks.envs import bare_batch, batch_steps
-from experiments.swingup import SWINGUP_CONFIG, make_model
+from experiments.swingup import SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVecEnv
 
@@ -119,13 +120,8 @@ def run_bare(budget: int, env_id: str = "Pendulum-v1") -> tuple[int, int]:
     return steps_of(env), steps_of(env)
 
 
-#: Threads of the cart-pole runs, the physics and WP's alike: the env's default, the calling thread (the fastest
-#: for this batch, benchmarks/envs.py).
-CARTPOLE_THREADS = 0
-
-
 def run_wp_cartpole(budget: int) -> tuple[int]:
-    model = make_model(0, {**SWINGUP_CONFIG, "n_threads": CARTPOLE_THREADS})
+    model = cartpole_model()
     model.learn(budget)
     return (model.num_timesteps,)
 
@@ -135,23 +131,8 @@ def run_raw_cartpole(venv: RolloutVecEnv, budget: int) -> tuple[int]:
 
 
 def record_cartpole_physics(budget: int) -> tuple[np.ndarray, np.ndarray]:
-    """
-    The physics of one WP cart-pole training run: what each control step of its batch env started from and applied.
-
-    :return: start states, shape ``(n_vector_steps, n_envs, nstate)`` (``mjSTATE_INTEGRATION``), and controls,
-        shape ``(n_vector_steps, n_envs, nu)``
-    """
-    states, controls = [], []
-    advance = RolloutVecEnv._advance
-
-    def recording_advance(venv: RolloutVecEnv, step_controls: np.ndarray):
-        states.append(venv.batch.state.copy())
-        controls.append(np.array(step_controls))
-        return advance(venv, step_controls)
-
-    with mock.patch.object(RolloutVecEnv, "_advance", recording_advance):
-        run_wp_cartpole(budget)
-    return np.stack(states), np.stack(controls)
+    """The physics of one WP cart-pole training run (:func:`benchmarks.batch.record_physics`)."""
+    return record_physics(cartpole_model, budget)
 
 
 def run_wp_cartpole_env_share(budget: int) -> tuple[float]:
