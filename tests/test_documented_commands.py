@@ -175,7 +175,8 @@ SHARED_WRITERS = ("python -m benchmarks.", "sb3-wp bench")
 #: ``{env}``: the env id as it names files).
 OUTPUTS = [
     (r"sb3-wp demo --out (\S+)", ["{0}/model.zip", "{0}/learning_curve.png", "{0}/tb/WeightPerturbation_1"]),
-    (r"-tb (\S+) --seed 0\b", ["{0}/WeightPerturbation_1"]),
+    # The zoo logs a run under a folder named after its env (its id with - for /).
+    (r"sb3-wp train --env (?P<env>\S+) -tb (\S+) --seed 0\b", ["{1}/{env}/WeightPerturbation_1"]),
     (r"sb3-wp plot .* -o (\S+)", ["{0}"]),
     (
         r"sb3-wp compare --env (?P<env>\S+) .*--out (\S+)",
