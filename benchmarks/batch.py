@@ -196,7 +196,9 @@ def breakdown(make: Callable[[], WeightPerturbation], budget: int) -> dict[str, 
 
 def demo_seconds(checkout: str, out: str) -> float:
     """:return: the wall time of ``sb3-wp demo`` run from ``checkout`` (whose own ``sb3_wp`` it imports)"""
-    command = [sys.executable, "-m", "sb3_wp.cli", "demo", "--out", out]
+    # ``-c`` puts the current directory first on the path, so the checkout's own package is the one imported.
+    main = "import sys; from sb3_wp.cli import main; sys.exit(main(sys.argv[1:]))"
+    command = [sys.executable, "-c", main, "demo", "--out", out]
     start = time.perf_counter()
     subprocess.run(command, cwd=checkout, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     return time.perf_counter() - start

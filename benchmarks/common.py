@@ -261,7 +261,8 @@ def publish(name: str, result: dict | None = None) -> dict:
     if result is not None:
         write_json(name, result)
     heading = next(heading for heading, names in SECTIONS.items() if name in names)
-    DOC.write_text(replace_section(DOC.read_text(), heading, render_section(heading)))
+    # The page ends in one newline whichever section is last, as render_page leaves it.
+    DOC.write_text(replace_section(DOC.read_text(), heading, render_section(heading)).rstrip("\n") + "\n")
     return read_json(name)
 
 

@@ -91,7 +91,7 @@ CANDIDATES = 16
 TARGETS = {
     "wp_over_ars": Target(1.5),
     "wp_over_bare_loop": Target(0.8),
-    "wp_cartpole_over_raw_physics": Target(0.6),
+    "wp_cartpole_over_raw_physics": Target(0.8),
 }
 
 
