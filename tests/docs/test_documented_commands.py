@@ -25,7 +25,7 @@ from pathlib import Path
 
 from experiments.reproduce import UPDATES_FIGURES
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 
 
@@ -95,6 +95,7 @@ TINY: dict[str, dict] = {
         "--cartpole-steps": "3400",
     },
     "python -m benchmarks.envs": {"--repeats": "1", "--steps": "20"},
+    "python -m benchmarks.batch": {"--repeats": "1", "--steps": "16000", "--cartpole-steps": "340"},
     "python -m benchmarks.barycentric": {"--repeats": "1", "--calls": "2"},
     "python -m benchmarks.plate": {"--repeats": "1", "--candidates": "2"},
     "python -m benchmarks.demo": {"--repeats": "1", "--timesteps": "3400"},
@@ -153,6 +154,10 @@ NOT_RUN: dict[str, tuple[str, str | None]] = {
     "tensorboard --logdir runs/demo/tb": (
         "a server that runs until stopped",
         "tensorboard --inspect --logdir runs/demo/tb",
+    ),
+    "python -m benchmarks.batch --repeats 5 --steps 32000 --cartpole-steps 34000 --demo-before 046d4ce": (
+        "times the whole demo twice at an older commit, which needs the repository's git history",
+        "python -m benchmarks.batch --repeats 1 --steps 16000 --cartpole-steps 340",
     ),
     "python -m benchmarks.mutation --list-survivors": ("needs the mutation extra (mutmut) and a mutation run", None),
     "python -m benchmarks.mutation snr --recheck": ("a mutation run: 37 min for snr.py", None),
