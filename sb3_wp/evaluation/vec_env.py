@@ -6,7 +6,7 @@ import contextlib
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_wp.envs import RolloutVecEnv
 from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook
@@ -120,6 +120,5 @@ class VecEnvEvaluator(CandidateEvaluator):
 
 def _infos_at_episode_ends(env: VecEnv) -> contextlib.AbstractContextManager:
     """:return: the batch env's :meth:`~sb3_wp.envs.RolloutVecEnv.infos_at_episode_ends` if ``env`` is or wraps one"""
-    while isinstance(env, VecEnvWrapper):
-        env = env.venv
-    return env.infos_at_episode_ends() if isinstance(env, RolloutVecEnv) else contextlib.nullcontext()
+    inner = env.unwrapped
+    return inner.infos_at_episode_ends() if isinstance(inner, RolloutVecEnv) else contextlib.nullcontext()
