@@ -204,11 +204,16 @@ def demo_seconds(checkout: str, out: str) -> float:
     return time.perf_counter() - start
 
 
-def demo_before_after(reference: str, repeats: int) -> dict[str, Any]:
-    """:return: the commit ``reference`` names and ``sb3-wp demo``'s wall times there and here, interleaved"""
-    commit = subprocess.run(
-        ["git", "rev-parse", reference], cwd=ROOT, check=True, capture_output=True, text=True
-    ).stdout.strip()
+def resolve_commit(reference: str) -> str | None:
+    """:return: the commit ``reference`` names in this checkout's git history, or None if it names none"""
+    found = subprocess.run(
+        ["git", "rev-parse", "--verify", "--quiet", f"{reference}^{{commit}}"], cwd=ROOT, capture_output=True, text=True
+    )
+    return found.stdout.strip() if found.returncode == 0 else None
+
+
+def demo_before_after(commit: str, repeats: int) -> dict[str, Any]:
+    """:return: ``sb3-wp demo``'s wall times at ``commit`` and here, interleaved"""
     with tempfile.TemporaryDirectory() as scratch:
         before = f"{scratch}/before"
         worktree = ["git", "worktree", "add", "--detach", before, commit]
@@ -242,6 +247,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--demo-repeats", type=integer_at_least(1), default=2, help="repeats of each demo")
     add_from_results(parser)
     args = parser.parse_args(argv)
+    # Checked before any work: the commit is needed only at the end of the run.
+    before_commit = None if args.demo_before is None else resolve_commit(args.demo_before)
+    if args.demo_before is not None and before_commit is None:
+        history = "expected a commit of this checkout's git history"
+        parser.error(f"argument --demo-before: {history}, got {args.demo_before!r}")
     if args.from_results:
         return publish("batch")
     conditions = start_conditions()
@@ -275,7 +285,7 @@ def main(argv: list[str] | None = None) -> dict:
         "targets": {key: str(target) for key, target in TARGETS.items()},
     }
     if args.demo_before is not None:
-        result["demo"] = demo_before_after(args.demo_before, args.demo_repeats)
+        result["demo"] = demo_before_after(before_commit, args.demo_repeats)
     result["conditions"] = end_conditions(conditions)
     publish("batch", result)
     print(markdown(result))

@@ -15,6 +15,11 @@ REFUSED = [
     ("batch", ["--repeats", "0"], "argument --repeats: expected an integer >= 1, got '0'"),
     ("batch", ["--steps", "1000"], "argument --steps: expected an integer >= 16000, got '1000'"),
     ("batch", ["--cartpole-steps", "0"], "argument --cartpole-steps: expected an integer >= 1, got '0'"),
+    (
+        "batch",
+        ["--demo-before", "no-such-commit"],
+        "argument --demo-before: expected a commit of this checkout's git history, got 'no-such-commit'",
+    ),
     ("barycentric", ["--repeats", "0"], "argument --repeats: expected an integer >= 1, got '0'"),
     ("barycentric", ["--calls", "0"], "argument --calls: expected an integer >= 1, got '0'"),
     ("demo", ["--repeats", "0"], "argument --repeats: expected an integer >= 1, got '0'"),
