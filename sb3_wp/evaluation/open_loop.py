@@ -82,15 +82,12 @@ def record_episode(monitor: Monitor, episode_return: float, episode_length: int,
     :return: the Monitor-style ``"episode"`` entry
     """
     elapsed = time.time() - monitor.t_start
-    episode = {"r": round(episode_return, 6), "l": episode_length, "t": round(elapsed, 6)}
-    episode.update({key: info[key] for key in monitor.info_keywords})
     monitor.episode_returns.append(episode_return)
     monitor.episode_lengths.append(episode_length)
     monitor.episode_times.append(elapsed)
     monitor.total_steps += episode_length
-    if monitor.results_writer is not None:
-        monitor.results_writer.write_row(episode)
-    return episode
+    # Monitor rounds the return in its row, VecMonitor does not.
+    return _write_row(monitor, round(episode_return, 6), episode_length, elapsed, info)
 
 
 def record_vec_monitor_episode(monitor: VecMonitor, episode_return: float, episode_length: int, info: dict) -> dict:
@@ -104,9 +101,16 @@ def record_vec_monitor_episode(monitor: VecMonitor, episode_return: float, episo
     :param info: the episode's final ``info``
     :return: the Monitor-style ``"episode"`` entry
     """
-    episode = {"r": episode_return, "l": episode_length, "t": round(time.time() - monitor.t_start, 6)}
-    episode.update({key: info[key] for key in monitor.info_keywords})
     monitor.episode_count += 1
+    return _write_row(monitor, episode_return, episode_length, time.time() - monitor.t_start, info)
+
+
+def _write_row(
+    monitor: Monitor | VecMonitor, episode_return: float, episode_length: int, elapsed: float, info: dict
+) -> dict:
+    """:return: the ``"episode"`` entry of a monitor (``r``, ``l``, ``t``, its ``info_keywords``), written as a row"""
+    episode = {"r": episode_return, "l": episode_length, "t": round(elapsed, 6)}
+    episode.update({key: info[key] for key in monitor.info_keywords})
     if monitor.results_writer is not None:
         monitor.results_writer.write_row(episode)
     return episode
