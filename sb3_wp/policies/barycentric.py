@@ -4,12 +4,98 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
 import numpy as np
 import torch as th
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize, unwrap_vec_wrapper
 
 from sb3_wp.policies.base import PerturbablePolicy
+
+
+@numba.njit(cache=True)
+def barycentric_outputs(
+    obs: np.ndarray,
+    params: np.ndarray,
+    output_dim: int,
+    low: np.ndarray,
+    cells_per_unit: np.ndarray,
+    clip_low: np.ndarray,
+    clip_high: np.ndarray,
+    n_cells: np.ndarray,
+    periodic: np.ndarray,
+    last_vertex: np.ndarray,
+    strides: np.ndarray,
+    seam_step: np.ndarray,
+) -> np.ndarray:
+    """
+    :meth:`BarycentricPolicy.forward_batch` compiled, query by query: the float operations of
+    :meth:`~BarycentricPolicy.vertices_and_weights` in the same order (so the same bits), the products with the
+    vertex values summed in vertex order from the first, as torch's ``einsum`` adds them on CPU.
+
+    :param obs: float32 observations, shape ``(K, d)``
+    :param params: vertex values, shape ``(K, n_vertices * output_dim)`` (vertex-major)
+    :param output_dim: outputs per vertex
+    :param low: the grid's lower bounds, ``(d,)``
+    :param cells_per_unit: cells per unit of each dimension, ``(d,)``
+    :param clip_low: where a dimension's grid coordinate is clipped below (``-inf`` for a periodic one), ``(d,)``
+    :param clip_high: and above (the number of cells, ``inf`` for a periodic one), ``(d,)``
+    :param n_cells: cells per dimension, float64, ``(d,)``
+    :param periodic: which dimensions wrap, ``(d,)``
+    :param last_vertex: the last vertex index of each dimension, ``(d,)``
+    :param strides: flat-index strides, ``(d,)``
+    :param seam_step: the flat step from a dimension's last vertex along it (past the seam to vertex 0 where it
+        is periodic), ``(d,)``
+    :return: outputs, shape ``(K, output_dim)``, in the parameters' dtype
+    """
+    n_queries, dims = obs.shape
+    outputs = np.empty((n_queries, output_dim), dtype=params.dtype)
+    grid = np.empty(dims)
+    base = np.empty(dims)
+    order = np.empty(dims, dtype=np.int64)
+    weights = np.empty(dims + 1)
+    vertices = np.empty(dims + 1, dtype=np.int64)
+    for query in range(n_queries):
+        vertex = 0
+        for dim in range(dims):
+            # float32 observations promote to float64 exactly, as .to(float64) does.
+            coordinate = (np.float64(obs[query, dim]) - low[dim]) * cells_per_unit[dim]
+            # np.maximum and np.minimum, NaN kept.
+            if coordinate < clip_low[dim]:
+                coordinate = clip_low[dim]
+            if coordinate > clip_high[dim]:
+                coordinate = clip_high[dim]
+            if periodic[dim]:
+                coordinate = coordinate % n_cells[dim]
+            cell = min(np.floor(coordinate), n_cells[dim] - 1)
+            grid[dim], base[dim] = coordinate, cell
+            vertex += np.int64(cell) * strides[dim]
+        # The fractions in decreasing order, ties in index order (a stable argsort of base - grid).
+        for dim in range(dims):
+            key = base[dim] - grid[dim]
+            position = dim
+            while position > 0 and base[order[position - 1]] - grid[order[position - 1]] > key:
+                order[position] = order[position - 1]
+                position -= 1
+            order[position] = dim
+        # The weights are the negated successive differences of 1, the sorted fractions, 0.
+        previous = 1.0
+        vertices[0] = vertex
+        for rank in range(dims):
+            dim = order[rank]
+            fraction = grid[dim] - base[dim]
+            weights[rank] = -(fraction - previous)
+            previous = fraction
+            # One step along the rank-th largest fraction, past the seam from a periodic dimension's last vertex.
+            vertex += seam_step[dim] if np.int64(base[dim]) == last_vertex[dim] else strides[dim]
+            vertices[rank + 1] = vertex
+        weights[dims] = -(0.0 - previous)
+        for output in range(output_dim):
+            total = params[query, vertices[0] * output_dim + output] * params.dtype.type(weights[0])
+            for rank in range(1, dims + 1):
+                total += params[query, vertices[rank] * output_dim + output] * params.dtype.type(weights[rank])
+            outputs[query, output] = total
+    return outputs
 
 
 class BarycentricPolicy(PerturbablePolicy):
@@ -104,16 +190,12 @@ class BarycentricPolicy(PerturbablePolicy):
             "clip_low": np.where(periodic_array, -np.inf, 0.0),
             "clip_high": np.where(periodic_array, np.inf, cells.astype(np.float64)),
             "n_cells": cells.astype(np.float64),
-            "top_cell": cells.astype(np.float64) - 1,
             "periodic": periodic_array,
-            "any_periodic": bool(periodic_array.any()),
             "last_vertex": points.astype(np.int64) - 1,
             "strides": strides.astype(np.int64),
             # Stepping past a periodic dimension's last vertex lands on vertex 0: one stride minus the loop.
             "seam_step": (strides - np.where(periodic_array, points * strides, 0)).astype(np.int64),
         }
-        # Per batch size: the row indices, and the padding of the sorted fractions (1 before, 0 after).
-        self._numpy_rows: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
     @classmethod
     def kwargs_from_env(cls, env: VecEnv) -> dict[str, Any]:
@@ -180,45 +262,21 @@ class BarycentricPolicy(PerturbablePolicy):
         return th.einsum("kv,kvo->ko", weights.to(values.dtype), touched)
 
     def forward_batch_numpy(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
-        # vertices_and_weights and forward_batch in numpy: the same float operations, so the same bits. At the
-        # batch sizes of an evaluation each numpy call costs more than its arithmetic, so the calls are few and
-        # write in place.
-        grid_arrays = self._numpy_grid
-        n_queries, dims = obs.shape
-        if n_queries not in self._numpy_rows:
-            padded = np.zeros((n_queries, dims + 2))
-            padded[:, 0] = 1.0
-            self._numpy_rows[n_queries] = (np.arange(n_queries)[:, None], padded)
-        rows, padded = self._numpy_rows[n_queries]
-        # float32 observations promote to float64 exactly, as .to(float64) does.
-        grid = obs - grid_arrays["low"]
-        grid *= grid_arrays["cells_per_unit"]
-        np.maximum(grid, grid_arrays["clip_low"], out=grid)
-        np.minimum(grid, grid_arrays["clip_high"], out=grid)
-        if grid_arrays["any_periodic"]:
-            np.remainder(grid, grid_arrays["n_cells"], out=grid, where=grid_arrays["periodic"])
-        base = np.floor(grid)
-        np.minimum(base, grid_arrays["top_cell"], out=base)
-        order = (base - grid).argsort(axis=1, kind="stable")
-        # 1, the fractional coordinates in decreasing order, 0: the weights are the successive differences.
-        grid -= base
-        padded[:, 1:-1] = grid[rows, order]
-        # Negated differences rather than reversed ones: the same signed zeros as torch's -diff.
-        weights = padded[:, 1:] - padded[:, :-1]
-        np.negative(weights, out=weights)
-        # Vertex k is vertex k - 1 plus one step along the k-th largest fraction, in flat indices (integers,
-        # so exactly the vertices of vertices_and_weights).
-        cell = base.astype(np.int64)
-        steps = np.empty((n_queries, dims + 1), dtype=np.int64)
-        steps[:, 0] = cell @ grid_arrays["strides"]
-        steps[:, 1:] = np.where(cell == grid_arrays["last_vertex"], grid_arrays["seam_step"], grid_arrays["strides"])[
-            rows, order
-        ]
-        vertices = np.add.accumulate(steps, axis=1)
-        touched = params.reshape(n_queries, self.n_vertices, self.output_dim)[rows, vertices]
-        # Accumulated in vertex order, as torch's einsum adds the products on CPU.
-        touched *= weights.astype(params.dtype)[:, :, None]
-        return np.add.accumulate(touched, axis=1)[:, -1]
+        grid = self._numpy_grid
+        return barycentric_outputs(
+            obs,
+            params,
+            self.output_dim,
+            grid["low"],
+            grid["cells_per_unit"],
+            grid["clip_low"],
+            grid["clip_high"],
+            grid["n_cells"],
+            grid["periodic"],
+            grid["last_vertex"],
+            grid["strides"],
+            grid["seam_step"],
+        )
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()

@@ -4,11 +4,38 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
 import numpy as np
 import torch as th
 from gymnasium import spaces
 
 from sb3_wp.policies.base import PerturbablePolicy
+
+
+@numba.njit(cache=True)
+def linear_outputs(obs: np.ndarray, params: np.ndarray, output_dim: int, bias: bool) -> np.ndarray:
+    """
+    :meth:`LinearPolicy.forward_batch` compiled: each output a sum of products in index order, starting from the
+    first product, as torch's ``bmm`` adds them on CPU (so the same bits), plus the bias after it.
+
+    :param obs: float32 observations, shape ``(K, obs_dim)``
+    :param params: parameter vectors, shape ``(K, n_params)``: ``W`` row-major, then the bias if ``bias``
+    :param output_dim: outputs per policy
+    :param bias: whether the parameters end in a bias
+    :return: outputs, shape ``(K, output_dim)``, in the parameters' dtype
+    """
+    n_policies, obs_dim = obs.shape
+    outputs = np.empty((n_policies, output_dim), dtype=params.dtype)
+    for policy in range(n_policies):
+        for output in range(output_dim):
+            row = output * obs_dim
+            total = params[policy, row] * obs[policy, 0]
+            for index in range(1, obs_dim):
+                total += params[policy, row + index] * obs[policy, index]
+            if bias:
+                total = total + params[policy, output_dim * obs_dim + output]
+            outputs[policy, output] = total
+    return outputs
 
 
 class LinearPolicy(PerturbablePolicy):
@@ -60,10 +87,7 @@ class LinearPolicy(PerturbablePolicy):
         return outputs + bias[0] if bias else outputs
 
     def forward_batch_numpy(self, obs: np.ndarray, params: np.ndarray) -> np.ndarray:
-        weight = params[:, : self.output_dim * self.obs_dim].reshape(len(params), self.output_dim, self.obs_dim)
-        # Accumulated in index order, as torch's bmm adds the products on CPU.
-        outputs = np.add.accumulate(weight * obs[:, None, :], axis=2)[:, :, -1]
-        return outputs + params[:, self.output_dim * self.obs_dim :] if self.bias else outputs
+        return linear_outputs(obs, params, self.output_dim, self.bias)
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         data = super()._get_constructor_parameters()
