@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import mujoco
+import numba
 import numpy as np
 from gymnasium import spaces, utils
 from gymnasium.envs.mujoco import MujocoEnv
@@ -18,17 +19,75 @@ DEFAULT_XML = str(Path(__file__).parent / "assets" / "cartpole_swingup.xml")
 DEFAULT_CAMERA_CONFIG: dict[str, Any] = {"distance": 4.8, "elevation": 0.0, "azimuth": 90.0, "lookat": [0.0, 0.0, 0.1]}
 
 
+@numba.njit(cache=True)
 def touching_stop(cart_positions: np.ndarray | float, stop_position: float) -> np.ndarray:
     """
     Whether the cart is pressed into an end stop (the slider's joint limit is active there).
 
-    A function of arrays, so that one state, a batch of states or the physics steps of a rollout are checked alike.
+    A compiled function of arrays or numbers, so that one state, a batch of states or the physics steps of a
+    rollout are checked alike, the task's compiled step (:func:`batch_task_terms`) included.
 
     :param cart_positions: cart positions ``x`` (m), any shape
     :param stop_position: the stops' distance from the centre of the track (m)
     :return: booleans of the same shape, True where ``|x| >= stop_position``
     """
     return np.abs(cart_positions) >= stop_position
+
+
+@numba.njit(cache=True)
+def batch_task_terms(
+    x: np.ndarray,
+    theta: np.ndarray,
+    control: np.ndarray,
+    upright_steps: np.ndarray,
+    cart_substeps: np.ndarray,
+    stop_position: float,
+    dt: float,
+    angle_cost_weight: float,
+    position_cost_weight: float,
+    control_cost_weight: float,
+    upright_tolerance: float,
+    success_steps: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """
+    The cart-pole's task for ``B`` sub-envs, compiled: what a control step earns and how the task state moves on
+    (see :class:`CartPoleSwingUpEnv`, whose single env and batch both call it).
+
+    :param x: cart positions after the step, ``(B,)``
+    :param theta: pole angles after the step, unwrapped, ``(B,)``
+    :param control: the applied controls, in [-1, 1], ``(B,)``
+    :param upright_steps: control steps spent upright in a row before the step, ``(B,)``
+    :param cart_substeps: cart positions after each physics step of the control step, ``(B, frame_skip)``
+    :param stop_position: the end stops' distance from the centre of the track
+    :param dt: the control step (s)
+    :param angle_cost_weight: ``w_θ``
+    :param position_cost_weight: ``w_x``
+    :param control_cost_weight: ``w_u``
+    :param upright_tolerance: largest angle from upright that counts as upright
+    :param success_steps: control steps upright in a row that count as a success
+    :return: rewards, the angle, position and control cost terms, the new upright counts, ``is_success`` and
+        whether the cart touched a stop during the step, each ``(B,)``
+    """
+    n_envs = len(x)
+    rewards, cost_angle, cost_position, cost_control = (
+        np.empty(n_envs),
+        np.empty(n_envs),
+        np.empty(n_envs),
+        np.empty(n_envs),
+    )
+    new_upright_steps = np.empty(n_envs, dtype=np.int64)
+    is_success, touching = np.empty(n_envs, dtype=np.bool_), np.empty(n_envs, dtype=np.bool_)
+    for env in range(n_envs):
+        angle_error = theta[env] % (2 * np.pi) - np.pi
+        cost_angle[env] = angle_cost_weight * (angle_error * angle_error) * dt
+        cost_position[env] = position_cost_weight * (x[env] * x[env]) * dt
+        cost_control[env] = control_cost_weight * (control[env] * control[env]) * dt
+        rewards[env] = -(cost_angle[env] + cost_position[env] + cost_control[env])
+        # A count that restarts at 0 whenever the pole leaves the upright band.
+        new_upright_steps[env] = upright_steps[env] + 1 if abs(angle_error) <= upright_tolerance else 0
+        is_success[env] = new_upright_steps[env] >= success_steps
+        touching[env] = touching_stop(cart_substeps[env], stop_position).any()
+    return rewards, cost_angle, cost_position, cost_control, new_upright_steps, is_success, touching
 
 
 class CartPolePhysics:
@@ -284,15 +343,19 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         instabilities = self.physics.instability_count()
         substep_qpos = self._advance(controls[0])
         unstable = self.physics.instability_count() > instabilities
-        # The batch's task code on Python floats: one sub-env without numpy's per-call cost.
-        x, theta, control = float(self.data.qpos[0]), float(self.data.qpos[1]), float(controls[0, 0])
-        reward, costs, self._upright_steps, is_success = self.task_terms(x, theta, control, self._upright_steps)
-        touching = bool(touching_stop(substep_qpos[:, 0], self.physics.stop_position()).any())
-        info = {**costs, "is_success": is_success, "physics_unstable": unstable, "touching_stop": touching}
+        # The batch's task code on a batch of one.
+        qpos = self.data.qpos[None]
+        upright_steps = np.array([self._upright_steps])
+        rewards, costs, upright_steps, is_success, touching = self.task_terms(
+            qpos[:, 0], qpos[:, 1], controls[:, 0], upright_steps, substep_qpos[None, :, 0]
+        )
+        self._upright_steps = int(upright_steps[0])
+        info = {name: float(cost[0]) for name, cost in costs.items()}
+        info.update(is_success=bool(is_success[0]), physics_unstable=unstable, touching_stop=bool(touching[0]))
         if self.render_mode == "human":
             self.render()
         # The time limit is gymnasium's TimeLimit (added by `make`); instability truncates here.
-        return self._get_obs(), reward, False, unstable, info
+        return self._get_obs(), float(rewards[0]), False, unstable, info
 
     def reset_model(self) -> np.ndarray:
         scale = self.reset_noise_scale
@@ -326,35 +389,48 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
     def batch_task_step(self, step: PhysicsStep, task_state: np.ndarray) -> TaskStep:
         """The cost terms, ``is_success``, end-stop contact and the truncation on instability (class docstring)."""
         qpos, controls, unstable = step.after["qpos"], step.controls, step.unstable
-        rewards, costs, upright_steps, is_success = self.task_terms(qpos[:, 0], qpos[:, 1], controls[:, 0], task_state)
-        touching = touching_stop(step.substeps["qpos"][:, :, 0], self.physics.stop_position()).any(axis=1)
+        rewards, costs, upright_steps, is_success, touching = self.task_terms(
+            qpos[:, 0], qpos[:, 1], controls[:, 0], task_state, step.substeps["qpos"][:, :, 0]
+        )
         infos = {**costs, "is_success": is_success, "physics_unstable": unstable, "touching_stop": touching}
         return TaskStep(rewards, np.zeros(len(rewards), dtype=bool), unstable, infos, upright_steps)
 
-    def task_terms(self, x: Any, theta: Any, control: Any, upright_steps: Any) -> tuple[Any, dict[str, Any], Any, Any]:
+    def task_terms(
+        self,
+        x: np.ndarray,
+        theta: np.ndarray,
+        control: np.ndarray,
+        upright_steps: np.ndarray,
+        cart_substeps: np.ndarray,
+    ) -> tuple[np.ndarray, dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
         """
-        The task's arithmetic, elementwise: on Python floats for :meth:`step`, on arrays over sub-envs for
-        :meth:`batch_task_step` (the same IEEE operations in the same order, so the same bits).
+        The task's arithmetic for ``B`` sub-envs (:func:`batch_task_terms` with this env's parameters): what
+        :meth:`step` runs on one and :meth:`batch_task_step` on all sub-envs, so both give the same bits.
 
-        :param x: cart position(s) after the step
-        :param theta: pole angle(s) after the step, unwrapped
-        :param control: the applied control(s), in [-1, 1]
-        :param upright_steps: control steps spent upright in a row before the step
-        :return: reward, the three cost terms by name, the new upright count and ``is_success``
+        :param x: cart positions after the step, ``(B,)``
+        :param theta: pole angles after the step, unwrapped, ``(B,)``
+        :param control: the applied controls, in [-1, 1], ``(B,)``
+        :param upright_steps: control steps spent upright in a row before the step, ``(B,)``
+        :param cart_substeps: cart positions after each physics step of the control step, ``(B, frame_skip)``
+        :return: rewards, the three cost terms by name, the new upright counts, ``is_success`` and whether the cart
+            touched a stop
         """
-        dt = self.dt
-        angle_error = theta % (2 * np.pi) - np.pi
-        # Squares as products: Python's x**2 calls libm's pow, which is not correctly rounded and differs
-        # from numpy's square; x * x is the same IEEE product in both.
-        costs = {
-            "cost_angle": self.angle_cost_weight * (angle_error * angle_error) * dt,
-            "cost_position": self.position_cost_weight * (x * x) * dt,
-            "cost_control": self.control_cost_weight * (control * control) * dt,
-        }
-        reward = -(costs["cost_angle"] + costs["cost_position"] + costs["cost_control"])
-        # A count that restarts at 0 whenever the pole leaves the upright band.
-        upright_steps = (abs(angle_error) <= self.upright_tolerance) * (upright_steps + 1)
-        return reward, costs, upright_steps, upright_steps >= self._success_steps
+        rewards, cost_angle, cost_position, cost_control, upright_steps, is_success, touching = batch_task_terms(
+            x,
+            theta,
+            control,
+            upright_steps,
+            cart_substeps,
+            self.physics.stop_position(),
+            self.dt,
+            self.angle_cost_weight,
+            self.position_cost_weight,
+            self.control_cost_weight,
+            self.upright_tolerance,
+            self._success_steps,
+        )
+        costs = {"cost_angle": cost_angle, "cost_position": cost_position, "cost_control": cost_control}
+        return rewards, costs, upright_steps, is_success, touching
 
 
 def _check_number(value: Any, name: str, positive: bool = False) -> None:

@@ -17,6 +17,7 @@ from experiments.swingup import (
     train_swingup,
 )
 from sb3_wp.envs import CartPoleSwingUpEnv
+from sb3_wp.envs.cartpole_swingup_v0 import batch_task_terms
 from sb3_wp.envs.wrappers import angle_as_cos_sin
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
@@ -377,3 +378,35 @@ def test_every_argument_survives_pickling():
     )
     clone = pickle.loads(pickle.dumps(CartPoleSwingUpEnv(**kwargs)))
     assert {name: getattr(clone, name) for name in kwargs} == kwargs
+
+
+def test_the_compiled_task_equals_a_loop_of_the_documented_arithmetic_bit_for_bit():
+    # The documented cost on Python floats (Python's % is numpy's remainder, the products IEEE's), at angles on
+    # and around the wrap and the upright band's edges, and positions on and around the stops.
+    rng = np.random.default_rng(0)
+    n_envs, frame_skip, stop, dt, success_steps = 400, 3, 2.0, 0.02, 5
+    # A tolerance that the angle of pi + 0.2 meets exactly, the band's edge.
+    tolerance = (np.pi + 0.2) % (2 * np.pi) - np.pi
+    weights = (1.5, 0.1, 0.01)
+    theta = rng.uniform(-20.0, 20.0, n_envs)
+    theta[:40] = rng.integers(-3, 4, 40) * 2 * np.pi + rng.choice([0.0, np.pi, np.pi + 0.2, np.pi - 0.2, -1e-16], 40)
+    theta[40:50] = [np.nan, np.inf, -np.inf, 0.0, -0.0, np.pi, 3 * np.pi, -np.pi, np.pi + 0.2, 1e300]
+    x, control = rng.uniform(-2.5, 2.5, n_envs), rng.uniform(-1.0, 1.0, n_envs)
+    upright_before = rng.integers(0, 8, n_envs)
+    substeps = rng.uniform(-2.1, 2.1, (n_envs, frame_skip))
+    substeps[:30] = rng.choice([stop, -stop, np.nextafter(stop, 0.0), -np.nextafter(stop, 0.0)], (30, frame_skip))
+    terms = batch_task_terms(x, theta, control, upright_before, substeps, stop, dt, *weights, tolerance, success_steps)
+    for env in range(n_envs):
+        angle_error = float(theta[env]) % (2 * np.pi) - np.pi
+        costs = [
+            weights[0] * (angle_error * angle_error) * dt,
+            weights[1] * (float(x[env]) * float(x[env])) * dt,
+            weights[2] * (float(control[env]) * float(control[env])) * dt,
+        ]
+        upright = int(upright_before[env]) + 1 if abs(angle_error) <= tolerance else 0
+        touching = any(abs(float(position)) >= stop for position in substeps[env])
+        expected = [-(costs[0] + costs[1] + costs[2]), *costs, upright, upright >= success_steps, touching]
+        actual = [values[env].item() for values in terms]
+        # Bit patterns: the floats as bytes, NaN and signed zeros included.
+        assert [np.float64(value).tobytes() for value in actual] == [np.float64(value).tobytes() for value in expected]
+    assert terms[5].any() and terms[6].any() and not terms[6].all()

@@ -654,11 +654,13 @@ def test_indices_select_the_sub_envs_of_set_attr_env_method_and_env_is_wrapped()
     venv = RolloutVecEnv(ENV_ID, 3)
     venv.set_attr("angle_cost_weight", 5.0, indices=[1])
     assert venv.get_attr("angle_cost_weight") == [1.0, 5.0, 1.0]
-    arguments = (0.5, np.pi + 0.1, 0.3, 0)
+    arguments = (np.array([0.5]), np.array([np.pi + 0.1]), np.array([0.3]), np.array([0]), np.array([[0.4, 0.5]]))
     ((reward, *_),) = venv.env_method("task_terms", *arguments, indices=[1])
     assert reward == CartPoleSwingUpEnv(angle_cost_weight=5.0).task_terms(*arguments)[0]
-    ((keyword_reward, *_),) = venv.env_method("task_terms", *arguments[:2], control=0.3, upright_steps=0, indices=2)
-    assert keyword_reward == CartPoleSwingUpEnv().task_terms(*arguments)[0]
+    ((keyword_reward, *_),) = venv.env_method(
+        "task_terms", *arguments[:3], upright_steps=arguments[3], cart_substeps=arguments[4], indices=2
+    )
+    assert keyword_reward == CartPoleSwingUpEnv().task_terms(*arguments)[0] != reward
     assert venv.env_is_wrapped(gym.wrappers.TimeLimit, indices=[0, 2]) == [True, True]
     # A reset's seed may be given by position too, as _reset_sub_env takes it (a noisy start tells seeds apart).
     noisy = RolloutVecEnv(ENV_ID, 2, env_kwargs=dict(reset_noise_scale=0.2))
