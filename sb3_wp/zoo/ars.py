@@ -35,6 +35,31 @@ def wp_hyperparams_from_ars(ars_hyperparams: dict[str, Any]) -> dict[str, Any]:
     :raises ConfigError: on a schedule, a missing key, or ``zero_policy: false`` (weight perturbation's
         policies start from their ``initial_weight``)
     """
+    values = ars_values(ars_hyperparams)
+    n_delta, n_top = values["n_delta"], values["n_top"]
+    pairs = 2 * n_top
+    hyperparams = {
+        "learning_rate": 2 * values["learning_rate"] / values["delta_std"] * float(np.sqrt((pairs - 1) / pairs)),
+        "noise": "gaussian",
+        "noise_kwargs": {"sigma": float(values["delta_std"])},
+        "n_perturbations": n_delta,
+        "antithetic": True,
+        "n_top": n_top if n_top < n_delta else None,
+        "fitness_shaping": "std",
+        "baseline": "none",
+    }
+    return {**hyperparams, **reward_offset_hyperparams(values["alive_bonus_offset"])}
+
+
+def ars_values(ars_hyperparams: dict[str, Any]) -> dict[str, Any]:
+    """
+    The knobs of an rl_zoo3 ARS entry that :func:`wp_hyperparams_from_ars` maps, checked.
+
+    :param ars_hyperparams: an rl_zoo3 ARS entry (sb3-contrib's defaults where a key is absent)
+    :return: ``learning_rate``, ``delta_std``, ``n_delta``, ``n_top`` (an integer, ``n_delta`` where the entry keeps
+        every pair) and ``alive_bonus_offset``
+    :raises ConfigError: as :func:`wp_hyperparams_from_ars`
+    """
     # A key the entry leaves out takes sb3-contrib's default, as it does when rl_zoo3 builds ARS.
     defaults = {
         name: parameter.default
@@ -59,24 +84,26 @@ def wp_hyperparams_from_ars(ars_hyperparams: dict[str, Any]) -> dict[str, Any]:
     offset = ars_hyperparams["alive_bonus_offset"]
     if isinstance(offset, bool) or not isinstance(offset, (int, float)):
         raise ConfigError(f"ARS entry: alive_bonus_offset must be a number, got {offset!r}")
-    pairs = 2 * n_top
-    hyperparams = {
-        "learning_rate": 2 * values["learning_rate"] / values["delta_std"] * float(np.sqrt((pairs - 1) / pairs)),
-        "noise": "gaussian",
-        "noise_kwargs": {"sigma": float(values["delta_std"])},
-        "n_perturbations": n_delta,
-        "antithetic": True,
-        "n_top": n_top if n_top < n_delta else None,
-        "fitness_shaping": "std",
-        "baseline": "none",
-    }
-    if offset:
+    return {**values, "n_delta": n_delta, "n_top": n_top, "alive_bonus_offset": offset}
+
+
+def reward_offset_hyperparams(offset: float) -> dict[str, Any]:
+    """
+    ARS's ``alive_bonus_offset`` as weight perturbation's zoo hyperparameters.
+
+    :param offset: added to the reward of every training step
+    :return: no key for 0, otherwise an ``env_wrapper`` adding the offset outside each sub-env's ``Monitor`` (so
+        episode statistics and evaluations stay in the env's own rewards) and ``vec_env: dummy``
+    """
+    if not offset:
+        return {}
+    return {
         # A wrapper class and its arguments, as rl_zoo3 reads env_wrapper; SB3's make_vec_env puts it outside the
         # Monitor.
-        hyperparams["env_wrapper"] = [
+        "env_wrapper": [
             {"gymnasium.wrappers.TransformReward": {"func": functools.partial(operator.add, float(offset))}}
-        ]
+        ],
         # A wrapper around each sub-env needs sub-envs of their own: DummyVecEnv (the batch env's trajectories are the
         # same, so the entry's vec_env: batch changes nothing but the speed).
-        hyperparams["vec_env"] = "dummy"
-    return hyperparams
+        "vec_env": "dummy",
+    }

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import difflib
+import functools
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -18,16 +19,19 @@ from sb3_wp.cli import ArgumentParser
 from sb3_wp.zoo.configs import ALGO, zoo_config
 from sb3_wp.zoo.curves import learning_curves
 from sb3_wp.zoo.errors import ConfigError, describe
+from sb3_wp.zoo.manager import ZooExperimentManager
 from sb3_wp.zoo.registration import register
+from sb3_wp.zoo.tuning import DEFAULT_TRIAL_SEEDS
 
 DEFAULT_LOG_FOLDER = "logs"
 
 
 def train(argv: list[str]) -> int:
     """
-    ``sb3-wp train [rl_zoo3 train flags]``: rl_zoo3's ``train`` with ``wp`` registered.
+    ``sb3-wp train [rl_zoo3 train flags] [--n-trial-seeds N]``: rl_zoo3's ``train`` with ``wp`` registered;
+    ``--n-trial-seeds`` (default 2) is the number of seeds each trial of ``wp``'s ``-optimize`` trains.
 
-    :param argv: rl_zoo3 train arguments
+    :param argv: rl_zoo3 train arguments, and ``--n-trial-seeds``
     :return: exit code
     """
     prog = "sb3-wp train"
@@ -35,13 +39,15 @@ def train(argv: list[str]) -> int:
     if "-h" in argv or "--help" in argv:
         with _argv(prog, argv):
             return _exit_code(rl_zoo3.train.train)
-    known = _known_args(argv)
     try:
+        argv, n_trial_seeds = _trial_seeds_option(argv)
+        known = _known_args(argv)
         argv = _with_defaults(argv, known, log_folder=False)
         _check_algo_and_env(known)
         if known.conf_file is None:
             argv += ["-conf", str(zoo_config(known.algo, known.env))]
-        with _argv(prog, argv):
+        manager = functools.partial(ZooExperimentManager, n_trial_seeds=n_trial_seeds)
+        with _argv(prog, argv), _experiment_manager(manager):
             return _exit_code(rl_zoo3.train.train)
     except ConfigError as error:
         return _report(prog, error)
@@ -123,6 +129,32 @@ def _known_args(argv: list[str]) -> argparse.Namespace:
     parser.add_argument("-f", "--log-folder", "--folder", default=None)
     parser.add_argument("--gym-packages", nargs="+", default=None)
     return parser.parse_known_args(argv)[0]
+
+
+def _trial_seeds_option(argv: list[str]) -> tuple[list[str], int]:
+    """:return: the arguments for rl_zoo3, without ``--n-trial-seeds``, and its value"""
+    # Not abbreviated: rl_zoo3's --n-trials shares its start.
+    parser = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    parser.add_argument("--n-trial-seeds", default=str(DEFAULT_TRIAL_SEEDS))
+    known, rest = parser.parse_known_args(argv)
+    try:
+        n_trial_seeds = int(known.n_trial_seeds)
+    except ValueError:
+        n_trial_seeds = 0
+    if n_trial_seeds < 1:
+        raise ConfigError(f"--n-trial-seeds must be an integer >= 1, got {known.n_trial_seeds!r}")
+    return rest, n_trial_seeds
+
+
+@contextmanager
+def _experiment_manager(manager: Callable[..., ZooExperimentManager]) -> Iterator[None]:
+    """rl_zoo3's ``train()`` builds its experiment with ``rl_zoo3.train.ExperimentManager``: ours, configured."""
+    saved = rl_zoo3.train.ExperimentManager
+    rl_zoo3.train.ExperimentManager = manager
+    try:
+        yield
+    finally:
+        rl_zoo3.train.ExperimentManager = saved
 
 
 def _check_algo_and_env(known: argparse.Namespace) -> None:

@@ -8,15 +8,22 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+import gymnasium
+import numpy as np
+import optuna
 import rl_zoo3.exp_manager
 from rl_zoo3 import ALGOS
 from rl_zoo3.exp_manager import ExperimentManager
+from rl_zoo3.hyperparams_opt import HYPERPARAMS_SAMPLER
+from rl_zoo3.utils import get_wrapper_class
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 from sb3_wp.envs import make_batch_vec_env
-from sb3_wp.zoo.configs import ALGO, DEFAULT_ENTRY, config_entries, describe_defaults, evaluate_string
+from sb3_wp.zoo.configs import ALGO, DEFAULT_ENTRY, config_entries, describe_defaults, evaluate_string, zoo_config
 from sb3_wp.zoo.errors import CONFIG_ERRORS, ConfigError, describe
+from sb3_wp.zoo.sampler import ars_trial_params
+from sb3_wp.zoo.tuning import ARS_GAIN_SHARE, DEFAULT_TRIAL_SEEDS, ars_trial_budget, trial_seeds
 
 #: Keys rl_zoo3 passes to every algorithm itself, so a config may not set them.
 _ZOO_SUPPLIED_KWARGS = {"self", "env", "tensorboard_log", "seed", "verbose", "device"}
@@ -31,10 +38,31 @@ class ZooExperimentManager(ExperimentManager):
     name of it) to train on :func:`~sb3_wp.envs.make_batch_vec_env`'s env, all sub-envs stepped as one MuJoCo
     batch, instead of rl_zoo3's ``DummyVecEnv`` (evaluation envs stay rl_zoo3's).
     Any error while reading the config and building the envs, callbacks and model is a :class:`ConfigError`.
+
+    Tuning ``wp`` (``-optimize``) cannot end below ARS's point: where the env has an ARS entry
+    (:func:`~sb3_wp.zoo.configs.zoo_config` ``("ars", env)``), its update in weight perturbation's terms
+    (:func:`~sb3_wp.zoo.sampler.ars_trial_params`) is the study's first trial; each trial trains
+    ``n_trial_seeds`` seeds (:func:`~sb3_wp.zoo.tuning.trial_seeds`) and scores the mean of their last
+    evaluations; the first seed reports the intermediate evaluations the pruner reads, so every trial is pruned
+    on the same kind of curve and a pruned trial trains no further seed; and without ``-n`` each trial trains
+    :func:`~sb3_wp.zoo.tuning.ars_trial_budget` env steps, where ARS's own curve on the task has left its start.
+    Trials run one at a time (``n_jobs`` 1): each seed's run is set on the manager itself.
+
+    :param args: rl_zoo3's arguments, as :class:`~rl_zoo3.exp_manager.ExperimentManager` takes them
+    :param n_trial_seeds: seeds each ``wp`` trial trains (``sb3-wp train --n-trial-seeds``)
+    :param kwargs: rl_zoo3's keyword arguments
     """
 
     batch_vec_env: bool = False
     n_threads: int | None = None
+
+    def __init__(self, *args: Any, n_trial_seeds: int = DEFAULT_TRIAL_SEEDS, **kwargs: Any) -> None:
+        if isinstance(n_trial_seeds, bool) or not isinstance(n_trial_seeds, int) or n_trial_seeds < 1:
+            raise ValueError(f"n_trial_seeds must be an integer >= 1, got {n_trial_seeds!r}")
+        super().__init__(*args, **kwargs)
+        self.n_trial_seeds = n_trial_seeds
+        if self.algo == ALGO and self.optimize_hyperparameters and self.n_jobs != 1:
+            raise ValueError(f"tuning {ALGO} runs one trial at a time: n_jobs must be 1, got {self.n_jobs}")
 
     def read_hyperparameters(self) -> tuple[dict[str, Any], dict[str, Any]]:
         config = Path(self.config)
@@ -56,6 +84,14 @@ class ZooExperimentManager(ExperimentManager):
     def _preprocess_hyperparams(
         self, hyperparams: dict[str, Any]
     ) -> tuple[dict[str, Any], Callable | None, list[BaseCallback], Callable | None]:
+        if self.algo == ALGO and self.optimize_hyperparameters and self.n_timesteps <= 0:
+            budget = ars_trial_budget(self.env_name.gym_id)
+            if budget is not None:
+                print(
+                    f"trials of {budget} env steps: where ARS's mean learning curve on {self.env_name.gym_id} has "
+                    f"made {ARS_GAIN_SHARE:.0%} of its final gain (-n sets another budget)"
+                )
+                self.n_timesteps = budget
         vec_env = hyperparams.pop("vec_env", "dummy")
         if vec_env not in ("dummy", "batch", "rollout"):
             raise ValueError(f"vec_env must be 'dummy' or 'batch' ('rollout' is an older name of it), got {vec_env!r}")
@@ -101,6 +137,108 @@ class ZooExperimentManager(ExperimentManager):
         with _replaced(rl_zoo3.exp_manager, "make_vec_env", make_batch):
             return super().create_envs(n_envs, eval_env, no_log)
 
+    def hyperparameters_optimization(self) -> None:
+        point = self._ars_point() if self.algo == ALGO else None
+        if point is None:
+            return super().hyperparameters_optimization()
+        create_study = optuna.create_study
+
+        def create_study_from_ars_point(*args: Any, **kwargs: Any) -> optuna.Study:
+            study = create_study(*args, **kwargs)
+            # A study resumed from its storage holds the point already.
+            study.enqueue_trial(point, skip_if_exists=True)
+            return study
+
+        # rl_zoo3 creates the study and optimises it in one method: enqueue as it is created.
+        with _replaced(optuna, "create_study", create_study_from_ars_point):
+            return super().hyperparameters_optimization()
+
+    def objective(self, trial: optuna.Trial) -> float:
+        if self.algo != ALGO:
+            return super().objective(trial)
+        seeds = trial_seeds(self.seed, trial.number, self.n_trial_seeds)
+        trial.set_user_attr("seeds", seeds)
+        values = []
+        for index, seed in enumerate(seeds):
+            with self._trial_run(seed):
+                values.append(super().objective(trial if index == 0 else _UnreportedTrial(trial)))
+        trial.set_user_attr("seed_values", values)
+        return float(np.mean(values))
+
+    def _ars_point(self) -> dict[str, Any] | None:
+        """The study's first trial: the env's ARS entry in the sampler's space, None (and why) where there is none."""
+        gym_id = self.env_name.gym_id
+        path = zoo_config("ars", gym_id)
+        entry = config_entries(path).get(gym_id)
+        if entry is None:
+            print(f"no ARS entry for {gym_id} in {path}: no trial enqueued")
+            return None
+        try:
+            point = ars_trial_params(entry)
+        except ConfigError as error:
+            print(f"the ARS entry for {gym_id} in {path} is not enqueued: {error}")
+            return None
+        print(f"trial 0: the ARS entry for {gym_id} in {path}, as {ALGO}'s update: {point}")
+        return point
+
+    @contextmanager
+    def _trial_run(self, seed: int) -> Iterator[None]:
+        """One seed's run of a trial: the model and its envs seeded, and the envs as the sampled values make them."""
+        entry_envs = self.env_wrapper, self.batch_vec_env
+        sampler, algorithm = HYPERPARAMS_SAMPLER[ALGO], ALGOS[ALGO]
+
+        def sample(*args: Any) -> dict[str, Any]:
+            # rl_zoo3 passes the sampled values to the model only: those that make the envs go to the manager.
+            hyperparams = sampler(*args)
+            self.env_wrapper = _chained(entry_envs[0], get_wrapper_class(hyperparams))
+            hyperparams.pop("env_wrapper", None)
+            # A trial's wrapper needs sub-envs of their own (see reward_offset_hyperparams).
+            self.batch_vec_env = hyperparams.pop("vec_env", None) != "dummy" and entry_envs[1]
+            return hyperparams
+
+        def seeded(**kwargs: Any) -> Any:
+            # rl_zoo3 builds every trial's model with seed=None.
+            return algorithm(**{**kwargs, "seed": seed})
+
+        saved_seed = self.seed
+        self.seed = seed
+        try:
+            with _replaced_item(HYPERPARAMS_SAMPLER, ALGO, sample), _replaced_item(ALGOS, ALGO, seeded):
+                yield
+        finally:
+            self.seed = saved_seed
+            self.env_wrapper, self.batch_vec_env = entry_envs
+
+
+class _UnreportedTrial:
+    """
+    A trial as its later seeds see it: the same parameters, no intermediate values, never pruned (its first seed's
+    evaluations are the ones the pruner compares across trials).
+
+    :param trial: the Optuna trial
+    """
+
+    def __init__(self, trial: optuna.Trial) -> None:
+        self._trial = trial
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._trial, name)
+
+    def report(self, value: float, step: int) -> None:
+        pass
+
+    def should_prune(self) -> bool:
+        return False
+
+
+def _chained(
+    inner: Callable[[gymnasium.Env], gymnasium.Env] | None, outer: Callable[[gymnasium.Env], gymnasium.Env] | None
+) -> Callable[[gymnasium.Env], gymnasium.Env] | None:
+    """:return: the wrapper applying ``inner`` then ``outer``, either of which may be None"""
+    if inner is None or outer is None:
+        return inner or outer
+    return lambda env: outer(inner(env))
+
 
 def _check_keys(algorithm: type, hyperparams: dict[str, Any]) -> None:
     parameters = inspect.signature(algorithm.__init__).parameters
@@ -120,3 +258,13 @@ def _replaced(module: Any, name: str, value: Any) -> Iterator[None]:
         yield
     finally:
         setattr(module, name, saved)
+
+
+@contextmanager
+def _replaced_item(mapping: dict[str, Any], key: str, value: Any) -> Iterator[None]:
+    saved = mapping[key]
+    mapping[key] = value
+    try:
+        yield
+    finally:
+        mapping[key] = saved

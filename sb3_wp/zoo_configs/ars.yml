@@ -47,7 +47,7 @@ sb3_wp/FlappingPlate-v0:
   alive_bonus_offset: 0
 
 # The locomotion suite of Mania, Guy & Recht (2018): rl_zoo3's (2.9.2 hyperparams/ars.yml) Swimmer-v4,
-# Hopper-v4, HalfCheetah-v4 and Walker2d-v4 entries, unchanged, on gymnasium's v5 of the same tasks
+# Hopper-v4, HalfCheetah-v4, Walker2d-v4 and Ant-v4 entries, unchanged, on gymnasium's v5 of the same tasks
 # (v5 fixed bugs of v4 and changed no dynamics that these entries depend on). Their budgets are rl_zoo3's.
 Swimmer-v5:
   n_envs: 1
@@ -89,5 +89,18 @@ Walker2d-v5:
   delta_std: !!float 0.025
   n_delta: 40
   n_top: 30
+  alive_bonus_offset: -1
+  normalize: "dict(norm_obs=True, norm_reward=False)"
+
+# Ant-v5 observes the contact forces by default (105 numbers; Ant-v4's default, which rl_zoo3's entry was made
+# on, observes 27): the entry is kept as it is, on v5's default observation, which WP's runs see too.
+Ant-v5:
+  n_envs: 1
+  policy: LinearPolicy
+  n_timesteps: !!float 7.5e7
+  learning_rate: !!float 0.015
+  delta_std: !!float 0.025
+  n_delta: 60
+  n_top: 20
   alive_bonus_offset: -1
   normalize: "dict(norm_obs=True, norm_reward=False)"

@@ -68,7 +68,7 @@ TINY: dict[str, dict] = {
         "--n-evaluations": "1",
         "--eval-episodes": "1",
         **dict.fromkeys(("--env", "--algo", "-tb", "-f", "--seed", "-params", "-optimize", "--no-optim-plots"), KEEP),
-        **dict.fromkeys(("--num-threads", "--eval-env-kwargs"), KEEP),
+        **dict.fromkeys(("--num-threads", "--eval-env-kwargs", "--n-trial-seeds"), KEEP),
     },
     "sb3-wp enjoy": {"-n": "100", "--env": KEEP, "--no-render": KEEP},
     # A rolling window of 2 training episodes: a tiny run has fewer than the default 10.

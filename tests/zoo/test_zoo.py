@@ -195,30 +195,32 @@ def test_optimize_runs_trials_with_the_wp_sampler(tmp_path):
         assert (trial["params_top_fraction"] != "") == (trial["params_antithetic"] == "True")
         assert float(trial["params_learning_rate"]) > 0
         assert float(trial["params_sigma"]) > 0
-        assert int(trial["params_n_perturbations_pow"]) >= 0
+        assert 1 <= int(trial["params_n_perturbations"]) <= 64
 
 
 @pytest.mark.parametrize(
     "sampled, expected",
     [
         # Antithetic pairs cancel the baseline: none is sampled, none is evaluated; a quarter of 8 pairs is 2.
-        ({"antithetic": True, "top_fraction": 0.25, "fitness_shaping": "std", "n_perturbations_pow": 3},
+        ({"antithetic": True, "top_fraction": 0.25, "fitness_shaping": "std", "n_perturbations": 8},
          {"antithetic": True, "n_top": 2, "baseline": "none", "n_perturbations": 8}),
         # Keeping every pair is n_top=None, overriding an n_top the entry may set.
-        ({"antithetic": True, "top_fraction": 1.0, "fitness_shaping": "none", "n_perturbations_pow": 2},
+        ({"antithetic": True, "top_fraction": 1.0, "fitness_shaping": "none", "n_perturbations": 4},
          {"antithetic": True, "n_top": None, "baseline": "none", "n_perturbations": 4}),
         # One pair is kept even when a quarter of them rounds to none.
-        ({"antithetic": True, "top_fraction": 0.25, "fitness_shaping": "none", "n_perturbations_pow": 1},
+        ({"antithetic": True, "top_fraction": 0.25, "fitness_shaping": "none", "n_perturbations": 2},
          {"n_top": 1, "n_perturbations": 2}),
         # Centred ranks ignore the baseline.
-        ({"antithetic": False, "fitness_shaping": "centered_ranks", "n_perturbations_pow": 0},
+        ({"antithetic": False, "fitness_shaping": "centered_ranks", "n_perturbations": 1},
          {"antithetic": False, "n_top": None, "baseline": "none", "n_perturbations": 1}),
-        ({"antithetic": False, "fitness_shaping": "none", "baseline": "value", "n_perturbations_pow": 4},
+        ({"antithetic": False, "fitness_shaping": "none", "baseline": "value", "n_perturbations": 16},
          {"antithetic": False, "n_top": None, "baseline": "value", "n_perturbations": 16}),
     ],
 )  # fmt: skip
 def test_sampler_turns_the_update_knobs_into_valid_arguments(sampled, expected):
-    trial = optuna.trial.FixedTrial({"learning_rate": 0.1, "noise": "gaussian", "sigma": 0.05, **sampled})
+    trial = optuna.trial.FixedTrial(
+        {"learning_rate": 0.1, "noise": "gaussian", "sigma": 0.05, "alive_bonus_offset": 0, **sampled}
+    )
     kwargs = sample_wp_params(trial, n_actions=1, n_envs=1, additional_args={})
     assert kwargs == convert_wp_params(trial.params)
     assert {key: kwargs[key] for key in expected} == expected
