@@ -90,6 +90,39 @@ def batch_task_terms(
     return rewards, cost_angle, cost_position, cost_control, new_upright_steps, is_success, touching
 
 
+@numba.njit(cache=True)
+def clipped_controls(actions: np.ndarray) -> np.ndarray:
+    """
+    :param actions: shape ``(B, 1)``, of any real dtype
+    :return: the actions as float64 controls clipped to [-1, 1] (``np.clip``'s definition, NaN kept), ``(B, 1)``
+    """
+    controls = np.empty((len(actions), 1))
+    for env in range(len(actions)):
+        control = np.float64(actions[env, 0])
+        if control < -1.0:
+            control = -1.0
+        if control > 1.0:
+            control = 1.0
+        controls[env, 0] = control
+    return controls
+
+
+@numba.njit(cache=True)
+def wrapped_observations(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """
+    :param qpos: ``(x, θ)`` per sub-env, ``(B, 2)``
+    :param qvel: ``(ẋ, θ̇)`` per sub-env, ``(B, 2)``
+    :return: ``(x, θ, ẋ, θ̇)`` per sub-env with ``θ`` wrapped to ``[0, 2π)`` (as numpy's remainder), ``(B, 4)``
+    """
+    observations = np.empty((len(qpos), 4))
+    for env in range(len(qpos)):
+        observations[env, 0] = qpos[env, 0]
+        observations[env, 1] = qpos[env, 1] % (2 * np.pi)
+        observations[env, 2] = qvel[env, 0]
+        observations[env, 3] = qvel[env, 1]
+    return observations
+
+
 class CartPolePhysics:
     """
     Named accessors to the cart-pole's MuJoCo state (the physics side; the task lives in the env).
@@ -376,15 +409,11 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
 
     def batch_controls(self, actions: np.ndarray) -> np.ndarray:
         """:return: the actions clipped to [-1, 1] as float64 controls, shape ``(B, 1)``"""
-        # np.clip's own definition, without its Python wrapper's cost (this runs at every control step).
-        return np.minimum(np.maximum(np.asarray(actions, dtype=np.float64).reshape(len(actions), 1), -1.0), 1.0)
+        return clipped_controls(actions)
 
     def batch_observations(self, physics: Mapping[str, np.ndarray], task_state: np.ndarray) -> np.ndarray:
         """:return: ``(x, θ, ẋ, θ̇)`` per sub-env, with ``θ`` wrapped to ``[0, 2π)``"""
-        qpos, qvel = physics["qpos"], physics["qvel"]
-        observations = np.concatenate([qpos, qvel], axis=1)
-        observations[:, 1] = qpos[:, 1] % (2 * np.pi)
-        return observations
+        return wrapped_observations(physics["qpos"], physics["qvel"])
 
     def batch_task_step(self, step: PhysicsStep, task_state: np.ndarray) -> TaskStep:
         """The cost terms, ``is_success``, end-stop contact and the truncation on instability (class docstring)."""

@@ -17,6 +17,7 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import mujoco
 import mujoco.batch
+import numba
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
@@ -172,7 +173,7 @@ class RolloutVecEnv(VecEnv):
 
     def _instabilities(self) -> np.ndarray:
         """:return: per sub-env, how often MuJoCo found a bad position, velocity or acceleration (as one env counts)"""
-        return self.batch.warning[:, INSTABILITY_WARNINGS, 1].sum(axis=1)
+        return _instability_counts(self.batch.warning, INSTABILITY_WARNINGS)
 
     def _advance(self, controls: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         """
@@ -190,7 +191,7 @@ class RolloutVecEnv(VecEnv):
             start, warnings = batch.state.copy(), batch.warning.copy()
             batch.rollout(self.frame_skip, record=self._substep_fields, out=self._substep_records)
             # A rollout stops a simulation at a warning; the single env carries on after it.
-            warned = np.flatnonzero(np.logical_or.reduce(batch.warning != warnings, axis=(1, 2)))
+            warned = _changed_rows(warnings, batch.warning)
             if len(warned):
                 batch.state[warned], batch.warning[warned] = start[warned], warnings[warned]
                 for frame in range(self.frame_skip):
@@ -248,15 +249,16 @@ class RolloutVecEnv(VecEnv):
     def step_wait(self) -> VecEnvStepReturn:
         observations, rewards, terminated, truncated, columns, masks = self.step_arrays(self._actions)
         dones = terminated | truncated
-        # As DummyVecEnv over gymnasium's TimeLimit reports it, in every info.
-        columns["TimeLimit.truncated"] = truncated & ~terminated
         ended = dones.nonzero()[0]
         if self._infos_at_ends_only:
             infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
             if len(ended):
+                columns["TimeLimit.truncated"] = truncated & ~terminated
                 for index, info in zip(ended.tolist(), _step_infos(columns, masks, ended), strict=True):
                     infos[index] = info
         else:
+            # As DummyVecEnv over gymnasium's TimeLimit reports it, in every info.
+            columns["TimeLimit.truncated"] = truncated & ~terminated
             infos = _step_infos(columns, masks, slice(None))
         for index in ended:
             infos[index]["terminal_observation"] = observations[index].copy()
@@ -300,7 +302,7 @@ class RolloutVecEnv(VecEnv):
         self._elapsed_steps += 1
         truncated = result.truncated.copy()
         if self.max_episode_steps is not None:
-            truncated |= self._elapsed_steps >= self.max_episode_steps
+            np.logical_or(truncated, self._elapsed_steps >= self.max_episode_steps, out=truncated)
         observations = self.task.batch_observations(self.physics, self._task_states)
         return observations, result.rewards, result.terminated, truncated, dict(result.infos), dict(result.info_masks)
 
@@ -360,6 +362,32 @@ class RolloutVecEnv(VecEnv):
         self._build_batch()
         self.batch.state[:], self.batch.warning[:] = batch_state, batch_warning
         self._instability_counts = self._instabilities()
+
+
+@numba.njit(cache=True)
+def _instability_counts(warning: np.ndarray, instability_warnings: np.ndarray) -> np.ndarray:
+    """
+    :param warning: MuJoCo's warning records of each simulation, ``(n, mjNWARNING, 2)`` (last info, count)
+    :param instability_warnings: the warnings that flag an instability
+    :return: per simulation, the sum of their counts, ``(n,)``
+    """
+    counts = np.zeros(len(warning), dtype=np.int64)
+    for simulation in range(len(warning)):
+        for kind in instability_warnings:
+            counts[simulation] += warning[simulation, kind, 1]
+    return counts
+
+
+@numba.njit(cache=True)
+def _changed_rows(before: np.ndarray, after: np.ndarray) -> np.ndarray:
+    """:return: the indices of the simulations whose warning records differ between ``before`` and ``after``"""
+    changed = np.zeros(len(before), dtype=np.bool_)
+    for simulation in range(len(before)):
+        for kind in range(before.shape[1]):
+            for entry in range(before.shape[2]):
+                if before[simulation, kind, entry] != after[simulation, kind, entry]:
+                    changed[simulation] = True
+    return np.flatnonzero(changed)
 
 
 def _rows(data: mujoco.MjData, name: str, leading: tuple[int, ...]) -> np.ndarray:

@@ -17,7 +17,7 @@ from experiments.swingup import (
     train_swingup,
 )
 from sb3_wp.envs import CartPoleSwingUpEnv
-from sb3_wp.envs.cartpole_swingup_v0 import batch_task_terms
+from sb3_wp.envs.cartpole_swingup_v0 import batch_task_terms, clipped_controls, wrapped_observations
 from sb3_wp.envs.wrappers import angle_as_cos_sin
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
@@ -410,3 +410,18 @@ def test_the_compiled_task_equals_a_loop_of_the_documented_arithmetic_bit_for_bi
         # Bit patterns: the floats as bytes, NaN and signed zeros included.
         assert [np.float64(value).tobytes() for value in actual] == [np.float64(value).tobytes() for value in expected]
     assert terms[5].any() and terms[6].any() and not terms[6].all()
+
+
+def test_the_compiled_observations_and_controls_equal_numpys_wrap_and_clip_bit_for_bit():
+    rng = np.random.default_rng(1)
+    qpos, qvel = rng.uniform(-30.0, 30.0, (300, 2)), rng.normal(scale=5.0, size=(300, 2))
+    qpos[:60, 1] = rng.integers(-4, 5, 60) * 2 * np.pi + rng.choice([0.0, -1e-16, 1e-16, -0.0], 60)
+    qpos[60:66, 1] = [np.nan, np.inf, -np.inf, -0.0, 1e300, -1e-300]
+    expected = np.concatenate([qpos, qvel], axis=1)
+    expected[:, 1] = np.remainder(qpos[:, 1], 2 * np.pi)
+    np.testing.assert_array_equal(wrapped_observations(qpos, qvel).view(np.uint64), expected.view(np.uint64))
+    for dtype in (np.float32, np.float64):
+        actions = rng.uniform(-3.0, 3.0, (300, 1)).astype(dtype)
+        actions[:6, 0] = [np.nan, -np.inf, np.inf, -0.0, 1.0, -1.0]
+        expected = np.clip(actions.astype(np.float64), -1.0, 1.0)
+        np.testing.assert_array_equal(clipped_controls(actions).view(np.uint64), expected.view(np.uint64))

@@ -15,8 +15,15 @@ from stable_baselines3.common.vec_env import VecNormalize
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import CartPoleSwingUpEnv, RolloutVecEnv, RolloutVectorEnv, make_rollout_vec_env
 from sb3_wp.envs.cartpole_swingup_v0 import DEFAULT_XML
-from sb3_wp.envs.mujoco_batch import BATCH_TASKS, PhysicsStep, TaskStep, data_fields, instability_count
-from sb3_wp.envs.rollout_vec_env import POOL_WORK, default_threads, physics_work
+from sb3_wp.envs.mujoco_batch import (
+    BATCH_TASKS,
+    INSTABILITY_WARNINGS,
+    PhysicsStep,
+    TaskStep,
+    data_fields,
+    instability_count,
+)
+from sb3_wp.envs.rollout_vec_env import POOL_WORK, _changed_rows, _instability_counts, default_threads, physics_work
 from sb3_wp.evaluation import VecEnvEvaluator
 
 ENV_ID = "sb3_wp/CartPoleSwingUp-v0"
@@ -900,3 +907,16 @@ def test_candidate_evaluation_on_the_batch_env_sees_the_episode_ends_of_dummy_ve
             assert ours_episode["r"] == pytest.approx(theirs_episode["r"], rel=1e-6)
             assert ours == theirs
     assert n_ends >= 6
+
+
+def test_the_compiled_warning_checks_equal_naive_loops():
+    rng = np.random.default_rng(0)
+    before = rng.integers(0, 3, size=(40, mujoco.mjtWarning.mjNWARNING, 2), dtype=np.int32)
+    after = before.copy()
+    for simulation, kind, entry in zip(*(rng.integers(0, bound, 12) for bound in after.shape), strict=True):
+        after[simulation, kind, entry] += 1
+    changed = [index for index in range(len(before)) if (before[index] != after[index]).any()]
+    np.testing.assert_array_equal(_changed_rows(before, after), changed)
+    assert 0 < len(changed) < len(before) and len(_changed_rows(before, before)) == 0
+    counts = [sum(int(after[index, kind, 1]) for kind in INSTABILITY_WARNINGS) for index in range(len(after))]
+    np.testing.assert_array_equal(_instability_counts(after, INSTABILITY_WARNINGS), counts)
