@@ -26,6 +26,7 @@ from sb3_wp.evaluation import (
     make_evaluator,
     resolve_evaluator,
 )
+from sb3_wp.evaluation.base import CandidateBatch, sample_candidates
 from sb3_wp.policies import BarycentricPolicy, LinearPolicy, MlpPolicy, PerturbablePolicy, SplinePolicy
 from sb3_wp.rng import TorchRNG
 from sb3_wp.shaping import BASELINES, FITNESS_SHAPINGS, perturbation_weights
@@ -274,14 +275,17 @@ class WeightPerturbation(BaseAlgorithm):
         return self.n_perturbations * (2 if self.antithetic else 1)
 
     def evaluate_candidates(
-        self, candidates: th.Tensor, n_episodes: int | None = None, callback: BaseCallback | None = None
+        self,
+        candidates: th.Tensor | CandidateBatch,
+        n_episodes: int | None = None,
+        callback: BaseCallback | None = None,
     ) -> Evaluation | None:
         """
         Run candidate parameter vectors in the training env; their steps count in ``num_timesteps``.
 
         Used by the update and by callbacks that need extra rollouts (e.g. gradient probes).
 
-        :param candidates: parameter vectors, shape ``(K, n_params)``
+        :param candidates: parameter vectors, shape ``(K, n_params)``, or an update's candidates
         :param n_episodes: episodes per candidate (default ``n_eval_episodes``)
         :param callback: if given, its ``on_step`` runs after every vector step and may stop the evaluation; on
             back-ends that simulate whole episodes at once (open loop, Ray), once per vector step of the equivalent
@@ -289,16 +293,7 @@ class WeightPerturbation(BaseAlgorithm):
             ``n_calls`` and ``num_timesteps`` advance together as on SB3's own loop
         :return: the evaluation, or None if the callback stopped it
         """
-        if self.evaluator is None:
-            if self.env is None:
-                raise ValueError("this model has no env: pass one to WeightPerturbation.load or call set_env")
-            self.evaluator = make_evaluator(self.env, self.policy, self.evaluator_class, self.evaluator_kwargs)
-            self._warn_idle_sub_envs()
-            if self.normalize_observations and not self.evaluator.reports_every_step:
-                raise ValueError(
-                    f"normalize_observations=True needs every state the candidates visit; "
-                    f"{type(self.evaluator).__name__} replays whole episodes, with their final observations only"
-                )
+        evaluator = self._candidate_evaluator()
 
         def on_step(n_env_steps: int, step_locals: dict[str, Any]) -> bool:
             self.num_timesteps += n_env_steps
@@ -313,8 +308,25 @@ class WeightPerturbation(BaseAlgorithm):
             return callback.on_step()
 
         seed = None if self.seed is None else self.seed + (self._n_updates + 1) * self.n_envs
+        n_episodes = n_episodes or self.n_eval_episodes
+        if isinstance(candidates, CandidateBatch):
+            return evaluator.evaluate_batch(candidates, n_episodes, on_step, seed=seed)
         candidates = candidates.to(device=self.device, dtype=self.policy.dtype)
-        return self.evaluator.evaluate(candidates, n_episodes or self.n_eval_episodes, on_step, seed=seed)
+        return evaluator.evaluate(candidates, n_episodes, on_step, seed=seed)
+
+    def _candidate_evaluator(self) -> CandidateEvaluator:
+        """:return: the evaluator, built on first use"""
+        if self.evaluator is None:
+            if self.env is None:
+                raise ValueError("this model has no env: pass one to WeightPerturbation.load or call set_env")
+            self.evaluator = make_evaluator(self.env, self.policy, self.evaluator_class, self.evaluator_kwargs)
+            self._warn_idle_sub_envs()
+            if self.normalize_observations and not self.evaluator.reports_every_step:
+                raise ValueError(
+                    f"normalize_observations=True needs every state the candidates visit; "
+                    f"{type(self.evaluator).__name__} replays whole episodes, with their final observations only"
+                )
+        return self.evaluator
 
     def set_env(self, env: GymEnv, force_reset: bool = True) -> None:
         super().set_env(env, force_reset=force_reset)
@@ -357,13 +369,12 @@ class WeightPerturbation(BaseAlgorithm):
         progress = self._current_progress_remaining
         self.distribution.set_progress_remaining(progress)
         weights = self.policy.flat_parameters().to(th.float64).cpu()
-        perturbations = self.distribution.sample(self.n_perturbations, self.rng.generator)
-        if self.antithetic:
-            perturbations = th.cat([perturbations, -perturbations])
-        candidates = weights + perturbations
         has_value = self.baseline == "value"
-        if has_value:
-            candidates = th.cat([weights.unsqueeze(0), candidates])
+        # The evaluator says how the candidates travel: as vectors, or as one seed into its noise table.
+        noise_table = self._candidate_evaluator().noise_table
+        candidates = sample_candidates(
+            self.distribution, weights, self.n_perturbations, self.antithetic, has_value, self.rng, noise_table
+        )
 
         callback.on_rollout_start()
         evaluation = self.evaluate_candidates(candidates, callback=callback)
@@ -380,9 +391,9 @@ class WeightPerturbation(BaseAlgorithm):
             returns, value, self._moving_average_return, self.baseline_momentum
         )
         kept, shaped = perturbation_weights(returns, baseline, self.fitness_shaping, self.n_top)
-        perturbations, returns = perturbations[th.as_tensor(kept)], returns[kept]
+        perturbations, returns = candidates.perturbations(kept), returns[kept]
         advantages = th.as_tensor(shaped, dtype=th.float64)
-        update = learning_rate * (advantages @ perturbations) / len(perturbations)
+        update = learning_rate * candidates.weighted_sum(advantages, kept) / len(kept)
         self.policy.set_flat_parameters(weights + update)
         if self.normalize_observations:
             self._refresh_observation_statistics()

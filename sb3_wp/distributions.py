@@ -18,6 +18,7 @@ from :mod:`sb3_wp.snr`), which :class:`sb3_wp.callbacks.SNRCallback` logs beside
 
 from __future__ import annotations
 
+import copy
 import inspect
 import math
 from abc import ABC, abstractmethod
@@ -30,8 +31,12 @@ import torch as th
 from sb3_wp import snr
 from sb3_wp.reshaping import SOLVERS as RESHAPING_SOLVERS
 from sb3_wp.reshaping import optimal_variances, temper_variances
+from sb3_wp.rng import NoiseTable
 
 Schedule = Callable[[float], float]
+
+#: Rows of a noise table the generic :meth:`PerturbationDistribution.weighted_sum` transforms at a time.
+WEIGHTED_SUM_ROWS = 64
 
 #: What :class:`ReshapedGaussianPerturbation` averages into its gradient estimate: the updates ``Δw``
 #: (the paper's momentum) or the whitened updates ``Σ⁻¹ Δw``.
@@ -112,21 +117,67 @@ class PerturbationDistribution(ABC):
             raise ValueError(f"n_params must be a positive integer, got {n_params!r}")
         self.n_params = n_params
 
+    def snapshot(self) -> PerturbationDistribution:
+        """
+        The distribution as it is now, for perturbations rebuilt after its later updates: a copy whose tensors are
+        cloned and whose other attributes are shared (:meth:`update` and the setters replace them, never change
+        them in place).
+
+        :return: the copy
+        """
+        copied = copy.copy(self)
+        for name, value in vars(self).items():
+            if isinstance(value, th.Tensor):
+                setattr(copied, name, value.clone())
+        return copied
+
     def set_progress_remaining(self, progress_remaining: float) -> None:
         """
         :param progress_remaining: training progress, from 1 (start) to 0 (end), for schedules
         """
         self.progress_remaining = progress_remaining
 
-    @abstractmethod
     def sample(self, n: int, generator: th.Generator) -> th.Tensor:
         """
-        Draw perturbations.
+        Draw perturbations: :meth:`transform` of standard-normal rows drawn from ``generator``.
 
         :param n: number of perturbations
         :param generator: the only source of randomness (CPU), so that runs are reproducible
         :return: float64 tensor of shape ``(n, n_params)``
         """
+        return self.transform(th.randn(n, self._require_setup(), generator=generator, dtype=th.float64))
+
+    def transform(self, noise: th.Tensor) -> th.Tensor:
+        """
+        The perturbations that rows of standard-normal noise stand for, row by row: the one map from noise to
+        perturbations, whether the noise is drawn (:meth:`sample`) or read from a
+        :class:`~sb3_wp.rng.NoiseTable` by seed (the Ray evaluator's candidates).
+
+        :param noise: standard-normal rows, float64 tensor of shape ``(n, n_params)``
+        :return: the perturbations, float64 tensor of shape ``(n, n_params)``
+        """
+        raise NotImplementedError(
+            f"{type(self).__name__} does not implement transform(noise), which seed-based candidates (the Ray "
+            "evaluator's) need: implement it, or evaluate candidates locally"
+        )
+
+    def weighted_sum(self, coefficients: np.ndarray, table: NoiseTable, offsets: np.ndarray) -> th.Tensor:
+        """
+        ``Σ_k c_k transform(row_k)`` over rows of a noise table, without holding all the rows at once.
+
+        :param coefficients: ``c``, shape ``(len(offsets),)``
+        :param table: the noise table
+        :param offsets: the rows' offsets into it (:meth:`~sb3_wp.rng.NoiseTable.offsets`)
+        :return: float64 tensor of shape ``(n_params,)``
+        """
+        n_params = self._require_setup()
+        total = th.zeros(n_params, dtype=th.float64)
+        for start in range(0, len(offsets), WEIGHTED_SUM_ROWS):
+            rows = slice(start, start + WEIGHTED_SUM_ROWS)
+            total += th.as_tensor(coefficients[rows], dtype=th.float64) @ self.transform(
+                table.rows(offsets[rows], n_params)
+            )
+        return total
 
     @abstractmethod
     def variances(self) -> th.Tensor:
@@ -238,9 +289,11 @@ class GaussianPerturbation(PerturbationDistribution):
     def noise_scale(self) -> float:
         return self.sigma
 
-    def sample(self, n: int, generator: th.Generator) -> th.Tensor:
-        n_params = self._require_setup()
-        return self.sigma * th.randn(n, n_params, generator=generator, dtype=th.float64)
+    def transform(self, noise: th.Tensor) -> th.Tensor:
+        return self.sigma * noise
+
+    def weighted_sum(self, coefficients: np.ndarray, table: NoiseTable, offsets: np.ndarray) -> th.Tensor:
+        return self.sigma * table.weighted_sum(coefficients, offsets, self._require_setup())
 
     def variances(self) -> th.Tensor:
         return th.full((self._require_setup(),), self.sigma**2, dtype=th.float64)
@@ -277,10 +330,11 @@ class ShellPerturbation(PerturbationDistribution):
     def noise_scale(self) -> float:
         return self.radius
 
-    def sample(self, n: int, generator: th.Generator) -> th.Tensor:
-        n_params = self._require_setup()
-        directions = th.randn(n, n_params, generator=generator, dtype=th.float64)
-        return self.radius * directions / directions.norm(dim=1, keepdim=True)
+    def transform(self, noise: th.Tensor) -> th.Tensor:
+        return self.radius * noise / noise.norm(dim=1, keepdim=True)
+
+    def weighted_sum(self, coefficients: np.ndarray, table: NoiseTable, offsets: np.ndarray) -> th.Tensor:
+        return self.radius * table.weighted_sum(coefficients, offsets, self._require_setup(), unit_rows=True)
 
     def variances(self) -> th.Tensor:
         n_params = self._require_setup()
@@ -468,10 +522,13 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
         """Whether the next sample is reshaped (``start_after`` updates have been made)."""
         return self.n_updates >= self.start_after
 
-    def sample(self, n: int, generator: th.Generator) -> th.Tensor:
+    def transform(self, noise: th.Tensor) -> th.Tensor:
+        self._require_setup()
+        return self.sigma * self.relative_variances.sqrt() * noise
+
+    def weighted_sum(self, coefficients: np.ndarray, table: NoiseTable, offsets: np.ndarray) -> th.Tensor:
         n_params = self._require_setup()
-        std = self.sigma * self.relative_variances.sqrt()
-        return std * th.randn(n, n_params, generator=generator, dtype=th.float64)
+        return self.sigma * self.relative_variances.sqrt() * table.weighted_sum(coefficients, offsets, n_params)
 
     def variances(self) -> th.Tensor:
         self._require_setup()

@@ -18,7 +18,9 @@ import numpy as np
 import torch as th
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_wp.distributions import PerturbationDistribution
 from sb3_wp.policies.base import PerturbablePolicy
+from sb3_wp.rng import NoiseTable, TorchRNG
 
 #: Called after every vector step with the number of env steps it took and the step's
 #: ``dones``, ``infos``, ``rewards``, ``new_obs`` and ``jobs`` (the job each sub-env ran during the step,
@@ -48,6 +50,217 @@ class Evaluation:
         return self.episode_returns.mean(axis=1)
 
 
+class CandidateBatch(ABC):
+    """
+    The candidates of one update: the weights ``w`` (first, unperturbed, with the value baseline), then
+    ``w + z_i`` for the ``n_candidates`` perturbations ``z_i`` (``w - z_i`` after all ``w + z_i`` when antithetic).
+
+    :param weights: ``w``, float64 tensor of shape ``(n_params,)``
+    :param with_value: whether candidate 0 is ``w`` itself
+    """
+
+    def __init__(self, weights: th.Tensor, with_value: bool) -> None:
+        self.weights = weights
+        self.with_value = with_value
+
+    @property
+    @abstractmethod
+    def n_candidates(self) -> int:
+        """Perturbed candidates (``w`` itself not counted)."""
+
+    def __len__(self) -> int:
+        return self.n_candidates + self.with_value
+
+    @abstractmethod
+    def vectors(self, indices: np.ndarray | None = None) -> th.Tensor:
+        """
+        :param indices: candidates to build (None: all), indices into the batch (``w`` included)
+        :return: their parameter vectors, float64 tensor of shape ``(len(indices), n_params)``
+        """
+
+    @abstractmethod
+    def perturbations(self, kept: np.ndarray) -> Any:
+        """
+        :param kept: perturbed candidates, indices into the ``n_candidates``
+        :return: their perturbations ``z``: anything with ``numpy()`` giving shape ``(len(kept), n_params)``
+        """
+
+    @abstractmethod
+    def weighted_sum(self, coefficients: th.Tensor, kept: np.ndarray) -> th.Tensor:
+        """
+        :param coefficients: one per kept perturbation, float64 tensor of shape ``(len(kept),)``
+        :param kept: perturbed candidates, indices into the ``n_candidates``
+        :return: ``Σ_j coefficients_j z_kept_j``, float64 tensor of shape ``(n_params,)``
+        """
+
+
+class DenseCandidates(CandidateBatch):
+    """
+    Candidates whose perturbations are held as one array, drawn with the distribution's :meth:`sample`.
+
+    :param weights: ``w``, float64 tensor of shape ``(n_params,)``
+    :param perturbations: ``z``, float64 tensor of shape ``(n_candidates, n_params)``
+    :param with_value: whether candidate 0 is ``w`` itself
+    """
+
+    def __init__(self, weights: th.Tensor, perturbations: th.Tensor, with_value: bool) -> None:
+        super().__init__(weights, with_value)
+        self._perturbations = perturbations
+
+    @property
+    def n_candidates(self) -> int:
+        return len(self._perturbations)
+
+    def vectors(self, indices: np.ndarray | None = None) -> th.Tensor:
+        candidates = self.weights + self._perturbations
+        if self.with_value:
+            candidates = th.cat([self.weights.unsqueeze(0), candidates])
+        return candidates if indices is None else candidates[th.as_tensor(indices)]
+
+    def perturbations(self, kept: np.ndarray) -> th.Tensor:
+        return self._perturbations[th.as_tensor(kept)]
+
+    def weighted_sum(self, coefficients: th.Tensor, kept: np.ndarray) -> th.Tensor:
+        return coefficients @ self.perturbations(kept)
+
+
+class SeededCandidates(CandidateBatch):
+    """
+    Candidates described by a seed: perturbation ``i < n_perturbations`` is the distribution's
+    :meth:`~sb3_wp.distributions.PerturbationDistribution.transform` of row ``i`` of a noise table, at the
+    ``i``-th offset drawn from ``seed``, and perturbation ``n_perturbations + i`` its negative (antithetic).
+
+    Any process holding the same table rebuilds any candidate from its index, so the candidates travel as a
+    seed and the driver's update is one pass over the rows (:meth:`weighted_sum`), no ``K × n_params`` array.
+
+    :param weights: ``w``, float64 tensor of shape ``(n_params,)``
+    :param distribution: the distribution at this update (a copy: its later updates do not change the batch)
+    :param seed: the update's seed
+    :param n_perturbations: distinct perturbations
+    :param antithetic: whether each is also evaluated with its sign flipped
+    :param with_value: whether candidate 0 is ``w`` itself
+    :param table: the noise table (None while the batch travels to a worker that holds its own)
+    """
+
+    def __init__(
+        self,
+        weights: th.Tensor,
+        distribution: PerturbationDistribution,
+        seed: int,
+        n_perturbations: int,
+        antithetic: bool,
+        with_value: bool,
+        table: NoiseTable | None,
+    ) -> None:
+        super().__init__(weights, with_value)
+        self.distribution = distribution
+        self.seed = seed
+        self.n_perturbations = n_perturbations
+        self.antithetic = antithetic
+        self.table = table
+
+    @property
+    def n_candidates(self) -> int:
+        return self.n_perturbations * (2 if self.antithetic else 1)
+
+    def with_table(self, table: NoiseTable | None) -> SeededCandidates:
+        """:return: the same candidates over ``table`` (None: to send them to processes holding it)"""
+        return SeededCandidates(
+            self.weights, self.distribution, self.seed, self.n_perturbations, self.antithetic, self.with_value, table
+        )
+
+    def offsets(self) -> np.ndarray:
+        """:return: the noise table offsets of the ``n_perturbations`` rows, shape ``(n_perturbations,)``"""
+        return self._table().offsets(self.seed, self.n_perturbations, len(self.weights))
+
+    def vectors(self, indices: np.ndarray | None = None) -> th.Tensor:
+        indices = np.arange(len(self)) if indices is None else np.asarray(indices)
+        perturbed = indices >= self.with_value
+        vectors = self.weights.repeat(len(indices), 1)
+        vectors[th.as_tensor(perturbed)] = self.weights + self.rows(indices[perturbed] - self.with_value)
+        return vectors
+
+    def perturbations(self, kept: np.ndarray) -> KeptPerturbations:
+        """:return: the kept perturbations, built only if asked for (:meth:`KeptPerturbations.numpy`)"""
+        return KeptPerturbations(self, np.asarray(kept))
+
+    def rows(self, kept: np.ndarray) -> th.Tensor:
+        """
+        :param kept: perturbed candidates, indices into the ``n_candidates``
+        :return: their perturbations, float64 tensor of shape ``(len(kept), n_params)``
+        """
+        kept = np.asarray(kept)
+        noise = self._table().rows(self.offsets()[kept % self.n_perturbations], len(self.weights))
+        signs = th.as_tensor(np.where(kept < self.n_perturbations, 1.0, -1.0)).unsqueeze(1)
+        return signs * self.distribution.transform(noise)
+
+    def weighted_sum(self, coefficients: th.Tensor, kept: np.ndarray) -> th.Tensor:
+        kept = np.asarray(kept)
+        # A pair's two candidates share a row: w + z and w - z weigh it with c₊ - c₋.
+        row_coefficients = np.zeros(self.n_perturbations)
+        signs = np.where(kept < self.n_perturbations, 1.0, -1.0)
+        np.add.at(row_coefficients, kept % self.n_perturbations, signs * coefficients.numpy())
+        return self.distribution.weighted_sum(row_coefficients, self._table(), self.offsets())
+
+    def _table(self) -> NoiseTable:
+        if self.table is None:
+            raise RuntimeError("these seeded candidates travel without their noise table: use with_table(table)")
+        return self.table
+
+
+@dataclass(frozen=True)
+class KeptPerturbations:
+    """
+    The perturbations behind a seeded update, as callbacks see them (``locals["perturbations"]``): rebuilt from
+    the seed when :meth:`numpy` asks for them, so that an update whose callbacks do not look holds none.
+
+    :param candidates: the update's candidates
+    :param kept: the kept perturbed candidates, indices into the ``n_candidates``
+    """
+
+    candidates: SeededCandidates
+    kept: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.kept)
+
+    def numpy(self) -> np.ndarray:
+        """:return: the perturbations, float64 array of shape ``(len(kept), n_params)``"""
+        return self.candidates.rows(self.kept).numpy()
+
+
+def sample_candidates(
+    distribution: PerturbationDistribution,
+    weights: th.Tensor,
+    n_perturbations: int,
+    antithetic: bool,
+    with_value: bool,
+    rng: TorchRNG,
+    noise_table: NoiseTable | None,
+) -> CandidateBatch:
+    """
+    Draw the candidates of one update from ``rng``: without a noise table, the distribution's :meth:`sample`
+    (``n_perturbations × n_params`` draws); with one, a single seed (:class:`SeededCandidates`).
+
+    :param distribution: the perturbation distribution
+    :param weights: ``w``, float64 tensor of shape ``(n_params,)``
+    :param n_perturbations: distinct perturbations
+    :param antithetic: whether each is also evaluated with its sign flipped
+    :param with_value: whether candidate 0 is ``w`` itself
+    :param rng: the algorithm's random source
+    :param noise_table: the evaluator's :attr:`CandidateEvaluator.noise_table`
+    :return: the candidates
+    """
+    if noise_table is not None:
+        seed = rng.draw_seed()
+        snapshot = distribution.snapshot()
+        return SeededCandidates(weights, snapshot, seed, n_perturbations, antithetic, with_value, noise_table)
+    perturbations = distribution.sample(n_perturbations, rng.generator)
+    if antithetic:
+        perturbations = th.cat([perturbations, -perturbations])
+    return DenseCandidates(weights, perturbations, with_value)
+
+
 class CandidateEvaluator(ABC):
     """
     Evaluates candidate parameter vectors of a policy in an environment.
@@ -60,6 +273,10 @@ class CandidateEvaluator(ABC):
     #: policies act on), rather than replayed from whole episodes, which give each episode's final observation
     #: and return only (:func:`replay_episodes`). Either way ``on_step`` is called once per vector step.
     reports_every_step: ClassVar[bool] = True
+    #: Where an update's candidates come from (:func:`sample_candidates`): None, the distribution's own draws; a
+    #: :class:`~sb3_wp.rng.NoiseTable`, one seed per update. :class:`~sb3_wp.evaluation.ray_workers.RayEvaluator`
+    #: sets one; setting an equal one on another evaluator gives its candidates, and so its weights.
+    noise_table: NoiseTable | None = None
 
     def __init__(self, env: VecEnv, policy: PerturbablePolicy) -> None:
         self.env = env
@@ -89,6 +306,22 @@ class CandidateEvaluator(ABC):
             makes the evaluation a function of ``(candidates, seed)``
         :return: the evaluation, or None if ``on_step`` stopped it
         """
+
+    def evaluate_batch(
+        self, candidates: CandidateBatch, n_episodes: int, on_step: StepHook, seed: int | None = None
+    ) -> Evaluation | None:
+        """
+        :meth:`evaluate` of an update's candidates, built here as vectors of the policy's dtype and device
+        (a back-end that can build them where it runs them overrides this).
+
+        :param candidates: the update's candidates
+        :param n_episodes: episodes per candidate
+        :param on_step: hook called after every environment step batch (see :data:`StepHook`)
+        :param seed: as for :meth:`evaluate`
+        :return: the evaluation, or None if ``on_step`` stopped it
+        """
+        vectors = candidates.vectors().to(device=self.policy.device, dtype=self.policy.dtype)
+        return self.evaluate(vectors, n_episodes, on_step, seed=seed)
 
 
 @dataclass(frozen=True)

@@ -2,9 +2,11 @@
 
 Each worker is a Ray actor that owns its envs (built on the worker: the training env's batch env with a
 ``VecMonitor`` over it, or gymnasium envs with the wrappers ``make_vec_env`` adds) and a copy of the policy
-(built from its class and constructor parameters). An update costs
-one round trip per worker: the worker gets its share of the jobs (candidate vectors and job seeds),
-runs them with the loop of :class:`~sb3_wp.evaluation.VecEnvEvaluator` (or the open-loop fast path
+(built from its class and constructor parameters), and reads the evaluator's noise table (put once into Ray's
+object store). An update costs one round trip per worker: the current weights and the update's seed go
+into the object store once, each worker gets the indices and seeds of its share of the jobs, rebuilds
+their candidates from the noise table (:class:`~sb3_wp.evaluation.base.SeededCandidates`, Salimans et al.
+2017), runs them with the loop of :class:`~sb3_wp.evaluation.VecEnvEvaluator` (or the open-loop fast path
 where it applies) and sends back the episodes' returns, lengths, infos and its step count.
 
 Job ``j`` (episode ``j // K`` of candidate ``j % K``, the order of the other back-ends) starts from
@@ -38,9 +40,11 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor
 
 from sb3_wp.envs.rollout_vec_env import RolloutVecEnv
 from sb3_wp.evaluation.base import (
+    CandidateBatch,
     CandidateEvaluator,
     EpisodeRecorder,
     Evaluation,
+    SeededCandidates,
     StepClock,
     StepHook,
     merge_clocks,
@@ -49,6 +53,7 @@ from sb3_wp.evaluation.base import (
 from sb3_wp.evaluation.open_loop import OpenLoopEvaluator, supports_open_loop
 from sb3_wp.evaluation.vec_env import VecEnvEvaluator
 from sb3_wp.policies.base import PerturbablePolicy
+from sb3_wp.rng import NoiseTable
 
 EnvMaker = str | Callable[..., gym.Env]
 
@@ -145,6 +150,7 @@ class EvaluationWorker:
     :param n_envs: sub-envs stepped side by side
     :param policy_class: the policy's class
     :param policy_parameters: its constructor parameters (``_get_constructor_parameters()``)
+    :param noise: the numbers of the driver's noise table (from the object store, read without a copy)
     """
 
     def __init__(
@@ -153,7 +159,9 @@ class EvaluationWorker:
         n_envs: int,
         policy_class: type[PerturbablePolicy],
         policy_parameters: dict[str, Any],
+        noise: np.ndarray,
     ) -> None:
+        self.noise_table = NoiseTable.from_array(noise)
         self.env = make_env(n_envs)
         self.policy = policy_class(**policy_parameters)
         if supports_open_loop(self.env, self.policy):
@@ -164,6 +172,21 @@ class EvaluationWorker:
     def pid(self) -> int:
         """:return: the process id of this worker"""
         return os.getpid()
+
+    def run_seeded(
+        self, candidates: SeededCandidates, indices: np.ndarray, seeds: np.ndarray, seed: int
+    ) -> WorkerResult:
+        """
+        :meth:`run` of candidates rebuilt here from their seed.
+
+        :param candidates: the update's candidates, without their noise table (this worker's is used)
+        :param indices: the jobs' candidates, indices into ``candidates``, shape ``(J,)``
+        :param seeds: the jobs' seeds, shape ``(J,)``
+        :param seed: seed of the VecEnv, for the episodes of sub-envs left idle
+        :return: the jobs' episodes
+        """
+        vectors = candidates.with_table(self.noise_table).vectors(indices)
+        return self.run(vectors.numpy(), seeds, seed)
 
     def run(self, candidates: np.ndarray, seeds: np.ndarray, seed: int) -> WorkerResult:
         """
@@ -204,7 +227,13 @@ class RayEvaluator(CandidateEvaluator):
     :class:`~sb3_wp.evaluation.OpenLoopEvaluator`'s fast path) in one remote call. Every job's episode
     starts from a reset seeded by :func:`job_seeds` from ``(seed, job index)``: the results are the
     same bit for bit on any number of workers and envs per worker, and on a deterministic env they
-    are those of :class:`~sb3_wp.evaluation.VecEnvEvaluator`.
+    are those of :class:`~sb3_wp.evaluation.VecEnvEvaluator` evaluating the same candidates.
+
+    Candidates: an update's candidates are described by one seed (:attr:`noise_table` is set, so
+    :func:`~sb3_wp.evaluation.base.sample_candidates` draws :class:`~sb3_wp.evaluation.base.SeededCandidates`):
+    the workers rebuild them from their copy of the noise table and the driver's update is one pass over
+    its rows. The weights therefore differ from those of the local loop's draws, and equal those of a
+    local evaluator given an equal table (``evaluator.noise_table = NoiseTable(noise_table_size)``).
 
     Callbacks: once all workers have answered, ``on_step`` is called once per vector step of the workers'
     loops run side by side, as one VecEnv with all their sub-envs would have stepped them
@@ -239,6 +268,8 @@ class RayEvaluator(CandidateEvaluator):
         the training env's gymnasium spec, wrappers recorded in it included)
     :param env_kwargs: keyword arguments of ``env_id``
     :param max_restarts: how often Ray may restart a dead worker (and retry its call)
+    :param noise_table_size: numbers (float32) in the noise table the update's candidates are read from, at least
+        the policy's number of parameters (the default: 64 MB, shared by the workers of a node)
     """
 
     reports_every_step: ClassVar[bool] = False
@@ -253,6 +284,7 @@ class RayEvaluator(CandidateEvaluator):
         env_id: EnvMaker | None = None,
         env_kwargs: dict[str, Any] | None = None,
         max_restarts: int = 3,
+        noise_table_size: int = 1 << 24,
     ) -> None:
         self.check_arguments(
             num_workers=num_workers,
@@ -261,7 +293,12 @@ class RayEvaluator(CandidateEvaluator):
             env_id=env_id,
             env_kwargs=env_kwargs,
             max_restarts=max_restarts,
+            noise_table_size=noise_table_size,
         )
+        if noise_table_size < policy.n_params:
+            raise ValueError(
+                f"noise_table_size must be at least the policy's {policy.n_params} parameters, got {noise_table_size}"
+            )
         batch_env = _batch_env(env)
         if isinstance(env, VecEnvWrapper) and batch_env is None:
             raise ValueError(
@@ -300,8 +337,12 @@ class RayEvaluator(CandidateEvaluator):
             num_cpus=1, max_restarts=max_restarts, max_task_retries=max_restarts
         )
         policy_parameters = policy._get_constructor_parameters()
+        self.noise_table = NoiseTable(noise_table_size)
+        # Kept, so that a restarted worker reads the same table.
+        self._noise_ref = ray.put(self.noise_table.noise)
         self.workers = [
-            actor.remote(make_env, envs_per_worker, type(policy), policy_parameters) for _ in range(num_workers)
+            actor.remote(make_env, envs_per_worker, type(policy), policy_parameters, self._noise_ref)
+            for _ in range(num_workers)
         ]
         #: Driver-side times of the last evaluation (seconds): ``submit`` (serialising and sending the
         #: calls), ``wait`` (until every result is back, deserialised), ``workers`` (each worker's own time).
@@ -316,8 +357,10 @@ class RayEvaluator(CandidateEvaluator):
         env_id: EnvMaker | None = None,
         env_kwargs: dict[str, Any] | None = None,
         max_restarts: int = 3,
+        noise_table_size: int = 1 << 24,
     ) -> None:
         _check_int("max_restarts", max_restarts, 0)
+        _check_int("noise_table_size", noise_table_size, 1)
         for name, value in (("num_workers", num_workers), ("envs_per_worker", envs_per_worker)):
             if value is not None:
                 _check_int(name, value, 1)
@@ -343,16 +386,58 @@ class RayEvaluator(CandidateEvaluator):
     def evaluate(
         self, candidates: th.Tensor, n_episodes: int, on_step: StepHook, seed: int | None = None
     ) -> Evaluation | None:
-        start = time.perf_counter()
-        n_candidates = len(candidates)
-        n_jobs = n_candidates * n_episodes
         rows = candidates.detach().cpu().numpy()
+
+        def call(worker: ray.actor.ActorHandle, candidates: np.ndarray, seeds: np.ndarray) -> ray.ObjectRef:
+            return worker.run.remote(rows[candidates], seeds, int(seeds[0]))
+
+        return self._evaluate_jobs(call, len(candidates), n_episodes, on_step, seed)
+
+    def evaluate_batch(
+        self, candidates: CandidateBatch, n_episodes: int, on_step: StepHook, seed: int | None = None
+    ) -> Evaluation | None:
+        """
+        Seeded candidates travel as their seed: the weights and the seed go into the object store once, and
+        each worker rebuilds its jobs' candidates from its copy of the noise table; others travel as vectors.
+
+        :param candidates: the update's candidates
+        :param n_episodes: episodes per candidate
+        :param on_step: hook called after every environment step batch (see :data:`StepHook`)
+        :param seed: seed of the jobs' seeds (:func:`job_seeds`)
+        :return: the evaluation, or None if ``on_step`` stopped it
+        """
+        if not isinstance(candidates, SeededCandidates):
+            return super().evaluate_batch(candidates, n_episodes, on_step, seed=seed)
+        batch = ray.put(candidates.with_table(None))
+
+        def call(worker: ray.actor.ActorHandle, indices: np.ndarray, seeds: np.ndarray) -> ray.ObjectRef:
+            return worker.run_seeded.remote(batch, indices, seeds, int(seeds[0]))
+
+        return self._evaluate_jobs(call, len(candidates), n_episodes, on_step, seed)
+
+    def _evaluate_jobs(
+        self,
+        call: Callable[[ray.actor.ActorHandle, np.ndarray, np.ndarray], ray.ObjectRef],
+        n_candidates: int,
+        n_episodes: int,
+        on_step: StepHook,
+        seed: int | None,
+    ) -> Evaluation | None:
+        """
+        Split the jobs into one contiguous block per worker and gather the results.
+
+        :param call: submits a worker's jobs, given the worker, their candidates' indices and their seeds
+        :param n_candidates: candidates
+        :param n_episodes: episodes per candidate
+        :param on_step: hook called after every environment step batch
+        :param seed: seed of the jobs' seeds
+        :return: the evaluation, or None if ``on_step`` stopped it
+        """
+        start = time.perf_counter()
+        n_jobs = n_candidates * n_episodes
         seeds = job_seeds(seed, n_jobs)
         blocks = [block for block in np.array_split(np.arange(n_jobs), self.num_workers) if len(block)]
-        calls = [
-            worker.run.remote(rows[block % n_candidates], seeds[block], int(seeds[block[0]]))
-            for worker, block in zip(self.workers, blocks)
-        ]
+        calls = [call(worker, block % n_candidates, seeds[block]) for worker, block in zip(self.workers, blocks)]
         submitted = time.perf_counter()
         results = [self._result(index, *pair, n_candidates) for index, pair in enumerate(zip(calls, blocks))]
         self.last_timings = {

@@ -1,4 +1,5 @@
-"""The Ray back-end: same weights as the local loop and on any worker layout, faults, save/load, zoo, no Ray."""
+"""The Ray back-end: the local loop's weights over the same (seeded) candidates, the same on any worker layout,
+faults, save/load, zoo, no Ray."""
 
 import json
 import os
@@ -32,6 +33,7 @@ from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVecEnv
 from sb3_wp.evaluation import VecEnvEvaluator
 from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator
+from sb3_wp.rng import NoiseTable
 from sb3_wp.zoo import train
 
 # The workers unpickle this module's env factories; they cannot import it by name.
@@ -80,15 +82,55 @@ def stochastic_reference(n_updates: int = 2) -> th.Tensor:
     return trained(cartpole_model("ray", STOCHASTIC, num_workers=1, envs_per_worker=1), n_updates)
 
 
-def test_ray_equals_the_local_loop_on_a_deterministic_env():
-    local = cartpole_model()
+@pytest.fixture
+def seeded_local_loop(monkeypatch):
+    """The local loop draws its candidates from the Ray evaluator's noise table (one seed per update)."""
+    monkeypatch.setattr(VecEnvEvaluator, "noise_table", noise_table())
+
+
+@cache
+def noise_table() -> NoiseTable:
+    """The table of a RayEvaluator's default ``noise_table_size``."""
+    return NoiseTable()
+
+
+def test_ray_equals_the_local_loop_over_the_same_seeded_candidates(monkeypatch):
     ray_model = cartpole_model("ray", num_workers=2, envs_per_worker=2)
-    assert th.equal(trained(ray_model), trained(local))
+    ray_weights = trained(ray_model)
+    drawn = trained(cartpole_model())
+    monkeypatch.setattr(VecEnvEvaluator, "noise_table", noise_table())
+    local = cartpole_model()
+    assert th.equal(ray_weights, trained(local))
     assert isinstance(local.evaluator, VecEnvEvaluator) and isinstance(ray_model.evaluator, RayEvaluator)
+    # The local loop's own draws are other candidates: the seeds, not the vectors, reach the workers.
+    assert not th.equal(ray_weights, drawn)
+
+
+@pytest.mark.parametrize("noise, noise_kwargs", [("shell", {}), ("reshaped", {"start_after": 1})])
+def test_every_distribution_with_antithetic_pairs_gives_the_seeded_local_weights(
+    noise, noise_kwargs, seeded_local_loop
+):
+    config = {key: value for key, value in SWINGUP_CONFIG.items() if key not in ENV_KEYS}
+    # 9 candidates (4 pairs and the value baseline) on 3 sub-envs fill every vector step, locally and on Ray.
+    config.update(noise=noise, noise_kwargs={"sigma": 0.2, **noise_kwargs}, antithetic=True, n_top=3)
+
+    def weights(evaluator=None, **evaluator_kwargs) -> th.Tensor:
+        env = make_vec_env(CARTPOLE, n_envs=3, seed=0)
+        model = WeightPerturbation(
+            env=env, seed=0, evaluator=evaluator, evaluator_kwargs=evaluator_kwargs or None,
+            **{**config, "n_perturbations": N_PERTURBATIONS},
+        )  # fmt: skip
+        model.learn(3 * (2 * N_PERTURBATIONS + 1) * EPISODE_STEPS)
+        assert model._n_updates == 3
+        return model.policy.flat_parameters()
+
+    local = weights()
+    assert th.equal(weights("ray", num_workers=3, envs_per_worker=1), local)
+    assert th.equal(weights("ray", num_workers=1), local)
 
 
 @pytest.mark.parametrize("num_workers", [1, 2])
-def test_ray_rebuilds_the_batch_env_and_equals_the_local_loop(num_workers):
+def test_ray_rebuilds_the_batch_env_and_equals_the_local_loop(num_workers, seeded_local_loop):
     # Constructor arguments other than the defaults, so that a worker env built without them shows in the weights.
     episode_steps, env_kwargs = 120, {"force_limit": 50.0}
 
@@ -388,7 +430,9 @@ def test_evaluator_ray_with_worker_processes_is_refused_in_one_line(main, capsys
     )
 
 
-def test_compare_with_evaluator_ray_on_the_cartpoles_batch_env_gives_the_local_curve(tmp_path, monkeypatch):
+def test_compare_with_evaluator_ray_on_the_cartpoles_batch_env_gives_the_local_curve(
+    tmp_path, monkeypatch, seeded_local_loop
+):
     argv = ["--env", CARTPOLE, "--algos", "wp", "--seeds", "1", "--budget", "10100", "--n-evals", "3",
             "--eval-episodes", "1"]  # fmt: skip
     runs = {}
