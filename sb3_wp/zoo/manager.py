@@ -46,6 +46,8 @@ class ZooExperimentManager(ExperimentManager):
     evaluations; the first seed reports the intermediate evaluations the pruner reads, so every trial is pruned
     on the same kind of curve and a pruned trial trains no further seed; and without ``-n`` each trial trains
     :func:`~sb3_wp.zoo.tuning.ars_trial_budget` env steps, where ARS's own curve on the task has left its start.
+    A trial trains on no more sub-envs than its update has episodes, and a sampled ``alive_bonus_offset`` wraps
+    its envs (on ``DummyVecEnv``), so that the first trial is the run ``sb3-wp compare --algos wp-ars`` makes.
     Trials run one at a time (``n_jobs`` 1): each seed's run is set on the manager itself.
 
     :param args: rl_zoo3's arguments, as :class:`~rl_zoo3.exp_manager.ExperimentManager` takes them
@@ -111,6 +113,9 @@ class ZooExperimentManager(ExperimentManager):
         return hyperparams, env_wrapper, callbacks, vec_env_wrapper
 
     def create_envs(self, n_envs: int, eval_env: bool = False, no_log: bool = False) -> VecEnv:
+        if not eval_env:
+            # A trial may run fewer sub-envs than its entry (see _trial_run), after rl_zoo3's objective read n_envs.
+            n_envs = min(n_envs, self.n_envs)
         if eval_env or not self.batch_vec_env:
             return super().create_envs(n_envs, eval_env, no_log)
         gym_id, n_threads = self.env_name.gym_id, self.n_threads
@@ -184,7 +189,7 @@ class ZooExperimentManager(ExperimentManager):
     @contextmanager
     def _trial_run(self, seed: int) -> Iterator[None]:
         """One seed's run of a trial: the model and its envs seeded, and the envs as the sampled values make them."""
-        entry_envs = self.env_wrapper, self.batch_vec_env
+        entry_envs = self.env_wrapper, self.batch_vec_env, self.n_envs
         sampler, algorithm = HYPERPARAMS_SAMPLER[ALGO], ALGOS[ALGO]
 
         def sample(*args: Any) -> dict[str, Any]:
@@ -194,6 +199,9 @@ class ZooExperimentManager(ExperimentManager):
             hyperparams.pop("env_wrapper", None)
             # A trial's wrapper needs sub-envs of their own (see reward_offset_hyperparams).
             self.batch_vec_env = hyperparams.pop("vec_env", None) != "dummy" and entry_envs[1]
+            # No more sub-envs than an update has episodes, as `sb3-wp compare` runs wp-ars: an idle sub-env's steps
+            # count against the trial's budget.
+            self.n_envs = min(entry_envs[2], _update_episodes(algorithm, {**self._hyperparams, **hyperparams}))
             return hyperparams
 
         def seeded(**kwargs: Any) -> Any:
@@ -207,7 +215,7 @@ class ZooExperimentManager(ExperimentManager):
                 yield
         finally:
             self.seed = saved_seed
-            self.env_wrapper, self.batch_vec_env = entry_envs
+            self.env_wrapper, self.batch_vec_env, self.n_envs = entry_envs
 
 
 class _UnreportedTrial:
@@ -229,6 +237,14 @@ class _UnreportedTrial:
 
     def should_prune(self) -> bool:
         return False
+
+
+def _update_episodes(algorithm: type, hyperparams: dict[str, Any]) -> int:
+    """:return: the episodes one update with these hyperparameters runs: its candidates' and the value baseline's"""
+    defaults = {name: parameter.default for name, parameter in inspect.signature(algorithm.__init__).parameters.items()}
+    values = {**defaults, **hyperparams}
+    candidates = values["n_perturbations"] * (2 if values["antithetic"] else 1) + (values["baseline"] == "value")
+    return candidates * values["n_eval_episodes"]
 
 
 def _chained(

@@ -294,3 +294,26 @@ def test_a_sampled_reward_offset_wraps_the_trials_envs_not_the_model(tmp_path, m
     action = np.full(plain.action_space.shape, 0.3, dtype=np.float32)
     assert shifted.step(action)[1] == plain.step(action)[1] - 1
     assert (zoo.env_wrapper, zoo.batch_vec_env) == (None, True)
+
+
+@pytest.mark.parametrize(
+    ("env_id", "sub_envs"),
+    # Swimmer's ARS point is one pair: 2 episodes an update; Hopper's 8 pairs run 16, more than the entry's 8 sub-envs.
+    [("Swimmer-v5", 2), ("Hopper-v5", 8)],
+)
+def test_a_trial_runs_no_sub_env_without_a_candidate(tmp_path, monkeypatch, env_id, sub_envs):
+    seen = []
+
+    def inner_objective(self, trial):
+        rl_zoo3.exp_manager.HYPERPARAMS_SAMPLER["wp"](trial, 1, 1, {})
+        # rl_zoo3 read the entry's n_envs before sampling and builds the training env with it.
+        seen.append((self.n_envs, self.create_envs(8, no_log=True).num_envs))
+        return 0.0
+
+    monkeypatch.setattr(rl_zoo3.exp_manager.ExperimentManager, "objective", inner_objective)
+    register()
+    zoo = manager(tmp_path, n_trial_seeds=1)
+    zoo.n_envs = 8
+    zoo.objective(enqueued_trial(ars_trial_params(config_entries(CONFIG_DIR / "ars.yml")[env_id])))
+    assert seen == [(sub_envs, sub_envs)]
+    assert zoo.n_envs == 8
