@@ -38,7 +38,10 @@ def train(argv: list[str]) -> int:
     register()
     if "-h" in argv or "--help" in argv:
         with _argv(prog, argv):
-            return _exit_code(rl_zoo3.train.train)
+            code = _exit_code(rl_zoo3.train.train)
+        print(f"\n{prog} also takes:")
+        print(f"  --n-trial-seeds N     seeds each trial of -optimize trains for wp (default {DEFAULT_TRIAL_SEEDS})")
+        return code
     try:
         argv, n_trial_seeds = _trial_seeds_option(argv)
         known = _known_args(argv)

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 from huggingface_sb3 import EnvironmentName
 
+from sb3_wp.cli import source_checkout
 from sb3_wp.zoo.errors import ConfigError
 
 #: Seeds each trial trains, its value the mean of their final evaluations.
@@ -17,7 +18,7 @@ DEFAULT_TRIAL_SEEDS = 2
 ARS_GAIN_SHARE = 0.5
 
 #: Where a source checkout keeps ``sb3-wp compare``'s results (``compare_<env>.json``), ARS's runs among them.
-COMPARE_RESULTS = Path(__file__).resolve().parents[2] / "docs" / "figures"
+COMPARE_RESULTS = Path("docs") / "figures"
 
 
 def trial_seeds(base_seed: int, trial_number: int, n_seeds: int) -> list[int]:
@@ -70,16 +71,21 @@ def ars_curves(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     return np.array([run["steps"] for run in runs]), np.array([run["returns"] for run in runs])
 
 
-def ars_trial_budget(env_id: str, results: str | Path = COMPARE_RESULTS) -> int | None:
+def ars_trial_budget(env_id: str, results: str | Path | None = None) -> int | None:
     """
     A trial budget in env steps at which ARS's own learning curve on the task has left its start
     (:func:`steps_to_leave_start` of its runs in ``sb3-wp compare``'s result for the env).
 
     :param env_id: environment id
-    :param results: folder of ``compare_<env>.json`` files
-    :return: the budget, None where the folder has no ARS runs for the env (an installed package has no results) or
-        ARS's curve there never rises
+    :param results: folder of ``compare_<env>.json`` files (None: the source checkout's :data:`COMPARE_RESULTS`)
+    :return: the budget, None where there are no ARS runs for the env (outside a source checkout, none) or ARS's
+        curve there never rises
     """
+    if results is None:
+        checkout = source_checkout()
+        if checkout is None:
+            return None
+        results = checkout / COMPARE_RESULTS
     path = Path(results) / f"compare_{EnvironmentName(env_id)}.json"
     if not path.is_file():
         return None

@@ -28,7 +28,8 @@ from sb3_wp.zoo.tuning import COMPARE_RESULTS, ars_trial_budget, steps_to_leave_
 
 LOCOMOTION = ["Swimmer-v5", "Hopper-v5", "HalfCheetah-v5", "Walker2d-v5", "Ant-v5"]
 BOWL = "sb3_wp/QuadraticBowl-v0"
-ZOO_PAGE = Path(__file__).resolve().parents[2] / "docs" / "ZOO.md"
+CHECKOUT = Path(__file__).resolve().parents[2]
+ZOO_PAGE = CHECKOUT / "docs" / "ZOO.md"
 
 
 def comparable(hyperparams):
@@ -128,13 +129,18 @@ def test_the_step_rule_refuses_bad_curves_by_name(steps, returns, gain_share, na
 
 @pytest.mark.parametrize("env_id", ["Swimmer-v5", "Hopper-v5", "HalfCheetah-v5", "Walker2d-v5"])
 def test_the_budget_is_where_the_committed_ars_mean_first_makes_half_its_gain(env_id):
-    result = json.loads((COMPARE_RESULTS / f"compare_{env_id}.json").read_text())
+    result = json.loads((CHECKOUT / COMPARE_RESULTS / f"compare_{env_id}.json").read_text())
     runs = [run for run in result["runs"] if run["variant"] == "ars"]
     assert len(runs) == 5
     n_points = len(runs[0]["returns"])
     mean = [sum(run["returns"][i] for run in runs) / len(runs) for i in range(n_points)]
     first = next(i for i in range(n_points) if mean[i] - mean[0] >= 0.5 * (mean[-1] - mean[0]))
     assert ars_trial_budget(env_id) == max(run["steps"][first] for run in runs)
+
+
+def test_outside_a_source_checkout_there_is_no_budget_rule(monkeypatch):
+    monkeypatch.setattr("sb3_wp.zoo.tuning.source_checkout", lambda: None)
+    assert ars_trial_budget("Hopper-v5") is None
 
 
 def test_zoo_page_states_the_budgets_the_rule_gives():
@@ -317,3 +323,8 @@ def test_a_trial_runs_no_sub_env_without_a_candidate(tmp_path, monkeypatch, env_
     zoo.objective(enqueued_trial(ars_trial_params(config_entries(CONFIG_DIR / "ars.yml")[env_id])))
     assert seen == [(sub_envs, sub_envs)]
     assert zoo.n_envs == 8
+
+
+def test_train_help_names_the_seed_option(capsys):
+    assert train(["--help"]) == 0
+    assert "--n-trial-seeds N" in capsys.readouterr().out
