@@ -18,18 +18,27 @@ HalfCheetah-v5. ``driver(K)`` (sampling, serialisation and update for K candidat
 measured on this machine; ``per_worker`` is the measured scheduling cost per worker call; everything
 beyond 2 workers is extrapolation.
 
+``--driver-scaling`` measures instead the driver's time per update (the update's wall time less the slowest
+worker's own time: sampling, the object store, scheduling, gathering, the update) on a cost-free env with
+HalfCheetah's spaces and the MLP's 10,356 parameters, against the number of actors W at K = 1,000 candidates and
+against K at the largest W, and prints it (JSON and a table) without publishing it.
+
     python -m benchmarks.ray [--repeats 5] [--updates 3]
+    python -m benchmarks.ray --driver-scaling [--workers-list 1,2,4,8,16] [--candidates-list 100,300,1000]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
-import pickle
+import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import ray
 import torch as th
@@ -50,8 +59,9 @@ from benchmarks.common import (
 from experiments.plate import PLATE_CONFIG
 from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
-from sb3_wp.evaluation.base import queue_clock, replay_episodes
+from sb3_wp.evaluation.base import SeededCandidates, queue_clock, replay_episodes, sample_candidates
 from sb3_wp.evaluation.ray_workers import RayEvaluator, job_seeds
+from sb3_wp.rng import NoiseTable
 
 TARGETS = {"ray_2_over_ray_1": Target(1.8), "ray_1_over_local": Target(0.9)}
 FIGURE = ROOT / "docs" / "figures" / "ray_scaling.png"
@@ -62,6 +72,104 @@ TASKS = {
     "cart-pole": ("sb3_wp/CartPoleSwingUp-v0", SWINGUP_CONFIG),
     "plate": ("sb3_wp/FlappingPlate-v0", PLATE_CONFIG),
 }
+
+
+#: ``--driver-scaling``'s actor counts and populations, by default.
+DRIVER_WORKERS = (1, 2, 4, 8, 16)
+DRIVER_POPULATIONS = (100, 300, 1_000)
+
+
+class CostFreeEnv(gym.Env):
+    """One-step episodes that cost nothing, with HalfCheetah's spaces: the MLP of :data:`MLP_TASK` acts on it."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (17,), np.float64)
+    action_space = gym.spaces.Box(-1.0, 1.0, (6,), np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        super().reset(seed=seed)
+        return np.zeros(17), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        return np.zeros(17), 0.0, True, False, {}
+
+
+def driver_model(num_workers: int, n_candidates: int) -> WeightPerturbation:
+    """The MLP on the cost-free env, ``n_candidates`` candidates (Eq. 1, no baseline) on ``num_workers`` actors."""
+    envs_per_worker = math.ceil(n_candidates / num_workers)  # each worker's jobs in one vector step
+    model = WeightPerturbation(
+        "MlpPolicy", make_vec_env(CostFreeEnv, n_envs=1, seed=0), seed=0, n_perturbations=n_candidates,
+        policy_kwargs=MLP_TASK[1], learning_rate=1.0, noise_kwargs={"sigma": 0.1}, baseline="none",
+        antithetic=False, fitness_shaping="none", normalize_observations=False, evaluator="ray",
+        evaluator_kwargs={"num_workers": num_workers, "envs_per_worker": envs_per_worker, "env_id": CostFreeEnv},
+    )  # fmt: skip
+    return model
+
+
+def driver_scaling(workers: list[int], populations: list[int], n_updates: int) -> dict[str, Any]:
+    """
+    The driver's time per update against the actors (at K = :data:`POPULATION`, or the largest K asked for) and
+    against K (at the most actors), medians over ``n_updates`` updates after the first.
+
+    :param workers: actor counts
+    :param populations: candidate counts K
+    :param n_updates: updates timed per point
+    :return: one row per point, with the parameter count
+    """
+    # Run as a script, this module is __main__ and pickled by value anyway.
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    ray.init(num_cpus=max(workers), include_dashboard=False, log_to_driver=False)
+    population = POPULATION if POPULATION in populations else max(populations)
+    points = [(count, population) for count in workers]
+    points += [(max(workers), count) for count in populations if count != population]
+    rows, n_params = [], None
+    for num_workers, n_candidates in points:
+        timer = UpdateTimer(driver_model(num_workers, n_candidates), n_updates + 1)
+        timer()
+        timings = timer.timings[1:]
+        update = [timing["update"] for timing in timings]
+        slowest = [max(timing["workers"]) for timing in timings]
+        rows.append(
+            {
+                "workers": num_workers,
+                "candidates": n_candidates,
+                "update_s": median(update),
+                "workers_slowest_s": median(slowest),
+                "driver_s": median([total - worker for total, worker in zip(update, slowest)]),
+            }
+        )
+        n_params = timer.model.policy.n_params
+        timer.model.evaluator.close()
+    ray.shutdown()
+    return {"n_params": n_params, "updates_per_point": n_updates, "points": rows}
+
+
+def driver_markdown(result: dict[str, Any]) -> str:
+    lines = [
+        f"Driver time per update, MLP of {result['n_params']} parameters on a cost-free env "
+        f"(medians of {result['updates_per_point']} updates)",
+        "",
+        "| actors W | candidates K | update (ms) | slowest worker (ms) | driver (ms) |",
+        "|---:|---:|---:|---:|---:|",
+    ]
+    for row in result["points"]:
+        lines.append(
+            f"| {row['workers']} | {row['candidates']} | {1e3 * row['update_s']:.1f} | "
+            f"{1e3 * row['workers_slowest_s']:.1f} | {1e3 * row['driver_s']:.1f} |"
+        )
+    return "\n".join(lines)
+
+
+def integer_list(minimum: int) -> Callable[[str], list[int]]:
+    """An argparse ``type`` for a comma-separated list of integers, each at least ``minimum``."""
+    parse_one = integer_at_least(minimum)
+
+    def parse(text: str) -> list[int]:
+        try:
+            return [parse_one(part) for part in text.split(",")]
+        except argparse.ArgumentTypeError:
+            raise argparse.ArgumentTypeError(f"expected comma-separated integers >= {minimum}, got {text!r}") from None
+
+    return parse
 
 
 def make_model(env_id: str, config: dict[str, Any], num_workers: int | None) -> WeightPerturbation:
@@ -103,34 +211,42 @@ class UpdateTimer:
 
 
 def serialisation_seconds(model: WeightPerturbation, n_candidates: int) -> float:
-    """Pickling and unpickling one update's calls and results as Ray's serialiser does (pickle 5, numpy buffers)."""
-    rows = np.zeros((n_candidates, model.policy.n_params))
+    """
+    Pickling and unpickling one update's calls and results as Ray's serialiser does (cloudpickle, protocol 5): the
+    seeded candidates (weights, distribution, seed) sent once, the job seeds, and the returns, lengths, infos
+    and final observations sent back.
+    """
+    weights = model.policy.flat_parameters().to(th.float64)
+    candidates = SeededCandidates(weights, model.distribution.snapshot(), 0, n_candidates, False, False, None)
     seeds = job_seeds(0, n_candidates)
     obs_shape = model.observation_space.shape
     results = (np.zeros(n_candidates), np.zeros(n_candidates, dtype=np.int64), [{"episode": {}}] * n_candidates)
-    payload = (rows, seeds, results, np.zeros((n_candidates, *obs_shape)))
+    payload = (candidates, seeds, results, np.zeros((n_candidates, *obs_shape)))
     start = time.perf_counter()
     for _ in range(5):
-        pickle.loads(pickle.dumps(payload, protocol=5))
+        ray.cloudpickle.loads(ray.cloudpickle.dumps(payload, protocol=5))
     return (time.perf_counter() - start) / 5
 
 
 def driver_seconds(model: WeightPerturbation, n_candidates: int) -> dict[str, float]:
     """
     The driver's own work for one update of ``n_candidates`` candidates, without evaluating any:
-    sampling, job seeds, the weight update, the episodes' replay to the callbacks, serialisation.
+    sampling (one seed, as on Ray), job seeds, the weight update (one pass over the noise table's rows), the
+    episodes' replay to the callbacks, serialisation.
     """
     if model.ep_info_buffer is None:
         model.learn(0)  # sets up the episode buffers the replay fills, without any update
     weights = model.policy.flat_parameters().to(th.float64)
+    table = NoiseTable()
+    # Returns that are not all 0: rows of coefficient 0 are skipped by the update's pass.
+    returns = np.random.default_rng(0).standard_normal(n_candidates)
     start = time.perf_counter()
-    perturbations = model.distribution.sample(n_candidates, model.rng.generator)
-    candidates = (weights + perturbations).to(model.policy.dtype).numpy()
+    candidates = sample_candidates(model.distribution, weights, n_candidates, False, False, model.rng, table)
     job_seeds(0, n_candidates)
     sampled = time.perf_counter()
-    returns = np.zeros(n_candidates)
-    update = (th.as_tensor(returns) @ perturbations) / n_candidates
-    model.distribution.update(update, perturbations, th.as_tensor(returns), 0.0)
+    kept = np.arange(n_candidates)
+    update = candidates.weighted_sum(th.as_tensor(returns), kept) / n_candidates
+    model.distribution.update(update, candidates.perturbations(kept), th.as_tensor(returns), 0.0)
     infos = [{"episode": {"r": 0.0, "l": 1, "t": 0.0}}] * n_candidates
 
     def on_step(n_env_steps: int, step_locals: dict[str, Any]) -> bool:
@@ -140,7 +256,6 @@ def driver_seconds(model: WeightPerturbation, n_candidates: int) -> dict[str, fl
     one_step_each = queue_clock(np.ones(n_candidates, dtype=np.int64), n_candidates, count_idle=True)
     replay_episodes(on_step, one_step_each, returns, infos, np.zeros((n_candidates, 1)))
     updated = time.perf_counter()
-    del candidates
     return {
         "sample": sampled - start,
         "update": updated - sampled,
@@ -245,10 +360,31 @@ def main(argv: list[str] | None = None) -> dict:
         default=3,
         help="updates per round and configuration",
     )
+    parser.add_argument(
+        "--driver-scaling", action="store_true", help="measure the driver's time per update against W and K only"
+    )
+    parser.add_argument(
+        "--workers-list", type=integer_list(1), default=list(DRIVER_WORKERS), help="--driver-scaling's actor counts"
+    )
+    parser.add_argument(
+        "--candidates-list",
+        type=integer_list(1),
+        default=list(DRIVER_POPULATIONS),
+        help="--driver-scaling's candidate counts K",
+    )
     add_from_results(parser)
     args = parser.parse_args(argv)
     if args.from_results:
         return publish("ray")
+    if args.driver_scaling:
+        scaling = {
+            "conditions": start_conditions(),
+            **driver_scaling(args.workers_list, args.candidates_list, args.updates),
+        }
+        scaling["conditions"] = end_conditions(scaling["conditions"])
+        print(json.dumps(scaling, indent=1))
+        print(driver_markdown(scaling))
+        return scaling
     conditions = start_conditions()
     started = time.perf_counter()
     # One logical CPU more than the cores: the 1-worker and 2-worker models keep their workers side by
