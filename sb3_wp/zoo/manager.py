@@ -192,9 +192,9 @@ class ZooExperimentManager(ExperimentManager):
         entry_envs = self.env_wrapper, self.batch_vec_env, self.n_envs
         sampler, algorithm = HYPERPARAMS_SAMPLER[ALGO], ALGOS[ALGO]
 
-        def sample(*args: Any) -> dict[str, Any]:
+        def sample(trial: optuna.Trial, *args: Any) -> dict[str, Any]:
             # rl_zoo3 passes the sampled values to the model only: those that make the envs go to the manager.
-            hyperparams = sampler(*args)
+            hyperparams = sampler(trial, *args)
             self.env_wrapper = _chained(entry_envs[0], get_wrapper_class(hyperparams))
             hyperparams.pop("env_wrapper", None)
             # A trial's wrapper needs sub-envs of their own (see reward_offset_hyperparams).
@@ -202,6 +202,8 @@ class ZooExperimentManager(ExperimentManager):
             # No more sub-envs than an update has episodes, as `sb3-wp compare` runs wp-ars: an idle sub-env's steps
             # count against the trial's budget.
             self.n_envs = min(entry_envs[2], _update_episodes(algorithm, {**self._hyperparams, **hyperparams}))
+            # The report says how many, for an entry made from the trial.
+            trial.set_user_attr("n_envs", self.n_envs)
             return hyperparams
 
         def seeded(**kwargs: Any) -> Any:

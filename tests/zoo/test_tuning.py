@@ -259,6 +259,8 @@ def test_a_tiny_study_starts_from_ars_and_trains_each_trial_on_two_seeds(tmp_pat
         assert (float(column) == value) if isinstance(value, float) else (column == str(value)), key
     seeds = [json.loads(trial["user_attrs_seeds"]) for trial in trials]
     assert seeds == [[0, 1], [2, 3]]
+    # Two pairs, four episodes an update: the entry's four sub-envs.
+    assert first["user_attrs_n_envs"] == "4"
     for trial in trials:
         values = json.loads(trial["user_attrs_seed_values"])
         assert len(values) == 2 and values[0] != values[1]
@@ -320,9 +322,11 @@ def test_a_trial_runs_no_sub_env_without_a_candidate(tmp_path, monkeypatch, env_
     register()
     zoo = manager(tmp_path, n_trial_seeds=1)
     zoo.n_envs = 8
-    zoo.objective(enqueued_trial(ars_trial_params(config_entries(CONFIG_DIR / "ars.yml")[env_id])))
+    trial = enqueued_trial(ars_trial_params(config_entries(CONFIG_DIR / "ars.yml")[env_id]))
+    zoo.objective(trial)
     assert seen == [(sub_envs, sub_envs)]
     assert zoo.n_envs == 8
+    assert trial.user_attrs["n_envs"] == sub_envs
 
 
 def test_train_help_names_the_seed_option(capsys):
