@@ -48,7 +48,7 @@ def batch_task_terms(
     control_cost_weight: float,
     upright_tolerance: float,
     success_steps: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """
     The cart-pole's task for ``B`` sub-envs, compiled: what a control step earns and how the task state moves on
     (see :class:`CartPoleSwingUpEnv`, whose single env and batch both call it).
@@ -65,29 +65,26 @@ def batch_task_terms(
     :param control_cost_weight: ``w_u``
     :param upright_tolerance: largest angle from upright that counts as upright
     :param success_steps: control steps upright in a row that count as a success
-    :return: rewards, the angle, position and control cost terms, the new upright counts, ``is_success`` and
-        whether the cart touched a stop during the step, each ``(B,)``
+    :return: the rewards and the angle, position and control cost terms, rows of shape ``(4, B)``; the new upright
+        counts, ``(B,)``; ``is_success`` and whether the cart touched a stop during the step, rows of ``(2, B)``
+        (three arrays rather than seven: handing each array back to Python has a cost)
     """
     n_envs = len(x)
-    rewards, cost_angle, cost_position, cost_control = (
-        np.empty(n_envs),
-        np.empty(n_envs),
-        np.empty(n_envs),
-        np.empty(n_envs),
-    )
+    terms = np.empty((4, n_envs))
     new_upright_steps = np.empty(n_envs, dtype=np.int64)
-    is_success, touching = np.empty(n_envs, dtype=np.bool_), np.empty(n_envs, dtype=np.bool_)
+    flags = np.zeros((2, n_envs), dtype=np.bool_)
     for env in range(n_envs):
         angle_error = theta[env] % (2 * np.pi) - np.pi
-        cost_angle[env] = angle_cost_weight * (angle_error * angle_error) * dt
-        cost_position[env] = position_cost_weight * (x[env] * x[env]) * dt
-        cost_control[env] = control_cost_weight * (control[env] * control[env]) * dt
-        rewards[env] = -(cost_angle[env] + cost_position[env] + cost_control[env])
+        cost_angle = angle_cost_weight * (angle_error * angle_error) * dt
+        cost_position = position_cost_weight * (x[env] * x[env]) * dt
+        cost_control = control_cost_weight * (control[env] * control[env]) * dt
+        terms[:, env] = -(cost_angle + cost_position + cost_control), cost_angle, cost_position, cost_control
         # A count that restarts at 0 whenever the pole leaves the upright band.
         new_upright_steps[env] = upright_steps[env] + 1 if abs(angle_error) <= upright_tolerance else 0
-        is_success[env] = new_upright_steps[env] >= success_steps
-        touching[env] = touching_stop(cart_substeps[env], stop_position).any()
-    return rewards, cost_angle, cost_position, cost_control, new_upright_steps, is_success, touching
+        flags[0, env] = new_upright_steps[env] >= success_steps
+        for frame in range(cart_substeps.shape[1]):
+            flags[1, env] |= touching_stop(cart_substeps[env, frame], stop_position)
+    return terms, new_upright_steps, flags
 
 
 @numba.njit(cache=True)
@@ -444,7 +441,7 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
         :return: rewards, the three cost terms by name, the new upright counts, ``is_success`` and whether the cart
             touched a stop
         """
-        rewards, cost_angle, cost_position, cost_control, upright_steps, is_success, touching = batch_task_terms(
+        (rewards, *cost_terms), upright_steps, (is_success, touching) = batch_task_terms(
             x,
             theta,
             control,
@@ -458,7 +455,7 @@ class CartPoleSwingUpEnv(MujocoEnv, utils.EzPickle):
             self.upright_tolerance,
             self._success_steps,
         )
-        costs = {"cost_angle": cost_angle, "cost_position": cost_position, "cost_control": cost_control}
+        costs = dict(zip(("cost_angle", "cost_position", "cost_control"), cost_terms, strict=True))
         return rewards, costs, upright_steps, is_success, touching
 
 

@@ -406,10 +406,10 @@ def test_the_compiled_task_equals_a_loop_of_the_documented_arithmetic_bit_for_bi
         upright = int(upright_before[env]) + 1 if abs(angle_error) <= tolerance else 0
         touching = any(abs(float(position)) >= stop for position in substeps[env])
         expected = [-(costs[0] + costs[1] + costs[2]), *costs, upright, upright >= success_steps, touching]
-        actual = [values[env].item() for values in terms]
+        actual = [*terms[0][:, env].tolist(), terms[1][env].item(), *terms[2][:, env].tolist()]
         # Bit patterns: the floats as bytes, NaN and signed zeros included.
         assert [np.float64(value).tobytes() for value in actual] == [np.float64(value).tobytes() for value in expected]
-    assert terms[5].any() and terms[6].any() and not terms[6].all()
+    assert terms[2][0].any() and terms[2][1].any() and not terms[2][1].all()
 
 
 def test_the_compiled_observations_and_controls_equal_numpys_wrap_and_clip_bit_for_bit():
