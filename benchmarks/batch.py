@@ -66,6 +66,7 @@ HALFCHEETAH_WP = dict(
     antithetic=True,
     normalize_observations=True,
     fitness_shaping="std",
+    baseline="value",
     learning_rate=0.02,
     noise_kwargs={"sigma": 0.03},
     seed=0,

@@ -305,7 +305,8 @@ def mlp_episode_seconds(repeats: int) -> tuple[float, dict[str, float], int]:
     env = make_vec_env(env_id, n_envs=1, seed=0)
     model = WeightPerturbation(
         "MlpPolicy", env, seed=0, n_perturbations=3, policy_kwargs=policy_kwargs, evaluator="ray",
-        evaluator_kwargs={"num_workers": 1},
+        evaluator_kwargs={"num_workers": 1}, learning_rate=1.0, noise_kwargs={"sigma": 0.1}, baseline="value",
+        antithetic=False, fitness_shaping="none", normalize_observations=False,
     )  # fmt: skip
     model.learn(1)
     episodes = []

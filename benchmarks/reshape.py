@@ -98,7 +98,18 @@ def noise_kwargs(noise: str, sigma: float) -> dict:
 
 def bowl_model(noise: str) -> WeightPerturbation:
     env = make_vec_env("sb3_wp/QuadraticBowl-v0", n_envs=1, seed=0, env_kwargs=dict(n_params=10))
-    return WeightPerturbation("LinearPolicy", env, noise=noise, noise_kwargs=noise_kwargs(noise, 0.05), seed=0)
+    return WeightPerturbation(
+        "LinearPolicy",
+        env,
+        learning_rate=1.0,
+        noise=noise,
+        noise_kwargs=noise_kwargs(noise, 0.05),
+        n_perturbations=8,
+        baseline="value",
+        antithetic=False,
+        fitness_shaping="none",
+        seed=0,
+    )
 
 
 def cartpole_model(noise: str) -> WeightPerturbation:

@@ -57,6 +57,9 @@ def run(source: str, n_params: int, noise: bool, n_perturbations: int, n_updates
         learning_rate=1e-3,
         noise_kwargs=dict(sigma=SIGMA),
         n_perturbations=n_perturbations,
+        baseline="value",
+        antithetic=False,
+        fitness_shaping="none",
         seed=seed,
     )
     model.policy.set_flat_parameters(th.ones(n_params))

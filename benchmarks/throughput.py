@@ -98,7 +98,16 @@ TARGETS = {
 def run_wp(budget: int, env_id: str = "Pendulum-v1") -> tuple[int, int]:
     env = make_env(env_id)
     model = WeightPerturbation(
-        "LinearPolicy", env, n_perturbations=8, antithetic=True, baseline="none", learning_rate=0.01, seed=0
+        "LinearPolicy",
+        env,
+        n_perturbations=8,
+        antithetic=True,
+        baseline="none",
+        learning_rate=0.01,
+        noise_kwargs=dict(sigma=0.1),
+        fitness_shaping="none",
+        normalize_observations=False,
+        seed=0,
     )
     model.learn(budget)
     return steps_of(env), model._n_updates * CANDIDATES * EPISODE_STEPS

@@ -10,6 +10,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 import torch as th
+from gymnasium import spaces
 from stable_baselines3.common.base_class import BaseAlgorithm
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import BasePolicy
@@ -33,6 +34,15 @@ from sb3_wp.shaping import BASELINES, FITNESS_SHAPINGS, perturbation_weights
 
 SelfWeightPerturbation = TypeVar("SelfWeightPerturbation", bound="WeightPerturbation")
 
+#: The paper's update, Eq. 1 as it runs it, where the defaults differ: ``WeightPerturbation(..., **PAPER_UPDATE)``
+#: with the task's own ``learning_rate`` and ``sigma`` (the paper's studies and their configs give all four).
+PAPER_UPDATE: dict[str, Any] = {
+    "baseline": "value",
+    "antithetic": False,
+    "fitness_shaping": "none",
+    "normalize_observations": False,
+}
+
 
 class NonFiniteReturnError(RuntimeError):
     """A candidate's return was NaN or infinite; the update was not applied."""
@@ -52,27 +62,41 @@ class WeightPerturbation(BaseAlgorithm):
     In expectation (linear regime) ``E[Δw] = η Σ ∇R`` with ``Σ = E[z zᵀ]``: gradient ascent for
     isotropic noise, the natural gradient of the sampling distribution otherwise.
 
+    The defaults are not Eq. 1 as the paper runs it but what learns on a new task without tuning: antithetic
+    pairs with returns over their standard deviation (ARS's scale-free step), running observation statistics,
+    ``σ = 0.05`` and ``η = 0.8``, ARS's own step for these pairs. Measured on gymnasium's MuJoCo locomotion tasks
+    against sb3-contrib ARS's defaults at 3e5 env steps (docs/USAGE.md, "Defaults":
+    ``python -m experiments.defaults``, per-seed returns in ``docs/figures/defaults.json``). The paper's update is
+    :data:`PAPER_UPDATE`: ``fitness_shaping="none", antithetic=False, baseline="value",
+    normalize_observations=False``, with the task's own ``learning_rate`` and ``sigma``.
+
     Paper: J. W. Roberts and R. Tedrake, "Signal-to-Noise Ratio Analysis of Policy Gradient
     Algorithms", NIPS 2008.
 
     :param policy: the policy (``LinearPolicy``, ``MlpPolicy``, ``BarycentricPolicy``, ``SplinePolicy``
         or a :class:`~sb3_wp.policies.PerturbablePolicy` subclass)
     :param env: the environment to learn from (if registered in Gym, can be str)
-    :param learning_rate: step size ``η``, a positive float or a schedule of ``progress_remaining``
+    :param learning_rate: step size ``η``, a positive float or a schedule of ``progress_remaining``; the default
+        0.8 is ARS's default step (``2 α / ν`` with its ``α = 0.02``, ``ν = 0.05``) for ``"std"`` shaping of
+        antithetic pairs; with ``fitness_shaping="none"`` the step scales with the returns: choose it for the task
     :param noise: perturbation distribution: ``"gaussian"``, ``"shell"``, ``"reshaped"``, or an instance
-    :param noise_kwargs: keyword arguments of the named distribution (e.g. ``sigma``, ``radius``)
-    :param n_perturbations: distinct perturbations ``z`` per update
+    :param noise_kwargs: keyword arguments of the named distribution (e.g. ``sigma``, ``radius``); ``sigma``
+        defaults to :data:`~sb3_wp.distributions.DEFAULT_SIGMA` (0.05, ARS's ``delta_std``)
+    :param n_perturbations: distinct perturbations ``z`` per update (default 8, ARS's ``n_delta``: 16 candidates
+        with antithetic pairs, two rounds of an 8-env VecEnv)
     :param baseline: ``"value"`` (one unperturbed evaluation per update, ``b = R(w)``: the paper's
         SNR-optimal baseline), ``"moving_average"`` (exponential average of past updates' mean
-        candidate return) or ``"none"`` (``b = 0``)
+        candidate return) or ``"none"`` (``b = 0``, the default: antithetic pairs cancel any baseline, and
+        centred ranks ignore it; with ``antithetic=False`` and ``fitness_shaping`` ``"none"`` or ``"std"`` pick
+        ``"value"`` or ``"moving_average"``)
     :param baseline_momentum: weight of the past in the moving-average baseline, in [0, 1)
     :param antithetic: evaluate each perturbation in both signs, ``w ± z`` (``2 n_perturbations``
-        candidates); the baseline then cancels from the update exactly
+        candidates, the default); the baseline then cancels from the update exactly
     :param fitness_shaping: what the update weighs the perturbations by (:data:`~sb3_wp.shaping.FITNESS_SHAPINGS`),
         beyond the paper's Eq. 1 (ARS, evolution strategies):
 
         - ``"none"``: ``R_i - b`` (Eq. 1);
-        - ``"std"``: ``(R_i - b) / σ_R``, ``σ_R`` the standard deviation of the returns that enter the
+        - ``"std"`` (the default): ``(R_i - b) / σ_R``, ``σ_R`` the standard deviation of the returns that enter the
           update (ARS). Each update keeps Eq. 1's direction, so its SNR is unchanged; only its length
           is rescaled, an adaptive step size that makes one ``learning_rate`` work across reward scales
           (``σ_R`` comes from the same batch, so the step is not exactly linear in the returns; a batch
@@ -95,7 +119,10 @@ class WeightPerturbation(BaseAlgorithm):
         Eq. 1 in the normalised coordinates. The statistics are buffers of the policy, saved with it
         and applied by ``predict``. Needs a policy that takes ``normalize_observations`` (``LinearPolicy``,
         ``MlpPolicy``) and an env that is not a ``VecNormalize`` with ``norm_obs=True`` (which would
-        normalise twice, and update its statistics in the middle of an update)
+        normalise twice, and update its statistics in the middle of an update). ``"auto"`` (the default): on
+        where the policy takes it, the observation space is an unbounded ``Box`` (a bounded one states its
+        scale, and may hold constants that normalisation would zero), no ``VecNormalize`` normalises the
+        observations, and the evaluator reports every state; the model keeps the resolved bool
     :param n_eval_episodes: episodes per candidate; a candidate's return is their mean
     :param evaluator: back-end that runs the candidates: ``"vec_env"`` (the training VecEnv, step by step),
         ``"open_loop"`` (whole open-loop episodes in C threads), ``"ray"`` (Ray actors on every core or a
@@ -125,16 +152,16 @@ class WeightPerturbation(BaseAlgorithm):
         self,
         policy: str | type[PerturbablePolicy],
         env: GymEnv | str,
-        learning_rate: float | Schedule = 1.0,
+        learning_rate: float | Schedule = 0.8,
         noise: str | PerturbationDistribution = "gaussian",
         noise_kwargs: dict[str, Any] | None = None,
         n_perturbations: int = 8,
-        baseline: str = "value",
+        baseline: str = "none",
         baseline_momentum: float = 0.9,
-        antithetic: bool = False,
-        fitness_shaping: str = "none",
+        antithetic: bool = True,
+        fitness_shaping: str = "std",
         n_top: int | None = None,
-        normalize_observations: bool = False,
+        normalize_observations: bool | str = "auto",
         n_eval_episodes: int = 1,
         evaluator: str | type[CandidateEvaluator] | None = None,
         evaluator_kwargs: dict[str, Any] | None = None,
@@ -167,8 +194,8 @@ class WeightPerturbation(BaseAlgorithm):
             _check_positive_int(n_top, "n_top")
             if n_top > n_perturbations:
                 raise ValueError(f"n_top must be at most n_perturbations = {n_perturbations}, got {n_top}")
-        if not isinstance(normalize_observations, bool):
-            raise ValueError(f"normalize_observations must be a bool, got {normalize_observations!r}")
+        if not (isinstance(normalize_observations, bool) or normalize_observations == "auto"):
+            raise ValueError(f"normalize_observations must be a bool or 'auto', got {normalize_observations!r}")
         if noise_kwargs is not None and not isinstance(noise_kwargs, dict):
             raise ValueError(f"noise_kwargs must be a dict or None, got {noise_kwargs!r}")
         if evaluator is not None and evaluator_class is not None:
@@ -216,6 +243,8 @@ class WeightPerturbation(BaseAlgorithm):
         # (rl_zoo3's enjoy loads with learning_rate=0.0 to say the model will not train).
         self._setup_lr_schedule()
         self.set_random_seed(self.seed)
+        if self.normalize_observations == "auto":
+            self.normalize_observations = self._normalizes_by_default()
         self._check_policy_kwargs()
         if self.env is not None:
             # Stored with the user's kwargs, so that a saved model rebuilds the same policy without its env.
@@ -232,6 +261,23 @@ class WeightPerturbation(BaseAlgorithm):
         self.distribution.setup(self.policy.n_params)
         self.rng = TorchRNG(self.seed)
         self.evaluator: CandidateEvaluator | None = None
+
+    def _normalizes_by_default(self) -> bool:
+        """
+        ``normalize_observations="auto"``: normalise where the policy can, the observation space leaves the scale
+        open (an unbounded ``Box``: a bounded one states the scale, and may hold constants, such as the bowl's
+        ``[1.0]``, that normalisation would zero), nothing else normalises the observations (``VecNormalize``), and
+        the evaluator reports every state (Ray and open-loop back-ends replay whole episodes).
+        """
+        if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, PerturbablePolicy)):
+            return False  # _check_policy_kwargs names what is accepted
+        takes_it = "normalize_observations" in inspect.signature(self.policy_class.__init__).parameters
+        space = self.observation_space
+        unbounded = isinstance(space, spaces.Box) and not np.isfinite([space.low, space.high]).all()
+        normalizer = None if self.env is None else unwrap_vec_normalize(self.env)
+        normalized = normalizer is not None and normalizer.norm_obs
+        every_step = self.evaluator_class is None or resolve_evaluator(self.evaluator_class).reports_every_step
+        return takes_it and unbounded and not normalized and every_step
 
     def _check_policy_kwargs(self) -> None:
         if not (isinstance(self.policy_class, type) and issubclass(self.policy_class, PerturbablePolicy)):

@@ -26,6 +26,9 @@ sb3_wp/QuadraticBowl-v0:
   noise_kwargs: "dict(sigma=0.1)"
   n_perturbations: 8
   baseline: value
+  antithetic: false
+  fitness_shaping: none
+  normalize_observations: false
 
 # The cart-pole swing-up (docs/RESULTS.md, "Cart-pole swing-up"; the studies' SWINGUP_CONFIG): the
 # barycentric policy on a 2 x 8 x 2 x 9 grid (288 parameters), sigma = 0.3, rate = 0.05 / sigma^2 (the
@@ -43,6 +46,9 @@ sb3_wp/CartPoleSwingUp-v0: &cartpole_swingup
   noise_kwargs: "dict(sigma=0.3)"
   n_perturbations: 16
   baseline: value
+  antithetic: false
+  fitness_shaping: none
+  normalize_observations: false
   policy_kwargs: "dict(low=[-2.0, 0.0, -4.0, -10.0], high=[2.0, 2 * np.pi, 4.0, 10.0], n_points=[2, 8, 2, 9], periodic=[False, True, False, False])"
 
 # The same task with the end stops ending the episode: v0's entry (docs/RESULTS.md, "Cart-pole swing-up
@@ -61,6 +67,9 @@ sb3_wp/FlappingPlate-v0:
   noise_kwargs: "dict(sigma=0.05)"
   n_perturbations: 4
   baseline: value
+  antithetic: false
+  fitness_shaping: none
+  normalize_observations: false
   policy_kwargs: "dict(initial_parameters=[0.9, 0.9, 0.9, 0.9, 0.9])"
 
 # Sanity check on a gymnasium task. Tuned: `sb3-wp train --algo wp --env Pendulum-v1 -optimize
@@ -79,6 +88,9 @@ Pendulum-v1:
   noise_kwargs: "dict(sigma=0.012)"
   n_perturbations: 4
   baseline: value
+  antithetic: false
+  fitness_shaping: none
+  normalize_observations: false
 
 # Sanity check on a gymnasium MuJoCo task, linear policy. Tuned: `sb3-wp train --algo wp --env
 # InvertedPendulum-v5 -optimize --n-trials 30 -n 30000 --n-evaluations 2 --seed 0` (TPE, 2-core
@@ -92,6 +104,9 @@ InvertedPendulum-v5:
   noise_kwargs: "dict(sigma=0.52)"
   n_perturbations: 8
   baseline: moving_average
+  antithetic: false
+  fitness_shaping: none
+  normalize_observations: false
 
 # The gymnasium MuJoCo locomotion suite, linear policy, the same observation normalisation as
 # rl_zoo3's ARS entries (none on Swimmer), done the way random search needs it. The update's knobs of
@@ -130,6 +145,7 @@ Hopper-v5:
   noise: reshaped
   noise_kwargs: "dict(sigma=0.161)"
   n_perturbations: 32
+  antithetic: false
   fitness_shaping: centered_ranks
   baseline: none
 

@@ -8,6 +8,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from sb3_wp import WeightPerturbation
+from sb3_wp.algorithm import PAPER_UPDATE
 from sb3_wp.distributions import NOISE_REGISTRY
 
 DRIFT_ENV = "tests/Drift-v0"  # tests/conftest.py registers it
@@ -53,7 +54,7 @@ def test_every_policy_noise_and_env_count(policy, noise, n_envs, steps_taken):
 
 def test_learn_stops_at_first_update_boundary_after_budget():
     # Bowl episodes are one step; 5 candidates (4 + value) on 1 env = 5 steps per update.
-    model = WeightPerturbation("LinearPolicy", make_bowl(1), n_perturbations=4, seed=0)
+    model = WeightPerturbation("LinearPolicy", make_bowl(1), n_perturbations=4, seed=0, **PAPER_UPDATE)
     model.learn(23)
     assert model.num_timesteps == 25
     assert model._n_updates == 5
@@ -62,7 +63,7 @@ def test_learn_stops_at_first_update_boundary_after_budget():
 def test_idle_subenvs_are_counted(steps_taken):
     # 5 one-step jobs on 3 envs: two vector steps, the second with one sub-env idle.
     env = make_bowl(3)
-    model = WeightPerturbation("LinearPolicy", env, n_perturbations=4, seed=0)
+    model = WeightPerturbation("LinearPolicy", env, n_perturbations=4, seed=0, **PAPER_UPDATE)
     model.learn(1)
     assert model.num_timesteps == 6 == steps_taken(env)
 
@@ -143,7 +144,14 @@ def test_update_is_paper_equation_one(baseline, antithetic):
 
     env = make_bowl(2, n_params=4)
     model = WeightPerturbation(
-        "LinearPolicy", env, learning_rate=3.0, n_perturbations=5, baseline=baseline, antithetic=antithetic, seed=2
+        "LinearPolicy",
+        env,
+        learning_rate=3.0,
+        n_perturbations=5,
+        baseline=baseline,
+        antithetic=antithetic,
+        fitness_shaping="none",
+        seed=2,
     )
     model.policy.load_from_vector(np.ones(4))
     recorder = Record()
@@ -203,6 +211,7 @@ def test_mean_update_is_proportional_to_gradient_monte_carlo():
         noise_kwargs=dict(sigma=sigma),
         n_perturbations=511,
         seed=4,
+        **PAPER_UPDATE,
     )
     w = np.array([1.0, -0.5, 0.25, 2.0])
     updates = []
@@ -219,7 +228,9 @@ def test_mean_update_is_proportional_to_gradient_monte_carlo():
 
 def test_wp_cuts_bowl_cost_by_90_percent():
     env = make_bowl(4, n_params=10)
-    model = WeightPerturbation("LinearPolicy", env, learning_rate=10.0, noise_kwargs=dict(sigma=0.1), seed=0)
+    model = WeightPerturbation(
+        "LinearPolicy", env, learning_rate=10.0, noise_kwargs=dict(sigma=0.1), seed=0, **PAPER_UPDATE
+    )
     model.policy.load_from_vector(np.ones(10))
     bowl = env.envs[0].unwrapped
     start = bowl.cost(model.policy.parameters_to_vector())
@@ -272,7 +283,9 @@ def test_learning_rate_schedule_is_followed():
         def _on_rollout_end(self):
             rates.append((self.model._current_progress_remaining, self.locals["learning_rate"]))
 
-    model = WeightPerturbation("LinearPolicy", make_bowl(1), learning_rate=lambda p: 2.0 * p + 0.1, seed=0)
+    model = WeightPerturbation(
+        "LinearPolicy", make_bowl(1), learning_rate=lambda p: 2.0 * p + 0.1, seed=0, **PAPER_UPDATE
+    )
     model.learn(90, callback=Record())
     assert len(rates) == 10
     for progress, rate in rates:
@@ -308,7 +321,9 @@ def test_noise_schedule_follows_the_steps_taken(noise, noise_kwargs, scale, step
             seen.append((self.steps_before, scale(self.locals["perturbations"])))
 
     env = make_bowl(1, n_params=400)
-    model = WeightPerturbation("LinearPolicy", env, noise=noise, noise_kwargs=noise_kwargs, n_perturbations=4, seed=0)
+    model = WeightPerturbation(
+        "LinearPolicy", env, noise=noise, noise_kwargs=noise_kwargs, n_perturbations=4, seed=0, **PAPER_UPDATE
+    )
     model.learn(total, callback=Record())
     assert len(seen) == total // 5
     for steps_before, measured in seen:
@@ -324,10 +339,10 @@ def _bowl_envs(n_envs):
 @pytest.mark.parametrize(
     ("kwargs", "n_episodes"),
     [
-        (dict(n_perturbations=1, baseline="none"), 1),
+        (dict(n_perturbations=1, antithetic=False, baseline="none"), 1),
         (dict(n_perturbations=1, antithetic=True, baseline="none"), 2),
-        (dict(n_perturbations=1, baseline="value"), 2),
-        (dict(n_perturbations=1, baseline="none", n_eval_episodes=3), 3),
+        (dict(n_perturbations=1, antithetic=False, baseline="value"), 2),
+        (dict(n_perturbations=1, antithetic=False, baseline="none", n_eval_episodes=3), 3),
     ],
 )
 def test_sub_envs_without_a_candidate_are_named_in_a_warning(kwargs, n_episodes):

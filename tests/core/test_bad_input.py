@@ -7,7 +7,7 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_wp import WeightPerturbation
-from sb3_wp.algorithm import NonFiniteReturnError
+from sb3_wp.algorithm import PAPER_UPDATE, NonFiniteReturnError
 from sb3_wp.envs import QuadraticBowlEnv
 
 
@@ -132,7 +132,7 @@ class NaNAfter(gym.Wrapper):
 
 def test_nan_return_raises_names_candidate_and_keeps_last_good_weights(tmp_path):
     env = make_vec_env(lambda: NaNAfter(QuadraticBowlEnv(n_params=3), after=12), n_envs=1)
-    model = WeightPerturbation("LinearPolicy", env, n_perturbations=3, seed=0)
+    model = WeightPerturbation("LinearPolicy", env, n_perturbations=3, seed=0, **PAPER_UPDATE)
     model.policy.load_from_vector(np.ones(3))
     with pytest.raises(NonFiniteReturnError, match=r"update 4; the update was not applied") as error:
         model.learn(1_000)
@@ -148,7 +148,7 @@ def test_nan_return_raises_names_candidate_and_keeps_last_good_weights(tmp_path)
 
 def test_nan_in_a_perturbed_candidate_is_named():
     env = make_vec_env(lambda: NaNAfter(QuadraticBowlEnv(n_params=3), after=2), n_envs=1)
-    model = WeightPerturbation("LinearPolicy", env, n_perturbations=3, seed=0)
+    model = WeightPerturbation("LinearPolicy", env, n_perturbations=3, seed=0, **PAPER_UPDATE)
     with pytest.raises(NonFiniteReturnError, match="candidate 2 returned nan during update 1"):
         model.learn(100)
 

@@ -13,6 +13,7 @@ from stable_baselines3.common.vec_env import VecNormalize
 
 from experiments.swingup import FINE_GRID_CONFIG, SWINGUP_CONFIG, evaluate_swingup
 from sb3_wp import WeightPerturbation
+from sb3_wp.algorithm import PAPER_UPDATE
 from sb3_wp.envs.wrappers import angle_as_cos_sin
 from sb3_wp.policies import BarycentricPolicy
 
@@ -308,7 +309,9 @@ def test_the_default_grid_learns_to_swing_the_pole_up():
     # declared grid. Within 8 updates (27 200 steps; every one of seeds 0-6 did) the unperturbed policy
     # swings the pole from hanging to within the env's upright tolerance. 22.5 s, niced, at a load average of 9
     # on the 2-core container.
-    hyperparameters = {key: SWINGUP_CONFIG[key] for key in ("learning_rate", "noise_kwargs", "n_perturbations")}
+    hyperparameters = {
+        key: SWINGUP_CONFIG[key] for key in ("learning_rate", "noise_kwargs", "n_perturbations", *PAPER_UPDATE)
+    }
     env = make_vec_env(CARTPOLE, n_envs=SWINGUP_CONFIG["n_envs"], seed=0)
     model = WeightPerturbation("BarycentricPolicy", env, seed=0, **hyperparameters)
     assert model.policy.n_points == [5, 5, 5, 5]

@@ -12,6 +12,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from sb3_wp import WeightPerturbation, snr
+from sb3_wp.algorithm import PAPER_UPDATE
 from sb3_wp.callbacks import SNRCallback
 from sb3_wp.distributions import PerturbationDistribution, ReshapedGaussianPerturbation, ShellPerturbation
 
@@ -26,8 +27,10 @@ def bowl_model(n_params, n_perturbations, noise_std=0.0, matrix="identity", anti
         seed=0,
         env_kwargs=dict(n_params=n_params, noise_std=noise_std, matrix=matrix),
     )
-    kwargs = {"noise_kwargs": dict(sigma=SIGMA), "learning_rate": 1e-3, "seed": 0, **kwargs}
-    model = WeightPerturbation("LinearPolicy", env, n_perturbations=n_perturbations, antithetic=antithetic, **kwargs)
+    # The paper's update (value baseline, unshaped), the one the closed forms describe.
+    kwargs = {**PAPER_UPDATE, "noise_kwargs": dict(sigma=SIGMA), "learning_rate": 1e-3, "seed": 0, **kwargs}
+    kwargs["antithetic"] = antithetic
+    model = WeightPerturbation("LinearPolicy", env, n_perturbations=n_perturbations, **kwargs)
     model.policy.set_flat_parameters(th.ones(n_params))
     return model, n_candidates
 
@@ -311,7 +314,7 @@ class SNRHistoryWatcher(BaseCallback):
 def test_a_short_run_logs_online_and_flushes_its_last_partial_window(tmp_path):
     # Pendulum with 16 updates: far fewer than the default window of 50 scored updates.
     env = make_vec_env("Pendulum-v1", n_envs=9, seed=0)
-    model = WeightPerturbation("LinearPolicy", env, seed=0, tensorboard_log=str(tmp_path))
+    model = WeightPerturbation("LinearPolicy", env, seed=0, tensorboard_log=str(tmp_path), **PAPER_UPDATE)
     callback = SNRCallback()
     model.learn(16 * 9 * 200, callback=callback)
     assert model._n_updates == 16

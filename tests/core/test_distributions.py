@@ -90,12 +90,12 @@ def test_default_shell_radius_is_the_gaussian_expected_length(n_params):
 
 
 def test_defaults_are_the_documented_scale():
-    # sigma = 0.1 for every distribution; the shell's radius is then the Gaussian's E|z|.
+    # sigma = 0.05 for every distribution (ARS's delta_std); the shell's radius is then the Gaussian's E|z|.
     gaussian, shell = GaussianPerturbation(), ShellPerturbation()
     for distribution in (gaussian, shell):
         distribution.setup(5)
-    assert gaussian.sigma == gaussian.noise_scale == 0.1
-    assert shell.radius == pytest.approx(0.1 * stats.chi(5).mean(), rel=1e-12)
+    assert gaussian.sigma == gaussian.noise_scale == 0.05
+    assert shell.radius == pytest.approx(0.05 * stats.chi(5).mean(), rel=1e-12)
 
 
 def test_a_state_without_progress_loads_at_the_start_of_training():

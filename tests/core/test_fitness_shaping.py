@@ -9,6 +9,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_wp import WeightPerturbation
+from sb3_wp.algorithm import PAPER_UPDATE
 from sb3_wp.evaluation import VecEnvEvaluator
 
 N_PARAMS, N_PERTURBATIONS, LEARNING_RATE = 4, 6, 0.3
@@ -47,7 +48,8 @@ def one_update(**kwargs):
         learning_rate=LEARNING_RATE,
         evaluator_class=RecordingEvaluator,
         seed=1,
-        **kwargs,
+        # The paper's update but for the options under test: the recomputations below start from Eq. 1.
+        **{**PAPER_UPDATE, **kwargs},
     )
     model.policy.set_flat_parameters(th.ones(N_PARAMS))
     model.learn(1)
@@ -111,7 +113,7 @@ def test_shaped_updates_do_not_depend_on_the_reward_scale(fitness_shaping):
 
 def test_unshaped_updates_do_depend_on_the_reward_scale():
     def trained(reward_scale):
-        model = WeightPerturbation("LinearPolicy", bowl(reward_scale), learning_rate=0.05, seed=0)
+        model = WeightPerturbation("LinearPolicy", bowl(reward_scale), learning_rate=0.05, seed=0, **PAPER_UPDATE)
         model.policy.set_flat_parameters(th.ones(N_PARAMS))
         model.learn(90)
         return model.policy.parameters_to_vector()
@@ -123,7 +125,7 @@ def test_unshaped_updates_do_depend_on_the_reward_scale():
     ("kwargs", "match"),
     [
         (dict(fitness_shaping="rank"), "fitness_shaping must be one of"),
-        (dict(n_top=2), "n_top selects antithetic pairs"),
+        (dict(antithetic=False, n_top=2), "n_top selects antithetic pairs"),
         (dict(antithetic=True, n_top=0), "n_top must be an integer >= 1"),
         (dict(antithetic=True, n_top=7), "n_top must be at most n_perturbations = 6"),
         (dict(antithetic=True, n_top=2.0), "n_top must be an integer"),

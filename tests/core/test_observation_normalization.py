@@ -9,6 +9,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import VecNormalize
 
 from sb3_wp import WeightPerturbation
+from sb3_wp.algorithm import PAPER_UPDATE
 from sb3_wp.zoo import train
 
 
@@ -17,7 +18,15 @@ def pendulum(n_envs=5):
 
 
 def normalized_model(env=None, **kwargs):
-    kwargs = {"normalize_observations": True, "n_perturbations": 4, "learning_rate": 0.05, "seed": 0, **kwargs}
+    # The paper's update, 5 candidates (4 + the value rollout) per update, with the normalisation on.
+    kwargs = {
+        **PAPER_UPDATE,
+        "normalize_observations": True,
+        "n_perturbations": 4,
+        "learning_rate": 0.05,
+        "seed": 0,
+        **kwargs,
+    }
     return WeightPerturbation("LinearPolicy", env or pendulum(), **kwargs)
 
 

@@ -163,7 +163,16 @@ def test_mean_update_on_a_linear_cost_is_the_natural_gradient():
     env = make_vec_env("sb3_wp/QuadraticBowl-v0", n_envs=67, seed=0, env_kwargs=dict(n_params=4, matrix=matrix))
     noise_kwargs = dict(sigma=sigma, start_after=0, gradient_estimate=estimate)
     model = WeightPerturbation(
-        "LinearPolicy", env, learning_rate, "reshaped", noise_kwargs, n_perturbations, antithetic=True, seed=3
+        "LinearPolicy",
+        env,
+        learning_rate,
+        "reshaped",
+        noise_kwargs,
+        n_perturbations,
+        baseline="value",
+        antithetic=True,
+        fitness_shaping="none",
+        seed=3,
     )
     model.policy.set_flat_parameters(th.as_tensor(start))
     updates = []
@@ -378,7 +387,7 @@ def test_boundary_values_are_accepted():
     np.testing.assert_allclose(optimal_variances(np.array([3.0]), 2.0, 0.5), [2.0])
     for solver in SOLVERS:
         np.testing.assert_allclose(optimal_variances(np.array([1.0, 2.0]), 2.0, 1.0, solver=solver), [1.0, 1.0])
-    distribution = ReshapedGaussianPerturbation(momentum=0.0, start_after=0, min_variance_ratio=1.0)
+    distribution = ReshapedGaussianPerturbation(sigma=0.1, momentum=0.0, start_after=0, min_variance_ratio=1.0)
     distribution.setup(3)
     fake_update(distribution, np.array([1.0, 0.0, 0.0]))
     np.testing.assert_allclose(distribution.variances().numpy(), np.full(3, 0.01))

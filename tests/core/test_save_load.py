@@ -41,7 +41,15 @@ def test_resume_is_bitwise_identical_to_uninterrupted_run(tmp_path, noise, noise
 
     # The moving average is state carried across updates: a resume must restore it, not restart it.
     n_perturbations = 5 if baseline == "value" else 6
-    kwargs = dict(noise=noise, n_perturbations=n_perturbations, baseline=baseline, learning_rate=2.0, seed=3)
+    kwargs = dict(
+        noise=noise,
+        n_perturbations=n_perturbations,
+        baseline=baseline,
+        antithetic=False,
+        fitness_shaping="none",
+        learning_rate=2.0,
+        seed=3,
+    )
     # 6 candidates on 2 envs: 6 env steps per update, so 60 and 60 + 42 are update boundaries.
     straight = WeightPerturbation("LinearPolicy", bowl(), **kwargs)
     straight.learn(102)

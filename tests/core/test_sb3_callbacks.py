@@ -15,6 +15,8 @@ from stable_baselines3.common.callbacks import (
 from stable_baselines3.common.env_util import make_vec_env
 
 from sb3_wp import WeightPerturbation
+from sb3_wp.algorithm import PAPER_UPDATE
+from sb3_wp.distributions import DEFAULT_SIGMA
 
 
 def pendulum(n_envs=2):
@@ -59,7 +61,7 @@ def test_callback_false_stops_training_at_once(steps_taken):
 
 
 def test_callback_order_and_n_calls():
-    model = WeightPerturbation("LinearPolicy", pendulum(1), n_perturbations=2, seed=0)
+    model = WeightPerturbation("LinearPolicy", pendulum(1), n_perturbations=2, seed=0, **PAPER_UPDATE)
     callback = CountingCallback()
     model.learn(600, callback=callback)
     events = callback.events
@@ -118,7 +120,7 @@ def test_stop_on_max_episodes():
 
 def test_every_n_timesteps_and_callback_list():
     inner = CountingCallback()
-    model = WeightPerturbation("LinearPolicy", pendulum(2), seed=0)
+    model = WeightPerturbation("LinearPolicy", pendulum(2), seed=0, **PAPER_UPDATE)
     model.learn(1_800, callback=CallbackList([EveryNTimesteps(n_steps=400, callback=inner), CountingCallback()]))
     assert model.num_timesteps == 2_000  # 9 episodes of 200 steps on 2 envs: 5 rounds
     assert inner.n_calls == 5
@@ -159,7 +161,7 @@ def test_tensorboard_scalars(tmp_path):
     lengths = [event.value for event in accumulator.Scalars("rollout/ep_len_mean")]
     assert lengths and all(length == pytest.approx(200) for length in lengths)
     noise_scale = [event.value for event in accumulator.Scalars("train/noise_scale")]
-    assert noise_scale == pytest.approx([0.1] * len(noise_scale))
+    assert noise_scale == pytest.approx([DEFAULT_SIGMA] * len(noise_scale))
     # A second run in the same folder gets the next index, as SB3 numbers them.
     WeightPerturbation("LinearPolicy", pendulum(2), tensorboard_log=str(tmp_path), seed=0).learn(600)
     assert (tmp_path / "WeightPerturbation_2").is_dir()

@@ -6,6 +6,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
 from sb3_wp import WeightPerturbation
+from sb3_wp.algorithm import PAPER_UPDATE
 from sb3_wp.envs import FlappingPlateEnv
 from sb3_wp.evaluation import OpenLoopEvaluator, VecEnvEvaluator, make_evaluator
 from sb3_wp.policies import LinearPolicy, SplinePolicy, smoothed_square_wave
@@ -120,6 +121,7 @@ def test_wp_learns_the_same_through_both_paths():
             evaluator_class=evaluator_class,
             policy_kwargs=dict(initial_parameters=smoothed_square_wave()),
             seed=3,
+            **PAPER_UPDATE,
         )
         model.learn(2 * 3 * 600)
         models.append(model)

@@ -17,7 +17,8 @@ from stable_baselines3.common.evaluation import evaluate_policy
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 from sb3_wp import WeightPerturbation
-from sb3_wp.distributions import ShellPerturbation
+from sb3_wp.algorithm import PAPER_UPDATE
+from sb3_wp.distributions import DEFAULT_SIGMA, ShellPerturbation
 from sb3_wp.zoo import (
     CONFIG_DIR,
     DEFAULT_ENTRY,
@@ -45,6 +46,8 @@ PENDULUM_CONFIG = {
     "noise": "shell",
     "noise_kwargs": "dict(sigma=0.05)",
     "n_perturbations": 2,
+    # The unperturbed rollout and one candidate per perturbation, as the step counts below assume.
+    **PAPER_UPDATE,
 }
 
 
@@ -294,9 +297,9 @@ def test_train_on_an_env_without_an_entry_trains_the_defaults_and_says_so(tmp_pa
     assert code == 0
     expected = (
         f"no wp.yml entry for {NO_ENTRY_ENV}: training its 'default' entry, WeightPerturbation's defaults (policy "
-        "LinearPolicy, n_timesteps 1e+06, learning_rate 1, noise gaussian, noise_kwargs {'sigma': 0.1}, "
-        "n_perturbations 8, baseline value, antithetic False, fitness_shaping none, n_top None, "
-        "normalize_observations False, n_eval_episodes 1)"
+        "LinearPolicy, n_timesteps 1e+06, learning_rate 0.8, noise gaussian, noise_kwargs {'sigma': 0.05}, "
+        "n_perturbations 8, baseline none, antithetic True, fitness_shaping std, n_top None, "
+        "normalize_observations auto, n_eval_episodes 1)"
     )
     assert capsys.readouterr().out.splitlines().count(expected) == 1
     # The model trained is the one WeightPerturbation builds with nothing but a policy and an env.
@@ -305,7 +308,7 @@ def test_train_on_an_env_without_an_entry_trains_the_defaults_and_says_so(tmp_pa
     for name in UPDATE_ARGUMENTS:
         assert getattr(trained, name) == getattr(reference, name), name
     assert type(trained.policy) is type(reference.policy) and trained.n_envs == 1
-    assert trained.distribution.noise_scale == reference.distribution.noise_scale == 0.1
+    assert trained.distribution.noise_scale == reference.distribution.noise_scale == DEFAULT_SIGMA
 
 
 @pytest.mark.parametrize("algo, env_id", list(packaged_entries()))
@@ -424,8 +427,14 @@ def test_packaged_swingup_entry_trains_on_the_rollout_vec_env(tmp_path):
 
 
 def test_a_short_zoo_run_logs_the_snr_online(tmp_path):
-    # The first-hour case: Pendulum, 30 000 steps (16 updates), the callback with its defaults.
-    entry = {"n_timesteps": 30_000, "policy": "LinearPolicy", "callback": "sb3_wp.callbacks.SNRCallback"}
+    # The first-hour case: Pendulum, 30 000 steps (16 updates of the paper's 9 rollouts), the callback with its
+    # defaults.
+    entry = {
+        "n_timesteps": 30_000,
+        "policy": "LinearPolicy",
+        "callback": "sb3_wp.callbacks.SNRCallback",
+        **PAPER_UPDATE,
+    }
     config = write_config(tmp_path, {"Pendulum-v1": entry})
     code = train(
         ["--env", "Pendulum-v1", "-conf", str(config), "-f", str(tmp_path / "logs"), "-tb", str(tmp_path / "tb"),
