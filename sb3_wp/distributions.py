@@ -42,10 +42,6 @@ WEIGHTED_SUM_ROWS = 64
 #: (the paper's momentum) or the whitened updates ``Σ⁻¹ Δw``.
 RESHAPING_ESTIMATORS = ("momentum", "whitened")
 
-#: The distributions' default standard deviation per parameter, sb3-contrib ARS's ``delta_std``:
-#: ``WeightPerturbation``'s default noise (its docstring gives the measurements behind it).
-DEFAULT_SIGMA = 0.05
-
 
 def check_positive(value: Any, name: str) -> float:
     """
@@ -242,7 +238,8 @@ class PerturbationDistribution(ABC):
         Called after every weight-perturbation update; stateless distributions ignore it.
 
         :param update: the update ``Δw`` just applied, shape ``(n_params,)``
-        :param perturbations: the perturbations behind it, shape ``(n_candidates, n_params)``
+        :param perturbations: the perturbations behind it, shape ``(n_candidates, n_params)``: a tensor, or for
+            seed-based candidates a :class:`~sb3_wp.evaluation.base.KeptPerturbations`, whose ``numpy()`` rebuilds them
         :param returns: the candidates' returns, shape ``(n_candidates,)``
         :param baseline: the baseline subtracted from the returns
         """
@@ -281,7 +278,7 @@ class GaussianPerturbation(PerturbationDistribution):
         ``progress_remaining``
     """
 
-    def __init__(self, sigma: float | Schedule = DEFAULT_SIGMA) -> None:
+    def __init__(self, sigma: float | Schedule = 0.1) -> None:
         super().__init__()
         self.sigma_schedule = as_schedule(sigma, "sigma")
 
@@ -319,7 +316,7 @@ class ShellPerturbation(PerturbationDistribution):
     :param sigma: standard deviation of the matched Gaussian, used only when ``radius`` is None
     """
 
-    def __init__(self, radius: float | Schedule | None = None, sigma: float | Schedule = DEFAULT_SIGMA) -> None:
+    def __init__(self, radius: float | Schedule | None = None, sigma: float | Schedule = 0.1) -> None:
         super().__init__()
         self.radius_schedule = None if radius is None else as_schedule(radius, "radius")
         self.sigma_schedule = as_schedule(sigma, "sigma")
@@ -456,7 +453,7 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
 
     def __init__(
         self,
-        sigma: float | Schedule = DEFAULT_SIGMA,
+        sigma: float | Schedule = 0.1,
         momentum: float = 0.9,
         start_after: int = 8,
         min_variance_ratio: float = 0.05,

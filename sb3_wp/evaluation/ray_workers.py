@@ -337,9 +337,10 @@ class RayEvaluator(CandidateEvaluator):
             num_cpus=1, max_restarts=max_restarts, max_task_retries=max_restarts
         )
         policy_parameters = policy._get_constructor_parameters()
-        self.noise_table = NoiseTable(noise_table_size)
-        # Kept, so that a restarted worker reads the same table.
-        self._noise_ref = ray.put(self.noise_table.noise)
+        # The reference is kept, so that a restarted worker reads the same table; the driver reads it from the
+        # object store too, without a copy of its own.
+        self._noise_ref = ray.put(NoiseTable(noise_table_size).noise)
+        self.noise_table = NoiseTable.from_array(ray.get(self._noise_ref))
         self.workers = [
             actor.remote(make_env, envs_per_worker, type(policy), policy_parameters, self._noise_ref)
             for _ in range(num_workers)
