@@ -42,6 +42,10 @@ WEIGHTED_SUM_ROWS = 64
 #: (the paper's momentum) or the whitened updates ``Σ⁻¹ Δw``.
 RESHAPING_ESTIMATORS = ("momentum", "whitened")
 
+#: The distributions' default standard deviation per parameter, sb3-contrib ARS's ``delta_std``:
+#: ``WeightPerturbation``'s default noise (its docstring gives the measurements behind it).
+DEFAULT_SIGMA = 0.05
+
 
 def check_positive(value: Any, name: str) -> float:
     """
@@ -278,7 +282,7 @@ class GaussianPerturbation(PerturbationDistribution):
         ``progress_remaining``
     """
 
-    def __init__(self, sigma: float | Schedule = 0.1) -> None:
+    def __init__(self, sigma: float | Schedule = DEFAULT_SIGMA) -> None:
         super().__init__()
         self.sigma_schedule = as_schedule(sigma, "sigma")
 
@@ -316,7 +320,7 @@ class ShellPerturbation(PerturbationDistribution):
     :param sigma: standard deviation of the matched Gaussian, used only when ``radius`` is None
     """
 
-    def __init__(self, radius: float | Schedule | None = None, sigma: float | Schedule = 0.1) -> None:
+    def __init__(self, radius: float | Schedule | None = None, sigma: float | Schedule = DEFAULT_SIGMA) -> None:
         super().__init__()
         self.radius_schedule = None if radius is None else as_schedule(radius, "radius")
         self.sigma_schedule = as_schedule(sigma, "sigma")
@@ -453,7 +457,7 @@ class ReshapedGaussianPerturbation(GaussianPerturbation):
 
     def __init__(
         self,
-        sigma: float | Schedule = 0.1,
+        sigma: float | Schedule = DEFAULT_SIGMA,
         momentum: float = 0.9,
         start_after: int = 8,
         min_variance_ratio: float = 0.05,
