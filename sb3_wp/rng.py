@@ -99,5 +99,6 @@ class NoiseTable:
             if coefficient == 0:
                 continue
             row = self.noise[offset : offset + n_params].astype(np.float64)
-            total += (coefficient / math.sqrt(row @ row) if unit_rows else coefficient) * row
+            # einsum, not BLAS's dot: beside torch's threads, a thousand small BLAS calls measured 5-10x slower.
+            total += (coefficient / math.sqrt(np.einsum("i,i->", row, row)) if unit_rows else coefficient) * row
         return th.from_numpy(total)
