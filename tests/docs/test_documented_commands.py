@@ -101,6 +101,14 @@ TINY: dict[str, dict] = {
     "python -m benchmarks.demo": {"--repeats": "1", "--timesteps": "3400"},
     "python -m benchmarks.snr_estimators": {"--seeds": "2", "--updates": "20"},
     "python -m benchmarks.ray": {"--repeats": "1", "--updates": "2"},
+    # One env, one seed, one update of each variant (ARS's included), one evaluation episode.
+    "python -m experiments.defaults": {
+        "--envs": "Hopper-v5",
+        "--seeds": "1",
+        "--timesteps": "1",
+        "--eval-episodes": "1",
+        **dict.fromkeys(("--out", "--variants", "--resume"), KEEP),
+    },
     # The dashboard's fixed port would collide with any other Ray on the machine.
     "ray start": {"--head": KEEP, "--port": FREE_PORT, "--num-cpus": "3", "--include-dashboard": "false"},
     "ray get-auth-token": {},
