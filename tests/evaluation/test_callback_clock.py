@@ -14,6 +14,7 @@ from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
 from sb3_wp.evaluation import OpenLoopEvaluator, VecEnvEvaluator
 from sb3_wp.evaluation.ray_workers import RayEvaluator
+from sb3_wp.rng import NoiseTable
 from sb3_wp.zoo import train
 
 PLATE = "sb3_wp/FlappingPlate-v0"
@@ -145,7 +146,15 @@ def local_ray():
     ray.shutdown()
 
 
-def test_ray_fires_callbacks_at_the_env_steps_of_the_local_loop(local_ray, tmp_path):
+@pytest.fixture
+def seeded_local_loop(monkeypatch):
+    """The local evaluators read their candidates from a table equal to the Ray evaluator's (one seed per update)."""
+    table = NoiseTable()
+    for evaluator in (VecEnvEvaluator, OpenLoopEvaluator):
+        monkeypatch.setattr(evaluator, "noise_table", table)
+
+
+def test_ray_fires_callbacks_at_the_env_steps_of_the_local_loop(local_ray, seeded_local_loop, tmp_path):
     # 8 jobs per update (7 perturbations and the value rollout) on 4 sub-envs, or on 2 workers with 2 each.
     config = {key: value for key, value in SWINGUP_CONFIG.items() if key not in ENV_KEYS}
     config["n_perturbations"] = 7
@@ -164,7 +173,9 @@ def test_ray_fires_callbacks_at_the_env_steps_of_the_local_loop(local_ray, tmp_p
     assert len(clocks[None]["evaluations"]) == total_timesteps // EVAL_EVERY
 
 
-def test_ray_with_the_open_loop_path_on_its_workers_fires_callbacks_as_the_local_loop(local_ray, tmp_path):
+def test_ray_with_the_open_loop_path_on_its_workers_fires_callbacks_as_the_local_loop(
+    local_ray, seeded_local_loop, tmp_path
+):
     # 4 plate episodes per update on 2 sub-envs, or on 2 workers with one each, simulated there in one call.
     total_timesteps = 2 * 4 * PLATE_STEPS
     clocks = {}
