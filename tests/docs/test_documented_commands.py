@@ -744,5 +744,6 @@ def test_the_shim_caps_the_budgets_of_python_code(tmp_path):
     )
     result = subprocess.run([sys.executable, "-c", code], env=environment, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
-    # One update of 3 one-step episodes; 2 seeds of the plate's curve, before and after its one update.
-    assert result.stdout.split() == ["3", "(2,", "2)"]
+    # One update of 4 one-step episodes (the defaults' 2 antithetic pairs, no value rollout); 2 seeds of the
+    # plate's curve, before and after its one update.
+    assert result.stdout.split() == ["4", "(2,", "2)"]
