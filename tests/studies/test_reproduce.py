@@ -17,6 +17,7 @@ from experiments.figures import RunOptions, chunks
 from experiments.plate import PLATE_CONFIG
 from experiments.reproduce import FIGURES, RESUMABLE_FIGURES, main, reproduce
 from sb3_wp import WeightPerturbation
+from sb3_wp.algorithm import PAPER_UPDATE
 from sb3_wp.cli import main as cli_main
 from sb3_wp.distributions import make_distribution
 
@@ -39,6 +40,7 @@ def test_batched_bowl_runs_follow_the_algorithm(seed, noise, n_perturbations):
         noise_kwargs=noise_kwargs,
         n_perturbations=n_perturbations,
         seed=seed,
+        **PAPER_UPDATE,
     )
     model.policy.load_from_vector(np.ones(n_params))
     model.learn(n_updates * (n_perturbations + 1))
