@@ -340,12 +340,12 @@ def markdown(result: dict) -> str:
     command = f"python -m benchmarks.batch --repeats {repeats} --steps {steps}"
     command += f" --cartpole-steps {result['cartpole_steps']}"
     if demo:
-        command += f" --demo-before {demo['before_commit'][:7]}"
+        command += f" --demo-before {demo['before_commit'][:7]} --demo-repeats {len(demo['seconds']['after'])}"
     demo_text = (
         f"""
 `sb3-wp demo` (training, evaluation, plot and GIF), wall time, median of {len(demo["seconds"]["after"])}: \
-{median(demo["seconds"]["before"]):.0f} s at commit {demo["before_commit"][:7]} (the batch env on `mujoco.rollout`), \
-{median(demo["seconds"]["after"]):.0f} s on this code.
+{median(demo["seconds"]["before"]):.0f} s at commit {demo["before_commit"][:7]}, \
+{median(demo["seconds"]["after"]):.0f} s on this code (each run's seconds in `benchmarks/results/batch.json`).
 """
         if demo
         else ""

@@ -506,9 +506,15 @@ def markdown(result: dict) -> str:
         "measures. "
         "The model's `episode` is the per-episode cost of a worker stepping its envs batched (17 or 9 per "
         "policy forward); with a few episodes per worker it is higher. It leaves out network latency between "
-        "machines. What bends the curves down is the driver: `W · per_worker` for the cart-pole, whose "
-        "episodes are short, and for the MLP `driver(K)`, dominated by sampling and updating "
-        "K × 10,356 perturbations.",
+        "machines. The candidates travel as one seed per update (each worker rebuilds its own from a noise table "
+        "put once in Ray's object store), so `driver(K)` holds no K × n_params array; what bends the curves down "
+        f"at {MAX_WORKERS} workers is Ray's scheduling, serial in the driver: `W · per_worker` is "
+        + ", ".join(
+            f"{MAX_WORKERS * parts['per_worker']:.1f} s for the {name.split(' (')[0]} "
+            f"(driver(K) {1e3 * parts['driver']:.0f} ms)"
+            for name, parts in model["curves"].items()
+        )
+        + ".",
     ]
     return "\n".join(lines)
 

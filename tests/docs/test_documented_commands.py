@@ -163,8 +163,11 @@ NOT_RUN: dict[str, tuple[str, str | None]] = {
         "a server that runs until stopped",
         "tensorboard --inspect --logdir runs/demo/tb",
     ),
-    "python -m benchmarks.batch --repeats 5 --steps 32000 --cartpole-steps 34000 --demo-before 046d4ce": (
-        "times the whole demo twice at an older commit, which needs the repository's git history",
+    (
+        "python -m benchmarks.batch --repeats 5 --steps 32000 --cartpole-steps 34000 --demo-before dc62cd4"
+        " --demo-repeats 3"
+    ): (
+        "times the whole demo three times at an older commit, which needs the repository's git history",
         "python -m benchmarks.batch --repeats 1 --steps 16000 --cartpole-steps 340",
     ),
     "python -m benchmarks.mutation --list-survivors": ("needs the mutation extra (mutmut) and a mutation run", None),
