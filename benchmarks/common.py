@@ -15,6 +15,9 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+# The benchmarks' counts are parsed, and refused, as the console script's are.
+from sb3_wp.cli import int_at_least as integer_at_least  # noqa: F401
+
 ROOT = Path(__file__).resolve().parent.parent
 RESULTS = ROOT / "benchmarks" / "results"
 DOC = ROOT / "docs" / "BENCHMARKS.md"
@@ -33,27 +36,6 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "SNR estimators: error and spread over seeds": ("snr_estimators",),
     "Ray workers": ("ray",),
 }
-
-
-def integer_at_least(minimum: int, reason: str = "") -> Callable[[str], int]:
-    """
-    An argparse ``type`` for a count: argparse names the argument, the message says what it accepts.
-
-    :param minimum: the smallest value accepted
-    :param reason: why smaller values are refused, appended to the message, e.g. ``" (a spread needs two)"``
-    :return: the parser of one command-line value
-    """
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            value = None
-        if value is None or value < minimum:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}{reason}, got {text!r}")
-        return value
-
-    return parse
 
 
 def cpu_model() -> str:

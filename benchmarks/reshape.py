@@ -27,7 +27,6 @@ from benchmarks.common import (
     add_from_results,
     conditions_text,
     end_conditions,
-    integer_at_least,
     interleaved,
     median,
     publish,
@@ -36,6 +35,7 @@ from benchmarks.common import (
 from experiments.swingup import SWINGUP_CONFIG, make_model
 from sb3_wp import WeightPerturbation
 from sb3_wp.callbacks import SNRCallback
+from sb3_wp.cli import int_at_least
 from sb3_wp.reshaping import solve_slsqp, solve_structured
 from sb3_wp.snr import anisotropic_snr
 
@@ -170,14 +170,14 @@ def overheads(name: str, build: Callable[[str], WeightPerturbation], steps: int,
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=integer_at_least(1), default=5)
-    parser.add_argument("--slsqp-max", type=integer_at_least(0), default=1000, help="largest N solved by SLSQP")
-    parser.add_argument("--solver-repeats", type=integer_at_least(1), default=3)
+    parser.add_argument("--repeats", type=int_at_least(1), default=5)
+    parser.add_argument("--slsqp-max", type=int_at_least(0), default=1000, help="largest N solved by SLSQP")
+    parser.add_argument("--solver-repeats", type=int_at_least(1), default=3)
     parser.add_argument(
-        "--bowl-steps", type=integer_at_least(1), default=9_000, help="bowl env steps per run (1 000 updates)"
+        "--bowl-steps", type=int_at_least(1), default=9_000, help="bowl env steps per run (1 000 updates)"
     )
     parser.add_argument(
-        "--cartpole-steps", type=integer_at_least(1), default=17 * 200 * 6, help="cart-pole env steps per run"
+        "--cartpole-steps", type=int_at_least(1), default=17 * 200 * 6, help="cart-pole env steps per run"
     )
     add_from_results(parser)
     args = parser.parse_args(argv)

@@ -23,12 +23,12 @@ from benchmarks.common import (
     add_from_results,
     conditions_text,
     end_conditions,
-    integer_at_least,
     publish,
     start_conditions,
 )
 from sb3_wp import WeightPerturbation, snr
 from sb3_wp.callbacks import SNRCallback
+from sb3_wp.cli import int_at_least
 
 SIGMA = 0.01
 # (gradient source, n_params, noise on, n_perturbations, scored updates)
@@ -83,15 +83,13 @@ def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.snr_estimators", description=__doc__.split("\n")[0])
     parser.add_argument(
         "--seeds",
-        type=integer_at_least(2, " (the spread over seeds needs two runs)"),
+        type=int_at_least(2, " (the spread over seeds needs two runs)"),
         default=6,
         help="training runs per configuration",
     )
     parser.add_argument(
         "--updates",
-        type=integer_at_least(
-            20, " (in shorter windows the update-level SNR of the noisy probe runs can be undefined)"
-        ),
+        type=int_at_least(20, " (in shorter windows the update-level SNR of the noisy probe runs can be undefined)"),
         default=None,
         help="scored updates of every configuration's window (default: each configuration's own, 200 to 800)",
     )

@@ -34,16 +34,22 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def int_at_least(minimum: int) -> Callable[[str], int]:
-    """:return: an argparse ``type`` accepting the integers ``>= minimum``"""
+def int_at_least(minimum: int, reason: str = "") -> Callable[[str], int]:
+    """
+    An argparse ``type`` for a count: argparse names the argument, the message says what it accepts.
+
+    :param minimum: the smallest value accepted
+    :param reason: why smaller values are refused, appended to the message, e.g. ``" (a spread needs two)"``
+    :return: the parser of one command-line value
+    """
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {value}")
+            value = None
+        if value is None or value < minimum:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}{reason}, got {text!r}")
         return value
 
     return parse

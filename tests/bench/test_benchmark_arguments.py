@@ -79,8 +79,8 @@ def test_a_refused_value_is_named_before_any_work(name, argv, message, capsys, m
     assert capsys.readouterr().err.strip().splitlines()[-1].endswith(f"error: {message}")
 
 
-#: The qualified name of the parsers that ``benchmarks.common.integer_at_least`` returns.
-_CHECKED = "integer_at_least.<locals>.parse"
+#: The qualified name of the parsers that ``sb3_wp.cli.int_at_least`` returns.
+_CHECKED = "int_at_least.<locals>.parse"
 
 
 class _Parsed(Exception):

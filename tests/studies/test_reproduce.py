@@ -145,14 +145,14 @@ def test_same_seed_same_numbers_whatever_the_workers(tmp_path):
     "argv, message",
     [
         (["fig9"], "invalid choice: 'fig9'"),
-        (["fig3", "--seeds", "0"], "expected an integer >= 2, got 0"),
+        (["fig3", "--seeds", "0"], "expected an integer >= 2, got '0'"),
         (["fig3", "--seeds", "many"], "expected an integer >= 2, got 'many'"),
-        (["fig3", "--workers", "0"], "expected an integer >= 1, got 0"),
+        (["fig3", "--workers", "0"], "expected an integer >= 1, got '0'"),
         (["fig4", "--noise-std", "-0.1"], "expected a finite number >= 0, got -0.1"),
         (["fig4", "--noise-std", "loud"], "expected a finite number >= 0, got 'loud'"),
         (["fig3", "--noise-std", "0.2"], "--noise-std applies to fig4 only, not 'fig3'"),
         (["fig2", "--resume"], "--resume applies to reshape-grid, reshape-duel only, not 'fig2'"),
-        (["fig4", "--updates", "0"], "expected an integer >= 1, got 0"),
+        (["fig4", "--updates", "0"], "expected an integer >= 1, got '0'"),
         (["fig3", "--updates", "2"], "--updates applies to fig2, fig4, reshape-grid, reshape-duel only, not 'fig3'"),
     ],
 )
