@@ -44,6 +44,20 @@ PAPER_UPDATE: dict[str, Any] = {
 }
 
 
+def update_episodes(n_perturbations: int, antithetic: bool, baseline: str, n_eval_episodes: int) -> int:
+    """
+    The episodes one update runs: its candidates' and, with the value baseline, the current parameters'.
+
+    :param n_perturbations: perturbations per update
+    :param antithetic: whether each perturbation is also run negated
+    :param baseline: the update's baseline (``"value"`` rolls the current parameters out too)
+    :param n_eval_episodes: episodes per candidate
+    :return: the episodes of one update
+    """
+    candidates = n_perturbations * (2 if antithetic else 1) + (baseline == "value")
+    return candidates * n_eval_episodes
+
+
 class NonFiniteReturnError(RuntimeError):
     """A candidate's return was NaN or infinite; the update was not applied."""
 
@@ -305,7 +319,7 @@ class WeightPerturbation(BaseAlgorithm):
         """Warn where an update has fewer episodes than the VecEnv has sub-envs: the rest step on and count."""
         if not isinstance(self.evaluator, VecEnvEvaluator):
             return
-        n_episodes = (self.n_candidates + (self.baseline == "value")) * self.n_eval_episodes
+        n_episodes = self.n_update_episodes
         n_envs = self.evaluator.env.num_envs
         if n_episodes < n_envs:
             warnings.warn(
@@ -319,6 +333,11 @@ class WeightPerturbation(BaseAlgorithm):
     def n_candidates(self) -> int:
         """Candidates whose returns enter the update (the value baseline's rollout not included)."""
         return self.n_perturbations * (2 if self.antithetic else 1)
+
+    @property
+    def n_update_episodes(self) -> int:
+        """Episodes one update runs: the candidates' and the value baseline's rollout (:func:`update_episodes`)."""
+        return update_episodes(self.n_perturbations, self.antithetic, self.baseline, self.n_eval_episodes)
 
     def evaluate_candidates(
         self,

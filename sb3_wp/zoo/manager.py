@@ -19,6 +19,7 @@ from rl_zoo3.utils import get_wrapper_class
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
+from sb3_wp.algorithm import update_episodes
 from sb3_wp.envs import make_batch_vec_env
 from sb3_wp.zoo.configs import ALGO, DEFAULT_ENTRY, config_entries, describe_defaults, evaluate_string, zoo_config
 from sb3_wp.zoo.errors import CONFIG_ERRORS, ConfigError, describe
@@ -245,8 +246,9 @@ def _update_episodes(algorithm: type, hyperparams: dict[str, Any]) -> int:
     """:return: the episodes one update with these hyperparameters runs: its candidates' and the value baseline's"""
     defaults = {name: parameter.default for name, parameter in inspect.signature(algorithm.__init__).parameters.items()}
     values = {**defaults, **hyperparams}
-    candidates = values["n_perturbations"] * (2 if values["antithetic"] else 1) + (values["baseline"] == "value")
-    return candidates * values["n_eval_episodes"]
+    return update_episodes(
+        values["n_perturbations"], values["antithetic"], values["baseline"], values["n_eval_episodes"]
+    )
 
 
 def _chained(

@@ -8,7 +8,7 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
 
 from sb3_wp import WeightPerturbation
-from sb3_wp.algorithm import PAPER_UPDATE
+from sb3_wp.algorithm import PAPER_UPDATE, update_episodes
 from sb3_wp.distributions import NOISE_REGISTRY
 
 DRIFT_ENV = "tests/Drift-v0"  # tests/conftest.py registers it
@@ -349,6 +349,23 @@ def test_sub_envs_without_a_candidate_are_named_in_a_warning(kwargs, n_episodes)
     model = WeightPerturbation("LinearPolicy", _bowl_envs(4), seed=0, **kwargs)
     with pytest.warns(UserWarning, match=rf"runs {n_episodes} episodes on 4 sub-envs: {4 - n_episodes} sub-envs"):
         model.learn(1)
+
+
+@pytest.mark.parametrize("n_perturbations", [1, 3])
+@pytest.mark.parametrize("antithetic", [False, True])
+@pytest.mark.parametrize("baseline", ["value", "moving_average", "none"])
+@pytest.mark.parametrize("n_eval_episodes", [1, 2])
+def test_the_update_episodes_are_the_episodes_one_update_runs(n_perturbations, antithetic, baseline, n_eval_episodes):
+    kwargs = dict(
+        n_perturbations=n_perturbations, antithetic=antithetic, baseline=baseline, n_eval_episodes=n_eval_episodes
+    )
+    env = _bowl_envs(1)
+    model = WeightPerturbation("LinearPolicy", env, seed=0, **kwargs)
+    model.learn(1)
+    # The episodes the sub-env's SB3 Monitor saw end during the one update.
+    (episodes,) = env.env_method("get_episode_rewards")
+    assert model._n_updates == 1
+    assert model.n_update_episodes == update_episodes(**kwargs) == len(episodes)
 
 
 def test_no_warning_when_every_sub_env_runs_a_candidate():
