@@ -10,10 +10,12 @@ replays the same physics on a 2-thread ``Batch`` and on the calling thread.
 *Where the time goes* splits one more training run of each task (the cart-pole's packaged entry on its 17 sub-envs
 and the HalfCheetah run above) by the functions it spends it in, each call's time less that of the timed calls
 inside it: MuJoCo's ``Batch.step`` / ``Batch.rollout`` (the physics), the task's array code (``BatchTask``), the
-policy's batched forward, the batch env's own Python (``RolloutVecEnv.step_wait`` and ``reset``: reading the
-physics, episode ends, sub-env resets), SB3's ``VecMonitor`` and the rest (the candidate evaluator's loop, the
-callbacks' hook, the update). The timers add about a microsecond per call to the run they split, which is why that
-run is not one of the timed ones.
+policy's batched forward, the batch env's own Python (``RolloutVecEnv.step_resetting``, which its ``step_wait``
+calls, and ``reset``: reading the physics, episode ends, sub-env resets), the episode bookkeeping of SB3's
+``VecMonitor`` (its ``step_wait`` and ``reset``, or, where the candidate evaluator drives the batch directly, the
+evaluator's own bookkeeping for it) and the rest (the candidate evaluator's loop, the callbacks' hook, the update).
+The timers add about a microsecond per call to the run they split, which is why that run is not one of the timed
+ones.
 
 *make demo before and after* (``--demo-before REF``) is the wall time of ``sb3-wp demo`` (training, evaluation, plot
 and GIF) run from this checkout and from a ``git worktree`` of commit ``REF``, each on its own code, interleaved.
@@ -57,6 +59,7 @@ from benchmarks.common import (
 from experiments.swingup import SWINGUP_CONFIG, make_model
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVecEnv, make_batch_vec_env
+from sb3_wp.evaluation.vec_env import DirectBatch
 
 HALFCHEETAH = "HalfCheetah-v5"
 N_HALFCHEETAHS = 16
@@ -185,8 +188,8 @@ def breakdown(make: Callable[[], WeightPerturbation], budget: int) -> dict[str, 
         "physics": [(mujoco.batch.Batch, "step"), (mujoco.batch.Batch, "rollout")],
         "task": [(type(venv.task), name) for name in ("batch_controls", "batch_task_step", "batch_observations")],
         "policy": [(type(model.policy), "batched_actions")],
-        "batch env": [(RolloutVecEnv, "step_wait"), (RolloutVecEnv, "reset")],
-        "VecMonitor": [(VecMonitor, "step_wait"), (VecMonitor, "reset")],
+        "batch env": [(RolloutVecEnv, name) for name in ("step_wait", "step_resetting", "reset")],
+        "VecMonitor": [(VecMonitor, "step_wait"), (VecMonitor, "reset"), (DirectBatch, "step")],
     }
     with stopwatch.watching(methods):
         total = seconds(lambda: model.learn(budget))

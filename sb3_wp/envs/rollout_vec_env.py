@@ -247,10 +247,22 @@ class RolloutVecEnv(VecEnv):
         self._actions = np.asarray(actions)
 
     def step_wait(self) -> VecEnvStepReturn:
-        observations, rewards, terminated, truncated, columns, masks = self.step_arrays(self._actions)
+        return self.step_resetting(self._actions, all_infos=not self._infos_at_ends_only)
+
+    def step_resetting(self, actions: np.ndarray, all_infos: bool = False) -> VecEnvStepReturn:
+        """
+        One control step of every sub-env with auto-reset: what :meth:`step` returns, without the ``VecEnv`` calls
+        around it. The sub-envs whose episode ended are reset, their ``info`` holding ``terminal_observation``.
+
+        :param actions: shape ``(num_envs, *action_shape)``
+        :param all_infos: whether to build every sub-env's ``info``, or only those of the sub-envs whose episode
+            ended (the others empty), as within :meth:`infos_at_episode_ends`
+        :return: observations (the reset's where an episode ended), rewards as float32, dones and infos
+        """
+        observations, rewards, terminated, truncated, columns, masks = self.step_arrays(actions)
         dones = terminated | truncated
         ended = dones.nonzero()[0]
-        if self._infos_at_ends_only:
+        if not all_infos:
             infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
             if len(ended):
                 columns["TimeLimit.truncated"] = truncated & ~terminated

@@ -3,13 +3,16 @@
 from __future__ import annotations
 
 import contextlib
+from collections.abc import Callable
 
 import numpy as np
 import torch as th
-from stable_baselines3.common.vec_env import VecEnv
+from stable_baselines3.common.vec_env import VecEnv, VecMonitor
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvStepReturn
 
 from sb3_wp.envs import RolloutVecEnv
 from sb3_wp.evaluation.base import CandidateEvaluator, Evaluation, StepHook
+from sb3_wp.evaluation.open_loop import record_vec_monitor_episode
 
 
 class VecEnvEvaluator(CandidateEvaluator):
@@ -24,7 +27,12 @@ class VecEnvEvaluator(CandidateEvaluator):
 
     On a batch env (:class:`~sb3_wp.envs.RolloutVecEnv`, under any VecEnv wrappers) the sub-envs step with
     ``infos`` built only where an episode ends (:meth:`~sb3_wp.envs.RolloutVecEnv.infos_at_episode_ends`): the
-    hook's ``infos`` are empty dicts for the sub-envs whose episode goes on.
+    hook's ``infos`` are empty dicts for the sub-envs whose episode goes on. On a batch env alone or under SB3's
+    ``VecMonitor`` alone (what :func:`~sb3_wp.envs.make_batch_vec_env` returns), the evaluator drives the batch
+    itself (:meth:`~sb3_wp.envs.RolloutVecEnv.step_resetting`) and does the VecMonitor's bookkeeping where
+    episodes end: the same ``info["episode"]`` entries, counts, running sums and log rows as its ``step_wait``,
+    without its loop over the sub-envs at every step. Under any other wrapper (``VecNormalize`` for one), the
+    sub-envs step through the VecEnv API.
     """
 
     def evaluate(
@@ -78,38 +86,44 @@ class VecEnvEvaluator(CandidateEvaluator):
         if job_seeds is not None:
             for env_index in np.flatnonzero(job_of_env >= 0):
                 obs[env_index] = self._reset_seeded(env_index, job_seeds[job_of_env[env_index]])
-        while n_done < n_jobs:
-            actions = self.policy.batched_actions(obs, step_params)
-            obs, rewards, dones, infos = self.env.step(actions)
-            n_vector_steps += 1
-            running_return += rewards
-            step_locals = {"dones": dones, "infos": infos, "rewards": rewards, "new_obs": obs, "jobs": job_of_env}
-            if not on_step(n_envs, step_locals):
-                return None
-            # count_nonzero: a third of the cost of ndarray.any, at every step.
-            if not np.count_nonzero(dones):
-                continue
-            # All finished sub-envs at once, in index order: record their episodes, then hand them the next jobs.
-            finished = dones.nonzero()[0]
-            finished_jobs = job_of_env[finished]
-            counted, counted_jobs = finished[finished_jobs >= 0], finished_jobs[finished_jobs >= 0]
-            episode_returns[counted_jobs % n_candidates, counted_jobs // n_candidates] = running_return[counted]
-            episode_lengths[counted_jobs % n_candidates, counted_jobs // n_candidates] = (
-                n_vector_steps - episode_start[counted]
-            )
-            n_done += len(counted)
-            running_return[finished], episode_start[finished] = 0.0, n_vector_steps
-            n_new = min(len(finished), n_jobs - next_job)
-            new_jobs = np.arange(next_job, next_job + n_new)
-            # A new array, not an update in place: the hook may keep the jobs of the steps it has seen.
-            job_of_env = job_of_env.copy()
-            job_of_env[finished[:n_new]] = new_jobs
-            job_of_env[finished[n_new:]] = -1
-            params[th.from_numpy(finished[:n_new])] = candidates[th.from_numpy(new_jobs % n_candidates)]
-            if job_seeds is not None:
-                for env_index, job in zip(finished[:n_new], new_jobs, strict=True):
-                    obs[env_index] = self._reset_seeded(env_index, job_seeds[job])
-            next_job += n_new
+        batch = DirectBatch(self.env) if _drivable(self.env) else None
+        step: Callable[[np.ndarray], VecEnvStepReturn] = self.env.step if batch is None else batch.step
+        try:
+            while n_done < n_jobs:
+                actions = self.policy.batched_actions(obs, step_params)
+                obs, rewards, dones, infos = step(actions)
+                n_vector_steps += 1
+                running_return += rewards
+                step_locals = {"dones": dones, "infos": infos, "rewards": rewards, "new_obs": obs, "jobs": job_of_env}
+                if not on_step(n_envs, step_locals):
+                    return None
+                # count_nonzero: a third of the cost of ndarray.any, at every step.
+                if not np.count_nonzero(dones):
+                    continue
+                # All finished sub-envs at once, in index order: record their episodes, then hand them the next jobs.
+                finished = dones.nonzero()[0]
+                finished_jobs = job_of_env[finished]
+                counted, counted_jobs = finished[finished_jobs >= 0], finished_jobs[finished_jobs >= 0]
+                episode_returns[counted_jobs % n_candidates, counted_jobs // n_candidates] = running_return[counted]
+                episode_lengths[counted_jobs % n_candidates, counted_jobs // n_candidates] = (
+                    n_vector_steps - episode_start[counted]
+                )
+                n_done += len(counted)
+                running_return[finished], episode_start[finished] = 0.0, n_vector_steps
+                n_new = min(len(finished), n_jobs - next_job)
+                new_jobs = np.arange(next_job, next_job + n_new)
+                # A new array, not an update in place: the hook may keep the jobs of the steps it has seen.
+                job_of_env = job_of_env.copy()
+                job_of_env[finished[:n_new]] = new_jobs
+                job_of_env[finished[n_new:]] = -1
+                params[th.from_numpy(finished[:n_new])] = candidates[th.from_numpy(new_jobs % n_candidates)]
+                if job_seeds is not None:
+                    for env_index, job in zip(finished[:n_new], new_jobs, strict=True):
+                        obs[env_index] = self._reset_seeded(env_index, job_seeds[job])
+                next_job += n_new
+        finally:
+            if batch is not None:
+                batch.write_lengths()
         n_steps = n_vector_steps * n_envs
         return Evaluation(episode_returns, episode_lengths, n_steps)
 
@@ -122,3 +136,51 @@ def _infos_at_episode_ends(env: VecEnv) -> contextlib.AbstractContextManager:
     """:return: the batch env's :meth:`~sb3_wp.envs.RolloutVecEnv.infos_at_episode_ends` if ``env`` is or wraps one"""
     inner = env.unwrapped
     return inner.infos_at_episode_ends() if isinstance(inner, RolloutVecEnv) else contextlib.nullcontext()
+
+
+def _drivable(env: VecEnv) -> bool:
+    """:return: whether ``env`` is a batch env, or SB3's ``VecMonitor`` directly over one (nothing else around it)"""
+    inner = env.venv if type(env) is VecMonitor else env
+    return type(inner) is RolloutVecEnv
+
+
+class DirectBatch:
+    """
+    A batch env, alone or under a ``VecMonitor``, stepped through its arrays
+    (:meth:`~sb3_wp.envs.RolloutVecEnv.step_resetting`), with the VecMonitor's bookkeeping done as its
+    ``step_wait`` does it but only where episodes end. Its float32 running returns are summed in its own array at
+    every step (the same additions); its lengths are counted from the step each episode started at and written into
+    it by :meth:`write_lengths`. To be made after the VecMonitor's reset, which replaces its arrays.
+
+    :param env: a batch env or a ``VecMonitor`` over one (see :func:`_drivable`)
+    """
+
+    def __init__(self, env: VecEnv) -> None:
+        self.monitor = env if isinstance(env, VecMonitor) else None
+        self.batch: RolloutVecEnv = env.venv if self.monitor is not None else env
+        self._n_steps = 0
+        # The step each sub-env's episode started at: all at 0, made right after the VecMonitor's reset.
+        self._episode_start = np.zeros(self.batch.num_envs, dtype=np.int64)
+
+    def step(self, actions: np.ndarray) -> VecEnvStepReturn:
+        """:return: what ``step(actions)`` of the VecEnv returns, ``info["episode"]`` included where episodes end"""
+        observations, rewards, dones, infos = self.batch.step_resetting(actions)
+        monitor = self.monitor
+        if monitor is None:
+            return observations, rewards, dones, infos
+        monitor.episode_returns += rewards
+        self._n_steps += 1
+        if np.count_nonzero(dones):
+            for index in dones.nonzero()[0].tolist():
+                info = infos[index]
+                length = np.int32(self._n_steps - self._episode_start[index])
+                info["episode"] = record_vec_monitor_episode(monitor, monitor.episode_returns[index], length, info)
+                monitor.episode_returns[index] = 0
+                self._episode_start[index] = self._n_steps
+                infos[index] = info
+        return observations, rewards, dones, infos
+
+    def write_lengths(self) -> None:
+        """Bring the VecMonitor's running episode lengths up to date."""
+        if self.monitor is not None:
+            self.monitor.episode_lengths[:] = self._n_steps - self._episode_start
