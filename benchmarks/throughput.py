@@ -145,18 +145,21 @@ def record_cartpole_physics(budget: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def run_wp_cartpole_env_share(budget: int) -> tuple[float]:
-    """:return: the share of a WP cart-pole training run's time spent inside its batch env's ``step_wait``"""
+    """
+    :return: the share of a WP cart-pole training run's time spent inside its batch env's step
+        (``RolloutVecEnv.step_resetting``, which the candidate evaluator calls directly and ``step_wait`` calls)
+    """
     inside = 0.0
-    step_wait = RolloutVecEnv.step_wait
+    step_resetting = RolloutVecEnv.step_resetting
 
-    def timed_step_wait(venv: RolloutVecEnv):
+    def timed_step(venv: RolloutVecEnv, *args, **kwargs):
         nonlocal inside
         start = time.perf_counter()
-        result = step_wait(venv)
+        result = step_resetting(venv, *args, **kwargs)
         inside += time.perf_counter() - start
         return result
 
-    with mock.patch.object(RolloutVecEnv, "step_wait", timed_step_wait):
+    with mock.patch.object(RolloutVecEnv, "step_resetting", timed_step):
         start = time.perf_counter()
         run_wp_cartpole(budget)
         total = time.perf_counter() - start
