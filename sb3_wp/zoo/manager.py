@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import inspect
+import os
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -211,10 +212,25 @@ class ZooExperimentManager(ExperimentManager):
             # rl_zoo3 builds every trial's model with seed=None.
             return algorithm(**{**kwargs, "seed": seed})
 
+        def seed_folder(*args: Any, best_model_save_path: str | None, log_path: str | None, **kwargs: Any) -> Any:
+            # rl_zoo3 names a trial's log folder by the trial alone: each seed gets its own inside it, or the later
+            # seeds' evaluations and best model would overwrite the earlier ones'.
+            def inside(path: str | None) -> str | None:
+                return None if path is None else os.path.join(path, f"seed_{seed}")
+
+            return trial_eval_callback(
+                *args, best_model_save_path=inside(best_model_save_path), log_path=inside(log_path), **kwargs
+            )
+
+        trial_eval_callback = rl_zoo3.exp_manager.TrialEvalCallback
         saved_seed = self.seed
         self.seed = seed
         try:
-            with _replaced_item(HYPERPARAMS_SAMPLER, ALGO, sample), _replaced_item(ALGOS, ALGO, seeded):
+            with (
+                _replaced_item(HYPERPARAMS_SAMPLER, ALGO, sample),
+                _replaced_item(ALGOS, ALGO, seeded),
+                _replaced(rl_zoo3.exp_manager, "TrialEvalCallback", seed_folder),
+            ):
                 yield
         finally:
             self.seed = saved_seed

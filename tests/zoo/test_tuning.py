@@ -270,6 +270,18 @@ def test_a_tiny_study_starts_from_ars_and_trains_each_trial_on_two_seeds(tmp_pat
     assert [trial["user_attrs_seed_values"] for trial in again] == [trial["user_attrs_seed_values"] for trial in trials]
 
 
+def test_each_seed_of_a_trial_logs_into_its_own_folder(tmp_path):
+    log = tmp_path / "trials"
+    _, trials = tune(tmp_path, "-n", "80", "--optimization-log-path", str(log))
+    for trial in trials:
+        folder = log / f"trial_{trial['number']}"
+        seeds = json.loads(trial["user_attrs_seeds"])
+        assert sorted(path.name for path in folder.iterdir()) == sorted(f"seed_{seed}" for seed in seeds)
+        # Each seed's own evaluations: the mean of their last returns is the trial's value.
+        last = [np.load(folder / f"seed_{seed}" / "evaluations.npz")["results"][-1].mean() for seed in seeds]
+        assert float(trial["value"]) == pytest.approx(np.mean(last))
+
+
 def test_without_n_a_trial_trains_the_budget_of_the_ars_rule(tmp_path, monkeypatch, capsys):
     budgets = {BOWL: 40}
     monkeypatch.setattr("sb3_wp.zoo.manager.ars_trial_budget", functools.partial(dict.get, budgets))
