@@ -129,7 +129,7 @@ class WorkerResult:
     :param final_observations: shape ``(J, *obs_shape)``
     :param clock: the worker's vector steps (env steps taken, idle sub-envs' included) and where and when each
         job's episode ended
-    :param seconds: time spent evaluating, on the worker
+    :param seconds: time spent on the jobs, on the worker (rebuilding seeded candidates included)
     """
 
     episode_returns: np.ndarray
@@ -185,8 +185,11 @@ class EvaluationWorker:
         :param seed: seed of the VecEnv, for the episodes of sub-envs left idle
         :return: the jobs' episodes
         """
+        start = time.perf_counter()
         vectors = candidates.with_table(self.noise_table).vectors(indices)
-        return self.run(vectors.numpy(), seeds, seed)
+        result = self.run(vectors.numpy(), seeds, seed)
+        # Rebuilding the jobs' K / W vectors is this worker's work, shared out with the jobs: not the driver's.
+        return dataclasses.replace(result, seconds=time.perf_counter() - start)
 
     def run(self, candidates: np.ndarray, seeds: np.ndarray, seed: int) -> WorkerResult:
         """
