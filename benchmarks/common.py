@@ -35,7 +35,12 @@ SECTIONS: dict[str, tuple[str, ...]] = {
     "Mutation score": ("mutation",),
     "SNR estimators: error and spread over seeds": ("snr_estimators",),
     "Ray workers": ("ray",),
+    "Ray driver: time per update against actors and candidates": ("ray_driver",),
 }
+#: Stored results rendered by another benchmark's module than their own name: NAME -> (module, function).
+RENDERED_BY: dict[str, tuple[str, str]] = {"ray_driver": ("ray", "driver_markdown")}
+#: Stored results measured by another command than ``python -m benchmarks.NAME``: NAME -> the command.
+MEASURED_BY: dict[str, str] = {"ray_driver": "python -m benchmarks.ray --driver-scaling"}
 
 
 def cpu_model() -> str:
@@ -207,13 +212,29 @@ def read_json(name: str) -> dict:
     return json.loads((RESULTS / f"{name}.json").read_text())
 
 
+def renderer(name: str) -> Callable[[dict], str]:
+    """:return: the function rendering the stored result ``name``: as :data:`RENDERED_BY` says, else ``markdown``"""
+    module, function = RENDERED_BY.get(name, (name, "markdown"))
+    return getattr(importlib.import_module(f"benchmarks.{module}"), function)
+
+
 def render_section(heading: str, results: Path = RESULTS) -> str:
-    """:return: the body of the docs section ``heading``, rendered from the stored results it shows"""
+    """
+    :return: the body of the docs section ``heading``, rendered from the stored results it shows; without any,
+        the command that measures them
+    """
+    names = SECTIONS[heading]
     parts = [
-        importlib.import_module(f"benchmarks.{name}").markdown(json.loads((results / f"{name}.json").read_text()))
-        for name in SECTIONS[heading]
+        renderer(name)(json.loads((results / f"{name}.json").read_text()))
+        for name in names
         if (results / f"{name}.json").exists()
     ]
+    if not parts:
+        return " ".join(
+            f"Not measured yet: `{MEASURED_BY.get(name, f'python -m benchmarks.{name}')}` stores "
+            f"`benchmarks/results/{name}.json` and renders this section from it."
+            for name in names
+        )
     return "\n\n".join(part.strip() for part in parts)
 
 

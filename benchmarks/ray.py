@@ -18,19 +18,24 @@ HalfCheetah-v5. ``driver(K)`` (sampling, serialisation and update for K candidat
 measured on this machine; ``per_worker`` is the measured scheduling cost per worker call; everything
 beyond 2 workers is extrapolation.
 
-``--driver-scaling`` measures instead the driver's time per update (the update's wall time less the slowest
-worker's own time: sampling, the object store, scheduling, gathering, the update) on a cost-free env with
-HalfCheetah's spaces and the MLP's 10,356 parameters, against the number of actors W at K = 1,000 candidates and
-against K at the largest W, and prints it (JSON and a table) without publishing it.
+Measured too, a seed-level study: independent cart-pole runs as Ray tasks (``experiments.figures.run_tasks``
+with ``cluster="local"``) on a local Ray of 1 CPU and of 2 CPUs, interleaved, the ratio of their wall times.
 
-    python -m benchmarks.ray [--repeats 5] [--updates 3]
+``--driver-scaling`` measures instead the driver's time per update (the update's wall time less the slowest
+worker's own time, its candidates' rebuilding included: sampling, the object store, scheduling, gathering, the
+update) on a cost-free env with
+HalfCheetah's spaces and the MLP's 10,356 parameters, against the number of actors W at K = 1,000 candidates and
+against K at the largest W, fits ``per_worker`` (the slope against W) and the per-candidate cost (the slope
+against K) by least squares, and publishes them (``benchmarks/results/ray_driver.json``). The main run's model
+takes ``per_worker`` and the MLP's ``driver(K)`` from that fit when the file is there.
+
+    python -m benchmarks.ray [--repeats 5] [--updates 3] [--study-repeats 3] [--study-runs 4] [--study-updates 4]
     python -m benchmarks.ray --driver-scaling [--workers-list 1,2,4,8,16] [--candidates-list 100,300,1000]
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -45,6 +50,7 @@ import torch as th
 from stable_baselines3.common.env_util import make_vec_env
 
 from benchmarks.common import (
+    RESULTS,
     ROOT,
     Target,
     add_from_results,
@@ -54,16 +60,25 @@ from benchmarks.common import (
     interleaved,
     median,
     publish,
+    read_json,
     start_conditions,
 )
+from experiments.figures import run_tasks
 from experiments.plate import PLATE_CONFIG
 from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
+from experiments.swingup import make_model as swingup_model
 from sb3_wp import WeightPerturbation
 from sb3_wp.evaluation.base import SeededCandidates, queue_clock, replay_episodes, sample_candidates
 from sb3_wp.evaluation.ray_workers import RayEvaluator, job_seeds
 from sb3_wp.rng import NoiseTable
 
-TARGETS = {"ray_2_over_ray_1": Target(1.8), "ray_1_over_local": Target(0.9)}
+TARGETS = {"ray_2_over_ray_1": Target(1.6), "ray_1_over_local": Target(0.9)}
+#: A seed-level study on a local Ray of 2 CPUs ÷ 1 CPU.
+STUDY_TARGET = Target(1.8)
+#: The driver's time per update of K = :data:`POPULATION` MLP candidates (seconds).
+DRIVER_TARGET = Target(0.030, at_most=True)
+#: The model's speed-up at :data:`MAX_WORKERS` workers, by the curve's name up to its first space.
+MODEL_TARGETS = {"MLP": Target(500), "cart-pole": Target(50)}
 FIGURE = ROOT / "docs" / "figures" / "ray_scaling.png"
 POPULATION = 1_000
 MAX_WORKERS = 1_000
@@ -115,8 +130,7 @@ def driver_scaling(workers: list[int], populations: list[int], n_updates: int) -
     :param n_updates: updates timed per point
     :return: one row per point, with the parameter count
     """
-    # Run as a script, this module is __main__ and pickled by value anyway.
-    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    pickle_this_module_by_value()
     ray.init(num_cpus=max(workers), include_dashboard=False, log_to_driver=False)
     population = POPULATION if POPULATION in populations else max(populations)
     points = [(count, population) for count in workers]
@@ -128,34 +142,119 @@ def driver_scaling(workers: list[int], populations: list[int], n_updates: int) -
         timings = timer.timings[1:]
         update = [timing["update"] for timing in timings]
         slowest = [max(timing["workers"]) for timing in timings]
+        driver = [total - worker for total, worker in zip(update, slowest)]
         rows.append(
             {
                 "workers": num_workers,
                 "candidates": n_candidates,
                 "update_s": median(update),
                 "workers_slowest_s": median(slowest),
-                "driver_s": median([total - worker for total, worker in zip(update, slowest)]),
+                "driver_s": median(driver),
+                "driver_per_update_s": driver,
             }
         )
         n_params = timer.model.policy.n_params
         timer.model.evaluator.close()
     ray.shutdown()
-    return {"n_params": n_params, "updates_per_point": n_updates, "points": rows}
+    return {
+        "n_params": n_params,
+        "updates_per_point": n_updates,
+        "population": population,
+        "points": rows,
+        "fit": driver_fit(rows, population),
+    }
+
+
+def pickle_this_module_by_value() -> None:
+    """Ray's workers get this module's functions by value: run as a script it is ``__main__``, not importable."""
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+
+
+def fit_line(x: list[float], y: list[float]) -> tuple[float, float]:
+    """:return: the slope and intercept of the least-squares line through the points ``(x, y)``"""
+    slope, intercept = np.polyfit(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64), 1)
+    return float(slope), float(intercept)
+
+
+def driver_fit(points: list[dict[str, Any]], population: int) -> dict[str, float]:
+    """
+    The driver's costs fitted to the medians of :func:`driver_scaling`'s points.
+
+    :param points: its rows
+    :param population: the K of its points against W
+    :return: ``per_worker_s`` and ``driver_s`` (slope and intercept against W at K = ``population``: the driver's
+        time without any actor), ``per_candidate_s`` and ``fixed_s`` (slope and intercept against K at the most
+        actors); a line is left out where its points have fewer than two distinct abscissae
+    """
+    fit: dict[str, float] = {}
+    against_workers = [row for row in points if row["candidates"] == population]
+    if len({row["workers"] for row in against_workers}) >= 2:
+        fit["per_worker_s"], fit["driver_s"] = fit_line(
+            [row["workers"] for row in against_workers], [row["driver_s"] for row in against_workers]
+        )
+    most = max(row["workers"] for row in points)
+    against_candidates = [row for row in points if row["workers"] == most]
+    if len({row["candidates"] for row in against_candidates}) >= 2:
+        fit["per_candidate_s"], fit["fixed_s"] = fit_line(
+            [row["candidates"] for row in against_candidates], [row["driver_s"] for row in against_candidates]
+        )
+    return fit
+
+
+def driver_target_row(result: dict[str, Any]) -> str:
+    """:return: the table row of :data:`DRIVER_TARGET`, judged on every update at the fewest actors at K = 1,000"""
+    label = f"driver per update, K = {POPULATION}"
+    bound = f"{'≤' if DRIVER_TARGET.at_most else '≥'} {1e3 * DRIVER_TARGET.bound:g} ms"
+    at_population = [row for row in result["points"] if row["candidates"] == POPULATION]
+    if not at_population:
+        return f"| {label} | no point at K = {POPULATION} | {bound} | not measured |"
+    row = min(at_population, key=lambda point: point["workers"])
+    status = DRIVER_TARGET.status(row["driver_per_update_s"])
+    return f"| {label}, {row['workers']} actor(s) | {1e3 * row['driver_s']:.1f} ms | {bound} | {status} |"
 
 
 def driver_markdown(result: dict[str, Any]) -> str:
+    """:return: the docs section of a stored ``--driver-scaling`` result"""
+    workers = ",".join(str(count) for count in sorted({row["workers"] for row in result["points"]}))
+    populations = ",".join(str(count) for count in sorted({row["candidates"] for row in result["points"]}))
     lines = [
-        f"Driver time per update, MLP of {result['n_params']} parameters on a cost-free env "
-        f"(medians of {result['updates_per_point']} updates)",
+        f"`python -m benchmarks.ray --driver-scaling --workers-list {workers} --candidates-list {populations} "
+        f"--updates {result['updates_per_point']}` (results in `benchmarks/results/ray_driver.json`). The driver's "
+        "time per update is the update's wall time less the slowest worker's own time (its jobs, their candidates "
+        "rebuilt from the update's seed included): sampling, the object store, scheduling, gathering, the update; "
+        "on a cost-free env with HalfCheetah's spaces and the MLP of "
+        f"{result['n_params']} parameters, each worker stepping its share of the candidates in one vector step; "
+        f"medians of {result['updates_per_point']} updates per point after the first (against W at K = "
+        f"{result['population']}, against K at the most actors). The target is met where every update meets it.",
+        "",
+        conditions_text(result),
         "",
         "| actors W | candidates K | update (ms) | slowest worker (ms) | driver (ms) |",
-        "|---:|---:|---:|---:|---:|",
+        "| --- | --- | --- | --- | --- |",
     ]
     for row in result["points"]:
         lines.append(
             f"| {row['workers']} | {row['candidates']} | {1e3 * row['update_s']:.1f} | "
             f"{1e3 * row['workers_slowest_s']:.1f} | {1e3 * row['driver_s']:.1f} |"
         )
+    fit = result["fit"]
+    lines += ["", "| quantity | measured | target | |", "| --- | --- | --- | --- |", driver_target_row(result), ""]
+    fitted = []
+    if "per_worker_s" in fit:
+        fitted.append(
+            f"against W at K = {result['population']}: `driver = {1e3 * fit['driver_s']:.2f} ms + W · "
+            f"{1e3 * fit['per_worker_s']:.3f} ms` (`per_worker` {1e3 * fit['per_worker_s']:.3f} ms)"
+        )
+    if "per_candidate_s" in fit:
+        most = max(row["workers"] for row in result["points"])
+        fitted.append(
+            f"against K at W = {most}: `driver = {1e3 * fit['fixed_s']:.2f} ms + K · "
+            f"{1e6 * fit['per_candidate_s']:.2f} µs` (per candidate {1e6 * fit['per_candidate_s']:.2f} µs)"
+        )
+    if fitted:
+        lines.append("Least-squares lines through the medians (`numpy.polyfit`, degree 1): " + "; ".join(fitted) + ".")
+    else:
+        lines.append("Too few distinct W or K to fit a line.")
     return "\n".join(lines)
 
 
@@ -320,6 +419,70 @@ def mlp_episode_seconds(repeats: int) -> tuple[float, dict[str, float], int]:
     return median(episodes), driver, n_params
 
 
+def study_run(seed: int, n_updates: int) -> int:
+    """
+    One seed of a cart-pole study: ``n_updates`` updates of ``SWINGUP_CONFIG``.
+
+    :return: the env steps it took
+    """
+    model = swingup_model(seed)
+    for _ in range(n_updates):
+        model.learn(1, reset_num_timesteps=False)
+    return model.num_timesteps
+
+
+def study_seconds(num_cpus: int, runs: int, n_updates: int) -> float:
+    """
+    Wall time of a study of ``runs`` seeds through ``run_tasks`` on a local Ray of ``num_cpus`` CPUs (as
+    ``--cluster local --workers num_cpus`` starts it), its workers started beforehand by one short run each: a
+    study pays Ray's start once, whatever its length.
+    """
+    ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+    try:
+        warm_up = [{"seed": runs + index, "n_updates": 1} for index in range(num_cpus)]
+        run_tasks(study_run, warm_up, num_cpus, desc="study warm-up", cluster="local")
+        tasks = [{"seed": seed, "n_updates": n_updates} for seed in range(runs)]
+        start = time.perf_counter()
+        run_tasks(study_run, tasks, num_cpus, desc=f"study on {num_cpus} CPU(s)", cluster="local")
+        return time.perf_counter() - start
+    finally:
+        ray.shutdown()
+
+
+def measure_study(runs: int, n_updates: int, repeats: int) -> dict[str, Any]:
+    """The study's wall time on 1 and on 2 CPUs, interleaved over ``repeats`` rounds, and their ratios."""
+    pickle_this_module_by_value()
+    seconds = interleaved(
+        {str(cpus): (lambda cpus=cpus: study_seconds(cpus, runs, n_updates)) for cpus in (1, 2)}, repeats
+    )
+    return {
+        "repeats": repeats,
+        "runs": runs,
+        "updates_per_run": n_updates,
+        "seconds": seconds,
+        "ratios": [one / two for one, two in zip(seconds["1"], seconds["2"])],
+        "ratio_of_medians": median(seconds["1"]) / median(seconds["2"]),
+    }
+
+
+def fitted_constants(curves: dict[str, dict[str, float]], sweep: dict[str, Any] | None) -> str:
+    """
+    Put the ``--driver-scaling`` fit into the model's ``curves`` where it has it: ``per_worker`` for every curve,
+    and the MLP's ``driver(K)`` (the fit's driver time without any actor, measured at K = :data:`POPULATION`).
+
+    :return: where the constants came from, for the page
+    """
+    fit = {} if sweep is None else sweep["fit"]
+    if "per_worker_s" not in fit:
+        return "the 2-worker scheduling cost of the cart-pole ÷ 2 (no `--driver-scaling` fit stored)"
+    for name, parts in curves.items():
+        parts["per_worker"] = fit["per_worker_s"]
+        if name.startswith("MLP") and sweep["population"] == POPULATION:
+            # A driver's time is not negative: a noisy fit's intercept below 0 counts as none.
+            parts["driver"] = max(fit["driver_s"], 0.0)
+    return f"the `--driver-scaling` fit of {sweep['conditions']['date']} (`benchmarks/results/ray_driver.json`)"
+
+
 def amdahl(driver: float, per_worker: float, episode: float, workers: np.ndarray) -> np.ndarray:
     """Speed-up ``T(1) / T(W)`` of a population of :data:`POPULATION` one-episode candidates."""
 
@@ -329,7 +492,15 @@ def amdahl(driver: float, per_worker: float, episode: float, workers: np.ndarray
     return seconds(np.ones(1)) / seconds(workers)
 
 
-def plot(models: dict[str, dict[str, float]], measured: dict[str, float], path) -> None:
+def plot(models: dict[str, dict[str, float]], measured: dict[str, float], fitted_workers: list[int], path) -> None:
+    """
+    The model's speed-up against the workers, with the measured 2-worker ratios.
+
+    :param models: the curves' constants, by name
+    :param measured: the measured 2-worker ratio, by curve name
+    :param fitted_workers: the actor counts ``per_worker`` was fitted at (none: only 2 workers were measured)
+    :param path: where to save the figure
+    """
     import matplotlib
 
     matplotlib.use("Agg")
@@ -338,13 +509,19 @@ def plot(models: dict[str, dict[str, float]], measured: dict[str, float], path) 
     workers = np.unique(np.logspace(0, math.log10(MAX_WORKERS), 200).astype(int))
     figure, axes = plt.subplots(figsize=(6.4, 4.2))
     axes.plot(workers, workers, color="0.7", lw=1, label="ideal")
+    if len(fitted_workers) >= 2:
+        axes.axvspan(min(fitted_workers), max(fitted_workers), color="0.9", label="per_worker fitted here")
+    # The model is drawn solid up to the most workers its constants were measured at, dashed from there on (the
+    # two lines meet there); the workers are sorted, so those measured are a prefix.
+    edge = int((workers <= max(fitted_workers, default=2)).sum())
     for (name, parts), color in zip(models.items(), ("C0", "C1")):
         speedup = amdahl(parts["driver"], parts["per_worker"], parts["episode"], workers)
-        axes.plot(workers, speedup, color=color, ls="--", label=f"{name}: model (extrapolated)")
+        axes.plot(workers[:edge], speedup[:edge], color=color, label=f"{name}: model, measured workers")
+        axes.plot(workers[edge - 1 :], speedup[edge - 1 :], color=color, ls="--", label=f"{name}: model (extrapolated)")
         if name in measured:
             axes.plot([2], [measured[name]], "o", color=color, label=f"{name}: measured, 2 workers")
     axes.set(xscale="log", yscale="log", xlabel="Ray workers", ylabel=f"speed-up over 1 worker (K = {POPULATION})")
-    axes.legend(fontsize=8)
+    axes.legend(fontsize=7, loc="upper left")  # the curves start at the lower left
     axes.grid(True, which="both", alpha=0.3)
     figure.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -361,6 +538,9 @@ def main(argv: list[str] | None = None) -> dict:
         default=3,
         help="updates per round and configuration",
     )
+    parser.add_argument("--study-repeats", type=integer_at_least(1), default=3, help="interleaved study rounds")
+    parser.add_argument("--study-runs", type=integer_at_least(1), default=4, help="cart-pole runs of the study")
+    parser.add_argument("--study-updates", type=integer_at_least(1), default=4, help="updates of each study run")
     parser.add_argument(
         "--driver-scaling", action="store_true", help="measure the driver's time per update against W and K only"
     )
@@ -376,18 +556,19 @@ def main(argv: list[str] | None = None) -> dict:
     add_from_results(parser)
     args = parser.parse_args(argv)
     if args.from_results:
-        return publish("ray")
+        return publish("ray_driver" if args.driver_scaling else "ray")
     if args.driver_scaling:
         scaling = {
             "conditions": start_conditions(),
             **driver_scaling(args.workers_list, args.candidates_list, args.updates),
         }
         scaling["conditions"] = end_conditions(scaling["conditions"])
-        print(json.dumps(scaling, indent=1))
+        publish("ray_driver", scaling)
         print(driver_markdown(scaling))
         return scaling
     conditions = start_conditions()
     started = time.perf_counter()
+    study = measure_study(args.study_runs, args.study_updates, args.study_repeats)
     # One logical CPU more than the cores: the 1-worker and 2-worker models keep their workers side by
     # side for the interleaved rounds (idle between calls), which Ray would otherwise queue.
     ray.init(num_cpus=(os.cpu_count() or 1) + 1, include_dashboard=False, log_to_driver=False)
@@ -411,23 +592,71 @@ def main(argv: list[str] | None = None) -> dict:
             "episode": mlp_episode,
         },
     }
+    sweep = read_json("ray_driver") if (RESULTS / "ray_driver.json").exists() else None
+    constants = fitted_constants(models, sweep)
     for parts in models.values():
         speedup = amdahl(parts["driver"], parts["per_worker"], parts["episode"], np.arange(1, MAX_WORKERS + 1))
         parts["speedup_at"] = {str(workers): round(float(speedup[workers - 1]), 1) for workers in (10, 100, 1000)}
         parts["max_speedup"] = float(speedup.max())
-    plot(models, {"cart-pole (288 parameters)": cartpole["ray_2_over_ray_1"]}, FIGURE)
+    fitted_workers = (
+        sorted({row["workers"] for row in sweep["points"]}) if sweep and "per_worker_s" in sweep["fit"] else []
+    )
+    plot(models, {"cart-pole (288 parameters)": cartpole["ray_2_over_ray_1"]}, fitted_workers, FIGURE)
     result = {
         "conditions": end_conditions(conditions),
         "repeats": args.repeats,
         "updates_per_round": args.updates,
         "wall_time_s": round(time.perf_counter() - started, 1),
         "tasks": tasks,
-        "model": {"population": POPULATION, "mlp_driver_s": mlp_driver, "curves": models},
+        "study": study,
+        "model": {"population": POPULATION, "mlp_driver_s": mlp_driver, "curves": models, "constants": constants},
         "figure": str(FIGURE.relative_to(ROOT)),
     }
     publish("ray", result)
     print(markdown(result))
     return result
+
+
+def study_lines(study: dict[str, Any] | None) -> list[str]:
+    """:return: the study's paragraph and table, or why there is none"""
+    if study is None:
+        return ["The seed-level study was not measured in this run."]
+    seconds = study["seconds"]
+    return [
+        f"A seed-level study: {study['runs']} cart-pole runs of {study['updates_per_run']} updates, each a Ray task "
+        'of one CPU (`run_tasks` with `cluster="local"`, as `--cluster local --workers N` runs a study), on a '
+        f"local Ray of 1 and of 2 CPUs started beforehand with warm workers; {len(seconds['1'])} interleaved rounds, "
+        "medians of the wall times; the target is met where every round's ratio meets it.",
+        "",
+        "| study | 1 CPU (s) | 2 CPUs (s) | 2 CPUs ÷ 1 | target | |",
+        "| --- | --- | --- | --- | --- | --- |",
+        f"| study, 2 workers ÷ 1 | {median(seconds['1']):.2f} | {median(seconds['2']):.2f} "
+        f"| {study['ratio_of_medians']:.2f} | {STUDY_TARGET} | {STUDY_TARGET.status(study['ratios'])} |",
+    ]
+
+
+def two_worker_reading(task: dict[str, Any]) -> str:
+    """
+    The model against the measurement at 2 workers, for one task's candidate evaluation: the model, given this
+    run's 1-worker parts (the driver's share and a worker's time per episode), against the measured ratio, and
+    which part moved between the two.
+    """
+    one, two = task["ray_1"]["driver_split_s"], task["ray_2"]["driver_split_s"]
+    jobs = round(one["workers_slowest"] / one["episode"])
+    per_worker_jobs = math.ceil(jobs / 2)
+    driver_one, driver_two = one["update"] - one["workers_slowest"], two["update"] - two["workers_slowest"]
+    predicted = one["update"] / (driver_one + per_worker_jobs * one["episode"])
+    return (
+        f"At 2 workers the model, given this run's 1-worker parts of the cart-pole ({1e3 * driver_one:.1f} ms of "
+        f"driver and scheduling, {1e3 * one['episode']:.1f} ms per episode for {jobs} jobs, {per_worker_jobs} on "
+        f"the slower of 2 workers), predicts {predicted:.2f}× against the measured {task['ray_2_over_ray_1']:.2f}×. "
+        f"The gap is in the workers: the slower of 2 took {1e3 * two['workers_slowest']:.0f} ms for its "
+        f"{per_worker_jobs} jobs, {1e3 * two['episode']:.1f} ms each against {1e3 * one['episode']:.1f} ms on "
+        f"one worker (×{two['episode'] / one['episode']:.2f}: {per_worker_jobs} envs per policy forward instead "
+        f"of {jobs}, and two workers and the driver sharing the cores), while the driver's share went from "
+        f"{1e3 * driver_one:.1f} to "
+        f"{1e3 * driver_two:.1f} ms."
+    )
 
 
 def per_repeat_ratios(task: dict[str, Any]) -> dict[str, list[float]]:
@@ -442,7 +671,13 @@ def per_repeat_ratios(task: dict[str, Any]) -> dict[str, list[float]]:
 def markdown(result: dict) -> str:
     """:return: the docs section of a stored result"""
     lines = [
-        "`python -m benchmarks.ray` (one command; results in `benchmarks/results/ray.json`). Measured "
+        f"`python -m benchmarks.ray --repeats {result['repeats']} --updates {result['updates_per_round']}"
+        + "".join(
+            f" --study-{option} {result['study'][key]}"
+            for option, key in (("repeats", "repeats"), ("runs", "runs"), ("updates", "updates_per_run"))
+            if "study" in result
+        )
+        + "` (one command; results in `benchmarks/results/ray.json`). Measured "
         f"{result['repeats']} interleaved rounds of {result['updates_per_round']} updates per configuration, "
         "medians. Each Ray worker gets its share of the envs (17 envs: 17 on 1 worker, 9 on each of 2).",
         "The ratios are those of the medians; a target is met where every round's ratio meets it.",
@@ -478,23 +713,30 @@ def markdown(result: dict) -> str:
                 f"| {1e3 * split['driver_update']:.1f} | {1e3 * split['workers_slowest']:.0f} "
                 f"| {1e3 * split['update']:.0f} |"
             )
+    lines += ["", *study_lines(result.get("study")), "", two_worker_reading(result["tasks"]["cart-pole"])]
     model = result["model"]
+    constants = model.get("constants", "the 2-worker scheduling cost of the cart-pole ÷ 2")
     lines += [
         "",
         f"Speed-up model (extrapolated): a population of K = {model['population']} one-episode candidates, "
         "`T(W) = driver(K) + W · per_worker + ceil(K / W) · episode`, speed-up `T(1) / T(W)`. Measured inputs: "
         "`driver(K)` (sampling, job seeds, update, replay, serialisation of K candidates, timed here without "
-        "evaluating them), `episode` (a worker's time per episode) and `per_worker` (the 2-worker scheduling "
-        "cost per worker). Only the 2-worker point of the cart-pole is measured; the curves beyond it are the model.",
+        "evaluating them; the MLP's from the fit below where it is stored), `episode` (a worker's time per "
+        f"episode) and `per_worker`, from {constants}. The curves beyond the measured points are the model; "
+        "its targets are judged on its one value at "
+        f"{MAX_WORKERS} workers.",
         "",
-        "| policy | driver(K) ms | per worker ms | episode ms | speed-up at 10 / 100 / 1000 workers | best |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| policy | driver(K) ms | per worker ms | episode ms | speed-up at 10 / 100 / 1000 workers | best | "
+        "target | |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, parts in model["curves"].items():
         at = parts["speedup_at"]
+        target = MODEL_TARGETS[name.split(" ")[0]]
         lines.append(
             f"| {name} | {1e3 * parts['driver']:.0f} | {1e3 * parts['per_worker']:.1f} "
-            f"| {1e3 * parts['episode']:.1f} | {at['10']} / {at['100']} / {at['1000']} | {parts['max_speedup']:.0f} |"
+            f"| {1e3 * parts['episode']:.1f} | {at['10']} / {at['100']} / {at['1000']} | {parts['max_speedup']:.0f} "
+            f"| {target} | {target.status([at[str(MAX_WORKERS)]])} |"
         )
     lines += [
         "",

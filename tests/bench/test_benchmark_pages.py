@@ -72,12 +72,12 @@ def test_the_ray_table_marks_a_missed_target():
     result = json.loads((common.RESULTS / "ray.json").read_text())
     task = result["tasks"]["cart-pole"]
     task["ray_1"]["updates_per_s"] = [4.0, 4.0, 4.0]
-    task["ray_2"]["updates_per_s"] = [8.0, 7.6, 4.0]  # 2, 1.9 and 1 times one worker: the last round misses 1.8
+    task["ray_2"]["updates_per_s"] = [8.0, 7.6, 4.0]  # 2, 1.9 and 1 times one worker: the last round misses 1.6
     task["local"]["updates_per_s"] = [4.0, 4.0, 4.0]
     cells = row(ray_benchmark.markdown(result), "cart-pole")
-    assert cells[4:7] == [f"{task['ray_2_over_ray_1']:.2f}", "≥ 1.8", "MISSED"]
+    assert cells[4:7] == [f"{task['ray_2_over_ray_1']:.2f}", "≥ 1.6", "MISSED"]
     assert cells[7:] == [f"{task['ray_1_over_local']:.2f}", "≥ 0.9", "met"]
-    task["ray_2"]["updates_per_s"] = [8.0, 7.6, 7.2]
+    task["ray_2"]["updates_per_s"] = [8.0, 7.6, 6.8]  # 1.7 at worst: within 1.6
     assert row(ray_benchmark.markdown(result), "cart-pole")[6] == "met"
 
 
