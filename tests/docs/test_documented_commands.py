@@ -100,7 +100,17 @@ TINY: dict[str, dict] = {
     "python -m benchmarks.plate": {"--repeats": "1", "--candidates": "2"},
     "python -m benchmarks.demo": {"--repeats": "1", "--timesteps": "3400"},
     "python -m benchmarks.snr_estimators": {"--seeds": "2", "--updates": "20"},
-    "python -m benchmarks.ray": {"--repeats": "1", "--updates": "2"},
+    # The page's two commands share the entry: the main run ignores the driver sweep's lists, the sweep the rest.
+    "python -m benchmarks.ray": {
+        "--repeats": "1",
+        "--updates": "2",
+        "--study-repeats": "1",
+        "--study-runs": "1",
+        "--study-updates": "1",
+        "--driver-scaling": KEEP,
+        "--workers-list": "1,2",
+        "--candidates-list": "10,20",
+    },
     # One env, one seed, one update of each variant (ARS's included), one evaluation episode.
     "python -m experiments.defaults": {
         "--envs": "Hopper-v5",
