@@ -67,8 +67,10 @@ TINY: dict[str, dict] = {
         "--n-trials": "2",
         "--n-evaluations": "1",
         "--eval-episodes": "1",
+        # One seed per trial: the multi-seed objective has its own tests; here the pages' commands only run.
+        "--n-trial-seeds": "1",
         **dict.fromkeys(("--env", "--algo", "-tb", "-f", "--seed", "-params", "-optimize", "--no-optim-plots"), KEEP),
-        **dict.fromkeys(("--num-threads", "--eval-env-kwargs", "--n-trial-seeds"), KEEP),
+        **dict.fromkeys(("--num-threads", "--eval-env-kwargs"), KEEP),
     },
     "sb3-wp enjoy": {"-n": "100", "--env": KEEP, "--no-render": KEEP},
     # A rolling window of 2 training episodes: a tiny run has fewer than the default 10.
