@@ -27,7 +27,7 @@ from sb3_wp.zoo.configs import (
 )
 from sb3_wp.zoo.curves import learning_curves
 from sb3_wp.zoo.errors import CONFIG_ERRORS, ConfigError
-from sb3_wp.zoo.manager import ZooExperimentManager
+from sb3_wp.zoo.manager import ZooExperimentManager, entry_update_episodes
 from sb3_wp.zoo.registration import register
 from sb3_wp.zoo.sampler import ars_trial_params, convert_wp_params, sample_wp_params
 from sb3_wp.zoo.tuning import DEFAULT_TRIAL_SEEDS, ars_trial_budget, steps_to_leave_start, trial_seeds
@@ -48,6 +48,7 @@ __all__ = [
     "convert_wp_params",
     "describe_defaults",
     "enjoy",
+    "entry_update_episodes",
     "learning_curves",
     "packaged_entry",
     "plot",

@@ -203,7 +203,7 @@ class ZooExperimentManager(ExperimentManager):
             self.batch_vec_env = hyperparams.pop("vec_env", None) != "dummy" and entry_envs[1]
             # No more sub-envs than an update has episodes, as `sb3-wp compare` runs wp-ars: an idle sub-env's steps
             # count against the trial's budget.
-            self.n_envs = min(entry_envs[2], _update_episodes(algorithm, {**self._hyperparams, **hyperparams}))
+            self.n_envs = min(entry_envs[2], entry_update_episodes(algorithm, {**self._hyperparams, **hyperparams}))
             # The report says how many, for an entry made from the trial.
             trial.set_user_attr("n_envs", self.n_envs)
             return hyperparams
@@ -258,8 +258,12 @@ class _UnreportedTrial:
         return False
 
 
-def _update_episodes(algorithm: type, hyperparams: dict[str, Any]) -> int:
-    """:return: the episodes one update with these hyperparameters runs: its candidates' and the value baseline's"""
+def entry_update_episodes(algorithm: type, hyperparams: dict[str, Any]) -> int:
+    """
+    :param algorithm: the algorithm's class (WeightPerturbation or one taking the same update arguments)
+    :param hyperparams: its keyword arguments, those not given at their defaults
+    :return: the episodes one update with these hyperparameters runs: its candidates' and the value baseline's
+    """
     defaults = {name: parameter.default for name, parameter in inspect.signature(algorithm.__init__).parameters.items()}
     values = {**defaults, **hyperparams}
     return update_episodes(
