@@ -25,6 +25,7 @@ from typing import Any
 
 import gymnasium
 import numpy as np
+import yaml
 from huggingface_sb3 import EnvironmentName
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.evaluation import evaluate_policy
@@ -37,24 +38,47 @@ from experiments.reproduce import (
     check_evaluator_and_workers,
 )
 from experiments.stats import mean_std
+from sb3_wp.algorithm import WeightPerturbation
 from sb3_wp.cli import ArgumentParser, int_at_least
 from sb3_wp.distributions import NOISE_REGISTRY
 from sb3_wp.zoo import (
     ALGO,
+    DEFAULT_ENTRY,
     ConfigError,
     ZooExperimentManager,
     config_entries,
+    entry_update_episodes,
     register,
     wp_hyperparams_from_ars,
     zoo_config,
 )
 
 
+class ZooEntry(dict):
+    """
+    A variant's whole zoo config entry: trained in place of the env's own entry (where the plain dict of a
+    variant updates it), as rl_zoo3 trains an entry read from its file.
+    """
+
+
+#: Keys of an env's WP entry that make its task and its training env, not the algorithm's update.
+TASK_KEYS = ("env_kwargs", "n_envs", "vec_env", "n_threads")
+
+
+def _no_idle_sub_envs(entry: dict[str, Any]) -> dict[str, Any]:
+    """
+    :param entry: a WP entry (rl_zoo3's keys and WeightPerturbation's, those not left at their defaults)
+    :return: ``{"n_envs": episodes of one update}`` if the entry runs more sub-envs than that, else nothing: a
+        sub-env without a candidate steps on, and its steps count against the budget
+    """
+    n_episodes = entry_update_episodes(WeightPerturbation, entry)
+    return {"n_envs": n_episodes} if entry.get("n_envs", 1) > n_episodes else {}
+
+
 def ars_entry_for_wp(env_id: str) -> dict[str, Any]:
     """
     The update of the ``ars`` variant in weight perturbation's terms (:func:`~sb3_wp.zoo.wp_hyperparams_from_ars`),
-    on no more sub-envs than the update has candidates: a sub-env without a candidate steps on, and its steps count
-    against the budget, where ARS spends every step on a candidate.
+    on no more sub-envs than the update has candidates, as ARS spends every step on a candidate.
 
     :param env_id: environment id with an ARS zoo config entry
     :return: hyperparameters replacing those of the env's WP entry
@@ -64,22 +88,50 @@ def ars_entry_for_wp(env_id: str) -> dict[str, Any]:
     if env_id not in entries:
         raise ConfigError(f"wp-ars: no {env_id!r} entry in {path}")
     hyperparams = wp_hyperparams_from_ars(entries[env_id])
-    n_candidates = 2 * hyperparams["n_perturbations"]
-    if config_entries(zoo_config(ALGO, env_id)).get(env_id, {}).get("n_envs", 1) > n_candidates:
-        hyperparams["n_envs"] = n_candidates
-    return hyperparams
+    wp_entry = config_entries(zoo_config(ALGO, env_id)).get(env_id, {})
+    return {**hyperparams, **_no_idle_sub_envs({**wp_entry, **hyperparams})}
 
 
-#: name -> (rl_zoo3 algorithm, hyperparameters replacing those of its zoo config, or a function of the env id
-#: that returns them)
+def wp_defaults_entry(env_id: str) -> ZooEntry:
+    """
+    What ``sb3-wp train`` trains on an env without an entry of its own: the ``default`` entry of the packaged
+    ``wp.yml`` (WeightPerturbation's defaults, :func:`~sb3_wp.zoo.describe_defaults`), here on the task and the
+    training env of the env's own entry where it has one (its :data:`TASK_KEYS`: e.g. the locomotion entries'
+    batch env), with no more sub-envs than the defaults' update has episodes.
+
+    :param env_id: environment id
+    :return: the whole entry
+    """
+    entries = config_entries(zoo_config(ALGO, env_id))
+    own = entries.get(env_id, {})
+    entry = {**entries[DEFAULT_ENTRY], **{key: own[key] for key in TASK_KEYS if key in own}}
+    return ZooEntry({**entry, **_no_idle_sub_envs(entry)})
+
+
+def ars_defaults_entry(env_id: str) -> ZooEntry:
+    """
+    sb3-contrib ARS with its defaults, ``ARS("LinearPolicy", env)`` on one env as ``experiments/defaults.py``
+    trains it, on the task of the env's ARS entry (its ``env_kwargs``, where it has any).
+
+    :param env_id: environment id
+    :return: the whole entry
+    """
+    own = config_entries(zoo_config("ars", env_id)).get(env_id, {})
+    return ZooEntry(policy="LinearPolicy", **{key: own[key] for key in ("env_kwargs",) if key in own})
+
+
+#: name -> (rl_zoo3 algorithm, hyperparameters updating its zoo config's entry for the env, or a
+#: :class:`ZooEntry` replacing it, or a function of the env id that returns either)
 VARIANTS: dict[str, tuple[str, dict[str, Any] | Callable[[str], dict[str, Any]]]] = {
     "wp": ("wp", {}),
     "wp-gaussian": ("wp", {"noise": "gaussian"}),
     "wp-shell": ("wp", {"noise": "shell"}),
     "wp-reshaped": ("wp", {"noise": "reshaped"}),
     "wp-ars": ("wp", ars_entry_for_wp),
+    "wp-defaults": ("wp", wp_defaults_entry),
     "ppo": ("ppo", {}),
     "ars": ("ars", {}),
+    "ars-defaults": ("ars", ars_defaults_entry),
 }
 
 
@@ -87,10 +139,30 @@ def variant_hyperparams(variant: str, env_id: str) -> tuple[str, dict[str, Any]]
     """
     :param variant: a key of :data:`VARIANTS`
     :param env_id: environment id
-    :return: the variant's rl_zoo3 algorithm and the hyperparameters replacing those of its zoo config
+    :return: the variant's rl_zoo3 algorithm and its hyperparameters: a :class:`ZooEntry` replacing the env's zoo
+        config entry, or a dict updating it
     """
-    algo, overrides = VARIANTS[variant]
-    return algo, overrides(env_id) if callable(overrides) else dict(overrides)
+    algo, hyperparams = VARIANTS[variant]
+    hyperparams = hyperparams(env_id) if callable(hyperparams) else hyperparams
+    return algo, ZooEntry(hyperparams) if isinstance(hyperparams, ZooEntry) else dict(hyperparams)
+
+
+def variant_entry(variant: str, env_id: str) -> tuple[str, dict[str, Any]]:
+    """
+    :param variant: a key of :data:`VARIANTS`
+    :param env_id: environment id
+    :return: the variant's rl_zoo3 algorithm and the whole entry it trains: the env's entry in
+        :func:`~sb3_wp.zoo.zoo_config` updated by the variant's hyperparameters, or the variant's own
+        :class:`ZooEntry`
+    """
+    algo, hyperparams = variant_hyperparams(variant, env_id)
+    if isinstance(hyperparams, ZooEntry):
+        return algo, dict(hyperparams)
+    path = zoo_config(algo, env_id)
+    entries = config_entries(path)
+    if env_id not in entries:
+        raise ConfigError(f"{variant}: no {env_id!r} entry in {path}")
+    return algo, {**entries[env_id], **hyperparams}
 
 
 #: The three distributions against the baselines.
@@ -136,6 +208,7 @@ METRICS: dict[str, Metric] = {
     "Hopper-v5": Metric("return", threshold=3120.0),
     "HalfCheetah-v5": Metric("return", threshold=3430.0),
     "Walker2d-v5": Metric("return", threshold=4390.0),
+    "Ant-v5": Metric("return", threshold=3580.0),
 }
 
 
@@ -266,9 +339,10 @@ def train_and_evaluate(
     n_eval_episodes: int,
     log_folder: str,
     evaluator: str | None = None,
+    entry: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """
-    Train one variant for one seed from its zoo config, recording its learning curve.
+    Train one variant for one seed from its zoo config entry, recording its learning curve.
 
     :param env_id: environment id
     :param variant: a key of :data:`VARIANTS`
@@ -278,16 +352,22 @@ def train_and_evaluate(
     :param n_eval_episodes: episodes per evaluation
     :param log_folder: where rl_zoo3 writes the run (model, config, monitor files, ``train.log``)
     :param evaluator: candidate evaluator of a WP variant (None: the default)
+    :param entry: the whole zoo entry to train (None: the variant's, :func:`variant_entry`)
     :return: the learning curve and its run's details
     """
     register()
-    algo, overrides = variant_hyperparams(variant, env_id)
+    algo = VARIANTS[variant][0]
+    entry = {**(variant_entry(variant, env_id)[1] if entry is None else entry), "n_timesteps": budget}
     if algo == ALGO and evaluator is not None:
-        overrides = {**overrides, "evaluator": evaluator}
+        entry["evaluator"] = evaluator
     metric = metric_for(env_id)
     folder = Path(log_folder)
     folder.mkdir(parents=True, exist_ok=True)
-    args = argparse.Namespace(algo=algo, env=env_id, seed=seed, n_timesteps=budget, hyperparams=overrides)
+    # rl_zoo3 reads the env's entry from a file, then updates it with the hyperparameters it is given: an empty
+    # entry, updated with the whole of the run's (which may hold objects YAML cannot, e.g. wp-ars' reward offset).
+    config = folder / "entry.yml"
+    config.write_text(yaml.safe_dump({env_id: {}}))
+    args = argparse.Namespace(algo=algo, env=env_id, seed=seed, n_timesteps=budget, hyperparams=entry)
     with open(folder / "train.log", "w") as log, redirect_stdout(log):
         manager = ZooExperimentManager(
             args,
@@ -297,10 +377,10 @@ def train_and_evaluate(
             n_timesteps=budget,
             eval_freq=-1,
             log_interval=-1,
-            hyperparams=dict(overrides),
+            hyperparams=dict(entry),
             seed=seed,
             verbose=0,
-            config=str(zoo_config(algo, env_id)),
+            config=str(config),
         )
         model, _ = manager.setup_experiment()
         manager.eval_env_kwargs = {**manager.env_kwargs, **metric.eval_env_kwargs}
@@ -318,6 +398,9 @@ def train_and_evaluate(
         "stop_episodes": recorder.stop_episodes,
         "episodes": recorder.episodes,
         "n_eval_episodes": n_eval_episodes,
+        "algo": algo,
+        # The entry as rl_zoo3 saves it in the run's config.yml, readable (a wrapper's function by its repr).
+        "entry": json.loads(json.dumps(entry, default=repr)),
     }
 
 
@@ -511,9 +594,11 @@ def compare(
     :param n_eval_episodes: episodes per evaluation
     :param threshold: replaces the env's default threshold of its metric
     :param evaluator: candidate evaluator of the WP variants (e.g. ``"ray"``; None: the default)
-    :param resume: keep every finished run's curve in ``out/results`` and read back those already there
-        (same env, variant, seed, budget and evaluations), so a stopped comparison continues where it
-        stopped; a run's zoo config is not part of the key, so change ``out`` after editing it
+    :param resume: keep every finished run's curve in ``out/results`` (small JSON files, one per run) and read
+        back those already there with the same env, variant, seed, budget, evaluations, evaluator and whole zoo
+        entry, so a stopped comparison continues where it stopped; a run whose entry has changed since (an
+        edited zoo config or variant) is trained again. The models and logs go to ``out/runs``, which git
+        ignores under ``docs/figures``: the results may be kept in the repository, the rest is not
     :param cluster: run every run as a Ray task there (``"local"``, ``"auto"`` or ``"HOST:PORT"``,
         :func:`~experiments.figures.run_tasks`); None: in ``workers`` local processes
     :return: the files written, by kind
@@ -522,6 +607,7 @@ def compare(
     metric = metric_for(env_id, threshold)
     env_name = EnvironmentName(env_id)
     eval_every = max(1, budget // n_evals)
+    entries = {variant: variant_entry(variant, env_id)[1] for variant in variants}
     tasks = [
         dict(
             env_id=env_id,
@@ -532,13 +618,23 @@ def compare(
             n_eval_episodes=n_eval_episodes,
             log_folder=str(out / "runs" / variant / f"seed_{seed}"),
             evaluator=evaluator,
+            entry=entries[variant],
         )
         for variant in variants
         for seed in range(seeds)
     ]
     start = time.perf_counter()
     cache = out / "results" if resume else None
-    runs = run_tasks(train_and_evaluate, tasks, workers, desc=f"compare {env_id}", cache=cache, cluster=cluster)
+    # A kept run is named by what it trained, not by where its logs went: a copy of OUT elsewhere resumes too.
+    runs = run_tasks(
+        train_and_evaluate,
+        tasks,
+        workers,
+        desc=f"compare {env_id}",
+        cache=cache,
+        cluster=cluster,
+        uncached=("log_folder",),
+    )
     wall_time = time.perf_counter() - start
     rows = summarize(runs, metric)
     paths = {
@@ -581,7 +677,8 @@ def main(argv: list[str] | None = None) -> int:
         choices=list(VARIANTS),
         default=DEFAULT_VARIANTS,
         help="what to train: 'wp' is the zoo entry as it stands, wp-<noise> the entry with that noise, wp-ars the "
-        "entry with the update of the env's ARS entry "
+        "entry with the update of the env's ARS entry, wp-defaults WeightPerturbation's defaults (on the entry's "
+        "env), ars-defaults sb3-contrib ARS's defaults "
         f"(default: {' '.join(DEFAULT_VARIANTS)})",
     )
     parser.add_argument("--seeds", type=int_at_least(1), default=5, help="seeds per algorithm")
@@ -599,8 +696,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--resume",
         action="store_true",
-        help="keep every finished run in OUT/results and read back those already there (a stopped comparison "
-        "continues; use another OUT after editing a zoo config)",
+        help="keep every finished run in OUT/results and read back those already there with the same settings and "
+        "zoo entry (a stopped comparison continues; a run whose entry changed is trained again)",
     )
     add_evaluator_argument(parser)
     add_cluster_argument(parser)
@@ -627,9 +724,6 @@ def _check_runs(env_id: str, variants: list[str]) -> None:
     if env_id not in gymnasium.registry:
         raise ConfigError(f"unknown env id {env_id!r}")
     for variant in variants:
-        algo, overrides = variant_hyperparams(variant, env_id)
-        if overrides.get("noise", "gaussian") not in NOISE_REGISTRY:
-            raise ConfigError(f"{variant}: noise {overrides['noise']!r} is not available")
-        path = zoo_config(algo, env_id)
-        if env_id not in config_entries(path):
-            raise ConfigError(f"{variant}: no {env_id!r} entry in {path}")
+        _, entry = variant_entry(variant, env_id)
+        if entry.get("noise", "gaussian") not in NOISE_REGISTRY:
+            raise ConfigError(f"{variant}: noise {entry['noise']!r} is not available")

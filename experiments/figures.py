@@ -9,7 +9,7 @@ import json
 import os
 import platform
 import re
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import closing, contextmanager
 from dataclasses import asdict, dataclass, field
@@ -176,6 +176,7 @@ def run_tasks(
     desc: str,
     cache: str | Path | None = None,
     cluster: str | None = None,
+    uncached: Collection[str] = (),
 ) -> list[Any]:
     """
     Call ``function(**task)`` for every task, in worker processes or as Ray tasks, with a progress bar of
@@ -201,10 +202,12 @@ def run_tasks(
         cluster (a Ray already initialised in this process is used as it is). A task whose worker
         process or node dies is rerun (:data:`TASK_RETRIES` times); the others are not affected.
         None: ``workers`` local processes.
+    :param uncached: arguments left out of a cached result's name: those that do not change the result (e.g.
+        where a task writes its logs)
     :return: the results, in the order of ``tasks``
     """
     check_cluster(cluster, workers)
-    paths = [None if cache is None else _cache_path(Path(cache), function, task) for task in tasks]
+    paths = [None if cache is None else _cache_path(Path(cache), function, task, uncached) for task in tasks]
     results: list[Any] = [None] * len(tasks)
     to_run = []
     for index, path in enumerate(paths):
@@ -298,8 +301,10 @@ def _ray_call(function: Callable[..., Any], task: dict[str, Any]) -> Any:
     return function(**task)
 
 
-def _cache_path(cache: Path, function: Callable[..., Any], task: dict[str, Any]) -> Path:
-    arguments = json.dumps(task, sort_keys=True, default=str)
+def _cache_path(cache: Path, function: Callable[..., Any], task: dict[str, Any], uncached: Collection[str]) -> Path:
+    arguments = json.dumps(
+        {key: value for key, value in task.items() if key not in uncached}, sort_keys=True, default=str
+    )
     digest = hashlib.sha256(f"{function.__module__}.{function.__qualname__}:{arguments}".encode()).hexdigest()
     return cache / f"{function.__name__}-{digest[:20]}.json"
 

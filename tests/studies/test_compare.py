@@ -2,6 +2,7 @@
 
 import json
 import math
+import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.vec_env import unwrap_vec_normalize
 
 from experiments.compare import (
     DEFAULT_VARIANTS,
@@ -17,6 +19,7 @@ from experiments.compare import (
     band,
     main,
     markdown_table,
+    metric_for,
     steps_to_threshold,
     summarize,
 )
@@ -291,3 +294,99 @@ def test_resume_reads_back_finished_runs_and_gives_the_same_curves(bowl_comparis
     assert {(run["variant"], run["seed"]): run["returns"] for run in resumed} == {
         key: uninterrupted[key] for key in [("wp-gaussian", 0), ("wp-gaussian", 1), ("ars", 0), ("ars", 1)]
     }
+
+
+@pytest.fixture
+def training_envs(monkeypatch):
+    """The training envs of the runs `train_and_evaluate` makes, as its recorder sees them."""
+    from experiments import compare as compare_module
+
+    seen = []
+
+    class EnvRecorder(LearningCurveRecorder):
+        def _on_training_start(self):
+            seen.append(self.training_env)
+            super()._on_training_start()
+
+    monkeypatch.setattr(compare_module, "LearningCurveRecorder", EnvRecorder)
+    return seen
+
+
+def test_wp_defaults_trains_weight_perturbations_defaults_on_the_entrys_batch_env(tmp_path, training_envs):
+    from experiments import compare as compare_module
+    from sb3_wp.envs import RolloutVecEnv, make_batch_vec_env
+
+    run = compare_module.train_and_evaluate("Hopper-v5", "wp-defaults", 0, 300, 300, 1, str(tmp_path))
+    assert run["steps"][-1] >= 300
+    (saved,) = tmp_path.rglob("Hopper-v5.zip")
+    model = WeightPerturbation.load(saved)
+    # What WeightPerturbation("LinearPolicy", env) trains, on the 8 sub-envs of Hopper's entry, stepped as one batch.
+    reference = WeightPerturbation("LinearPolicy", make_batch_vec_env("Hopper-v5", n_envs=8))
+    for name in ["learning_rate", "noise", "noise_kwargs", "n_perturbations", "baseline", "baseline_momentum",
+                 "antithetic", "fitness_shaping", "n_top", "normalize_observations", "n_eval_episodes",
+                 "policy_kwargs"]:  # fmt: skip
+        assert getattr(model, name) == getattr(reference, name), name
+    assert model.distribution.noise_scale == reference.distribution.noise_scale
+    (training_env,) = training_envs
+    assert training_env.num_envs == 8 and isinstance(training_env.unwrapped, RolloutVecEnv)
+
+
+def test_ars_defaults_trains_sb3_contribs_defaults_on_one_env(tmp_path, training_envs):
+    from sb3_contrib import ARS
+
+    from experiments import compare as compare_module
+
+    run = compare_module.train_and_evaluate("Hopper-v5", "ars-defaults", 0, 300, 300, 1, str(tmp_path))
+    assert run["steps"][-1] >= 300
+    (saved,) = tmp_path.rglob("Hopper-v5.zip")
+    model = ARS.load(saved)
+    reference = ARS("LinearPolicy", "Hopper-v5")
+    for name in ["n_delta", "n_top", "zero_policy", "alive_bonus_offset", "n_eval_episodes", "learning_rate"]:
+        assert getattr(model, name) == getattr(reference, name), name
+    assert model.delta_std_schedule(1.0) == reference.delta_std_schedule(1.0)
+    assert isinstance(model.policy, type(reference.policy))
+    # Hopper's ARS entry normalises observations and runs the alive-bonus offset: the defaults do neither.
+    (training_env,) = training_envs
+    assert training_env.num_envs == 1 and unwrap_vec_normalize(training_env) is None
+    assert not list(tmp_path.rglob("vecnormalize.pkl"))
+
+
+def test_ant_is_scored_against_its_random_search_threshold():
+    metric = metric_for("Ant-v5")
+    assert (metric.name, metric.sign, metric.threshold) == ("return", 1.0, 3580.0)
+
+
+def test_resume_trains_again_a_run_whose_entry_changed(tmp_path, monkeypatch):
+    from experiments import compare as compare_module
+
+    argv = ["--env", BOWL, "--algos", "wp-gaussian", "ars", "--seeds", "1", "--budget", str(BUDGET), "--n-evals",
+            "2", "--eval-episodes", "1", "--resume"]  # fmt: skip
+    assert main([*argv, "--out", str(tmp_path / "first")]) == 0
+    trained = []
+
+    class CountingRecorder(LearningCurveRecorder):
+        def _on_training_start(self):
+            trained.append(self.model.__class__.__name__)
+            super()._on_training_start()
+
+    monkeypatch.setattr(compare_module, "LearningCurveRecorder", CountingRecorder)
+    # The kept results alone, in another folder: named by what they trained, not by where their logs went.
+    shutil.copytree(tmp_path / "first" / "results", tmp_path / "copy" / "results")
+    assert main([*argv, "--out", str(tmp_path / "copy")]) == 0
+    assert trained == []
+    # An edited zoo entry: the WP run is trained again, ARS's is read back.
+    config_entries = compare_module.config_entries
+
+    def edited(path):
+        entries = config_entries(path)
+        return {**entries, BOWL: {**entries[BOWL], "learning_rate": 0.5}} if path.name == "wp.yml" else entries
+
+    monkeypatch.setattr(compare_module, "config_entries", edited)
+    assert main([*argv, "--out", str(tmp_path / "copy")]) == 0
+    assert trained == ["WeightPerturbation"]
+    runs = json.loads((tmp_path / "copy" / "compare_sb3_wp-QuadraticBowl-v0.json").read_text())["runs"]
+    assert [run["entry"]["learning_rate"] for run in runs if run["variant"] == "wp-gaussian"] == [0.5]
+    # An edited variant, likewise.
+    monkeypatch.setitem(compare_module.VARIANTS, "wp-gaussian", ("wp", {"noise": "gaussian", "n_perturbations": 3}))
+    assert main([*argv, "--out", str(tmp_path / "copy")]) == 0
+    assert trained == ["WeightPerturbation"] * 2
