@@ -1,10 +1,11 @@
 """``sb3-wp compare``: weight perturbation (Gaussian, shell, reshaped) against PPO and ARS on one env.
 
-Every run is built by rl_zoo3's experiment manager from the packaged zoo configs, exactly as
-``sb3-wp train`` builds it (same envs, wrappers, normalisation and hyperparameters), and trained for
-the same budget of env steps. One callback scores every algorithm the same way: the mean return of
-deterministic evaluation episodes on a separate env, at the start, every ``budget / n_evals`` env
-steps and at the end; the training wall-clock is timed with the evaluations left out.
+Every run is built by rl_zoo3's experiment manager from a zoo config entry, exactly as ``sb3-wp train``
+builds it (same envs, wrappers, normalisation and hyperparameters): the env's entry in the packaged zoo
+configs, updated by the variant's hyperparameters or replaced by an entry of the variant's own (the
+``*-defaults`` variants), trained for the same budget of env steps. One callback scores every algorithm the
+same way: the mean return of deterministic evaluation episodes on a separate env, at the start, every
+``budget / n_evals`` env steps and at the end; the training wall-clock is timed with the evaluations left out.
 """
 
 from __future__ import annotations
