@@ -21,13 +21,14 @@ beyond 2 workers is extrapolation.
 Measured too, a seed-level study: independent cart-pole runs as Ray tasks (``experiments.figures.run_tasks``
 with ``cluster="local"``) on a local Ray of 1 CPU and of 2 CPUs, interleaved, the ratio of their wall times.
 
-``--driver-scaling`` measures instead the driver's time per update (the update's wall time less the slowest
-worker's own time, its candidates' rebuilding included: sampling, the object store, scheduling, gathering, the
-update) on a cost-free env with
-HalfCheetah's spaces and the MLP's 10,356 parameters, against the number of actors W at K = 1,000 candidates and
-against K at the largest W, fits ``per_worker`` (the slope against W) and the per-candidate cost (the slope
-against K) by least squares, and publishes them (``benchmarks/results/ray_driver.json``). The main run's model
-takes ``per_worker`` and the MLP's ``driver(K)`` from that fit when the file is there.
+``--driver-scaling`` measures instead the driver's time per update (the CPU time of the driver process over the
+update, its Ray threads included: sampling, the object store, scheduling, gathering, the update; beside it the
+update's wall time less the slowest worker's own time, which on a machine with fewer cores than actors also holds
+the other workers' turns on the cores) on a cost-free env with HalfCheetah's spaces and the MLP's 10,356
+parameters, against the number of actors W at K = 1,000 candidates and against K at the largest W, fits
+``per_worker`` (the slope against W) and the per-candidate cost (the slope against K) by least squares, and
+publishes them (``benchmarks/results/ray_driver.json``). The main run's model takes ``per_worker`` and the MLP's
+``driver(K)`` from that fit when the file is there.
 
     python -m benchmarks.ray [--repeats 5] [--updates 3] [--study-repeats 3] [--study-runs 4] [--study-updates 4]
     python -m benchmarks.ray --driver-scaling [--workers-list 1,2,4,8,16] [--candidates-list 100,300,1000]
@@ -142,13 +143,14 @@ def driver_scaling(workers: list[int], populations: list[int], n_updates: int) -
         timings = timer.timings[1:]
         update = [timing["update"] for timing in timings]
         slowest = [max(timing["workers"]) for timing in timings]
-        driver = [total - worker for total, worker in zip(update, slowest)]
+        driver = [timing["driver_cpu"] for timing in timings]
         rows.append(
             {
                 "workers": num_workers,
                 "candidates": n_candidates,
                 "update_s": median(update),
                 "workers_slowest_s": median(slowest),
+                "driver_wall_s": median([total - worker for total, worker in zip(update, slowest)]),
                 "driver_s": median(driver),
                 "driver_per_update_s": driver,
             }
@@ -220,22 +222,25 @@ def driver_markdown(result: dict[str, Any]) -> str:
     lines = [
         f"`python -m benchmarks.ray --driver-scaling --workers-list {workers} --candidates-list {populations} "
         f"--updates {result['updates_per_point']}` (results in `benchmarks/results/ray_driver.json`). The driver's "
-        "time per update is the update's wall time less the slowest worker's own time (its jobs, their candidates "
-        "rebuilt from the update's seed included): sampling, the object store, scheduling, gathering, the update; "
-        "on a cost-free env with HalfCheetah's spaces and the MLP of "
+        "time per update is the CPU time of the driver process over the update, its Ray threads included "
+        "(sampling, the object store, scheduling, gathering, the update): the part that stays serial however many "
+        "machines run the workers. Beside it, the update's wall time less the slowest worker's own time (its jobs, "
+        "their candidates rebuilt from the update's seed included), which, with more actors than cores, also holds "
+        "the other workers' turns on the cores. On a cost-free env with HalfCheetah's spaces and the MLP of "
         f"{result['n_params']} parameters, each worker stepping its share of the candidates in one vector step; "
         f"medians of {result['updates_per_point']} updates per point after the first (against W at K = "
         f"{result['population']}, against K at the most actors). The target is met where every update meets it.",
         "",
         conditions_text(result),
         "",
-        "| actors W | candidates K | update (ms) | slowest worker (ms) | driver (ms) |",
-        "| --- | --- | --- | --- | --- |",
+        "| actors W | candidates K | update (ms) | slowest worker (ms) | update less slowest worker (ms) "
+        "| driver CPU (ms) |",
+        "| --- | --- | --- | --- | --- | --- |",
     ]
     for row in result["points"]:
         lines.append(
             f"| {row['workers']} | {row['candidates']} | {1e3 * row['update_s']:.1f} | "
-            f"{1e3 * row['workers_slowest_s']:.1f} | {1e3 * row['driver_s']:.1f} |"
+            f"{1e3 * row['workers_slowest_s']:.1f} | {1e3 * row['driver_wall_s']:.1f} | {1e3 * row['driver_s']:.1f} |"
         )
     fit = result["fit"]
     lines += ["", "| quantity | measured | target | |", "| --- | --- | --- | --- |", driver_target_row(result), ""]
@@ -300,9 +305,12 @@ class UpdateTimer:
     def __call__(self) -> float:
         for _ in range(self.n_updates):
             self._spans = {}
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             self.model.learn(1, reset_num_timesteps=False)
             self._spans["update"] = time.perf_counter() - start
+            # The driver process's own CPU time, its Ray threads included: what stays serial with any number of
+            # machines, where the wall time on a few cores also holds the workers' share of the same cores.
+            self._spans["driver_cpu"] = time.process_time() - start_cpu
             if isinstance(self.model.evaluator, RayEvaluator):
                 self._spans.update(self.model.evaluator.last_timings)
             self.timings.append(self._spans)

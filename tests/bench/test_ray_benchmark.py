@@ -33,8 +33,10 @@ def sweep_points(per_worker: float, driver: float, per_candidate: float, noise: 
             {
                 "workers": workers,
                 "candidates": candidates,
-                "update_s": seconds + 0.5,
+                # The wall time holds 0.25 s of other workers' turns on the cores besides the driver's CPU time.
+                "update_s": seconds + 0.75,
                 "workers_slowest_s": 0.5,
+                "driver_wall_s": seconds + 0.25,
                 "driver_s": seconds,
                 "driver_per_update_s": [seconds, seconds],
             }
@@ -102,7 +104,7 @@ def test_the_driver_page_shows_the_command_the_points_and_the_fit():
     assert (
         "`python -m benchmarks.ray --driver-scaling --workers-list 1,2,4,8,16 --candidates-list 100,300,1000 " in text
     )
-    assert row(text, "16 | 100 |") == ["16", "100", "575.0", "500.0", "75.0"]
+    assert row(text, "16 | 100 |") == ["16", "100", "825.0", "500.0", "325.0", "75.0"]
     assert "`driver = 20.00 ms + W · 4.000 ms`" in text
     assert "(per candidate 10.00 µs)" in text
 
