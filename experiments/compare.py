@@ -50,6 +50,7 @@ from sb3_wp.zoo import (
     config_entries,
     entry_update_episodes,
     register,
+    with_update_defaults,
     wp_hyperparams_from_ars,
     zoo_config,
 )
@@ -96,16 +97,17 @@ def ars_entry_for_wp(env_id: str) -> dict[str, Any]:
 def wp_defaults_entry(env_id: str) -> ZooEntry:
     """
     What ``sb3-wp train`` trains on an env without an entry of its own: the ``default`` entry of the packaged
-    ``wp.yml`` (WeightPerturbation's defaults, :func:`~sb3_wp.zoo.describe_defaults`), here on the task and the
-    training env of the env's own entry where it has one (its :data:`TASK_KEYS`: e.g. the locomotion entries'
-    batch env), with no more sub-envs than the defaults' update has episodes.
+    ``wp.yml`` and WeightPerturbation's defaults, written out (:func:`~sb3_wp.zoo.with_update_defaults`: a kept
+    run is trained again when they change), here on the task and the training env of the env's own entry where it
+    has one (its :data:`TASK_KEYS`: e.g. the locomotion entries' batch env), with no more sub-envs than the
+    defaults' update has episodes.
 
     :param env_id: environment id
     :return: the whole entry
     """
     entries = config_entries(zoo_config(ALGO, env_id))
     own = entries.get(env_id, {})
-    entry = {**entries[DEFAULT_ENTRY], **{key: own[key] for key in TASK_KEYS if key in own}}
+    entry = {**with_update_defaults(entries[DEFAULT_ENTRY]), **{key: own[key] for key in TASK_KEYS if key in own}}
     return ZooEntry({**entry, **_no_idle_sub_envs(entry)})
 
 

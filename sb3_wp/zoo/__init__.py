@@ -23,6 +23,7 @@ from sb3_wp.zoo.configs import (
     config_entries,
     describe_defaults,
     packaged_entry,
+    with_update_defaults,
     zoo_config,
 )
 from sb3_wp.zoo.curves import learning_curves
@@ -57,6 +58,7 @@ __all__ = [
     "steps_to_leave_start",
     "train",
     "trial_seeds",
+    "with_update_defaults",
     "wp_hyperparams_from_ars",
     "zoo_config",
 ]

@@ -84,14 +84,22 @@ def packaged_entry(algo: str, env_id: str) -> dict[str, Any]:
     return entry
 
 
+def with_update_defaults(entry: dict[str, Any]) -> dict[str, Any]:
+    """
+    :param entry: a WP entry
+    :return: its keys, then :data:`UPDATE_ARGUMENTS` it leaves out, at WeightPerturbation's defaults
+    """
+    defaults = _defaults(WeightPerturbation)
+    return {**entry, **{name: defaults[name] for name in UPDATE_ARGUMENTS if name not in entry}}
+
+
 def describe_defaults(entry: dict[str, Any]) -> str:
     """
     :param entry: the config's ``default`` entry
     :return: its keys, then :data:`UPDATE_ARGUMENTS` it leaves at WeightPerturbation's defaults, as ``name value``
         (the noise with its own distribution's defaults)
     """
-    defaults = _defaults(WeightPerturbation)
-    values = {**entry, **{name: defaults[name] for name in UPDATE_ARGUMENTS if name not in entry}}
+    values = with_update_defaults(entry)
     if values["noise_kwargs"] is None and values["noise"] in NOISE_REGISTRY:
         values["noise_kwargs"] = _defaults(NOISE_REGISTRY[values["noise"]])
     return ", ".join(

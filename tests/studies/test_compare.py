@@ -25,6 +25,7 @@ from experiments.compare import (
 )
 from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
+from sb3_wp.zoo import UPDATE_ARGUMENTS
 
 BOWL = "sb3_wp/QuadraticBowl-v0"
 BUDGET = 200
@@ -322,11 +323,15 @@ def test_wp_defaults_trains_weight_perturbations_defaults_on_the_entrys_batch_en
     model = WeightPerturbation.load(saved)
     # What WeightPerturbation("LinearPolicy", env) trains, on the 8 sub-envs of Hopper's entry, stepped as one batch.
     reference = WeightPerturbation("LinearPolicy", make_batch_vec_env("Hopper-v5", n_envs=8))
-    for name in ["learning_rate", "noise", "noise_kwargs", "n_perturbations", "baseline", "baseline_momentum",
+    # rl_zoo3 makes an entry's learning rate a constant schedule, the one WeightPerturbation makes of a float.
+    assert model.lr_schedule(1.0) == reference.lr_schedule(1.0) == model.lr_schedule(0.0)
+    for name in ["noise", "noise_kwargs", "n_perturbations", "baseline", "baseline_momentum",
                  "antithetic", "fitness_shaping", "n_top", "normalize_observations", "n_eval_episodes",
                  "policy_kwargs"]:  # fmt: skip
         assert getattr(model, name) == getattr(reference, name), name
     assert model.distribution.noise_scale == reference.distribution.noise_scale
+    # Written out in the entry, so that a kept run is trained again when a default changes.
+    assert set(UPDATE_ARGUMENTS) <= set(run["entry"])
     (training_env,) = training_envs
     assert training_env.num_envs == 8 and isinstance(training_env.unwrapped, RolloutVecEnv)
 
