@@ -454,7 +454,7 @@ def test_evaluator_reaches_the_runs_of_compare_and_reproduce(monkeypatch):
 
     captured = {}
 
-    def capture(function, tasks, workers, desc, cache=None, cluster=None):
+    def capture(function, tasks, workers, desc, cache=None, cluster=None, uncached=()):
         assert cache is None and cluster is None  # nothing is kept without --resume, no cluster without --cluster
         captured[desc] = tasks
         raise Captured
