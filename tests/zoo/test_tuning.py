@@ -208,6 +208,8 @@ def test_the_objective_averages_runs_of_distinct_seeds_and_prunes_on_the_first(t
         return 10.0 * self.seed
 
     monkeypatch.setattr(rl_zoo3.exp_manager.ExperimentManager, "objective", inner_objective)
+    # wp's sampler in rl_zoo3's registry, whichever tests ran before in this process.
+    register()
     monkeypatch.setitem(rl_zoo3.exp_manager.ALGOS, "wp", lambda **kwargs: kwargs["seed"])
     zoo = manager(tmp_path, n_trial_seeds=3, seed=5)
     trial = FakeTrial()
