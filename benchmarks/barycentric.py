@@ -26,7 +26,6 @@ from benchmarks.common import (
     add_from_results,
     conditions_text,
     end_conditions,
-    integer_at_least,
     interleaved,
     median,
     publish,
@@ -34,6 +33,7 @@ from benchmarks.common import (
     timed,
 )
 from experiments.swingup import SWINGUP_CONFIG
+from sb3_wp.cli import int_at_least
 from sb3_wp.policies import BarycentricPolicy, LinearPolicy
 from sb3_wp.policies.base import PerturbablePolicy
 
@@ -81,8 +81,8 @@ def looped(policy: BarycentricPolicy, states: th.Tensor, params: th.Tensor, n_ca
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=integer_at_least(1), default=7)
-    parser.add_argument("--calls", type=integer_at_least(1), default=2_000, help="batched calls per run")
+    parser.add_argument("--repeats", type=int_at_least(1), default=7)
+    parser.add_argument("--calls", type=int_at_least(1), default=2_000, help="batched calls per run")
     add_from_results(parser)
     args = parser.parse_args(argv)
     if args.from_results:

@@ -50,7 +50,6 @@ from benchmarks.common import (
     add_from_results,
     conditions_text,
     end_conditions,
-    integer_at_least,
     interleaved,
     median,
     publish,
@@ -58,6 +57,7 @@ from benchmarks.common import (
 )
 from experiments.swingup import SWINGUP_CONFIG, make_model
 from sb3_wp import WeightPerturbation
+from sb3_wp.cli import int_at_least
 from sb3_wp.envs import RolloutVecEnv, make_batch_vec_env
 from sb3_wp.evaluation.vec_env import DirectBatch
 
@@ -235,20 +235,20 @@ def demo_before_after(commit: str, repeats: int) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=integer_at_least(1), default=5)
+    parser.add_argument("--repeats", type=int_at_least(1), default=5)
     parser.add_argument(
         "--steps",
-        type=integer_at_least(N_HALFCHEETAHS * 1000),
+        type=int_at_least(N_HALFCHEETAHS * 1000),
         default=32_000,
         help="HalfCheetah env steps per run (2 updates of 16 episodes of 1 000 steps)",
     )
     parser.add_argument(
-        "--cartpole-steps", type=integer_at_least(1), default=34_000, help="cart-pole env steps of the split run"
+        "--cartpole-steps", type=int_at_least(1), default=34_000, help="cart-pole env steps of the split run"
     )
     parser.add_argument(
         "--demo-before", default=None, metavar="REF", help="also time `sb3-wp demo` here and at commit REF"
     )
-    parser.add_argument("--demo-repeats", type=integer_at_least(1), default=2, help="repeats of each demo")
+    parser.add_argument("--demo-repeats", type=int_at_least(1), default=2, help="repeats of each demo")
     add_from_results(parser)
     args = parser.parse_args(argv)
     # Checked before any work: the commit is needed only at the end of the run.

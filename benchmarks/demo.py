@@ -20,7 +20,6 @@ from benchmarks.common import (
     add_from_results,
     conditions_text,
     end_conditions,
-    integer_at_least,
     interleaved,
     median,
     publish,
@@ -28,6 +27,7 @@ from benchmarks.common import (
 )
 from benchmarks.reshape import Stopwatch
 from sb3_wp.callbacks import SNRCallback
+from sb3_wp.cli import int_at_least
 from sb3_wp.demo import train_demo
 
 #: The share of the demo's training time spent inside the SNR callback's hooks
@@ -58,9 +58,9 @@ def demo_run(timesteps: int, measure_snr: bool) -> tuple[float, float]:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=integer_at_least(1), default=3)
+    parser.add_argument("--repeats", type=int_at_least(1), default=3)
     parser.add_argument(
-        "--timesteps", type=integer_at_least(1), default=1_000_000, help="training budget of each run (the demo's)"
+        "--timesteps", type=int_at_least(1), default=1_000_000, help="training budget of each run (the demo's)"
     )
     add_from_results(parser)
     args = parser.parse_args(argv)

@@ -33,13 +33,13 @@ from benchmarks.common import (
     add_from_results,
     conditions_text,
     end_conditions,
-    integer_at_least,
     interleaved,
     median,
     publish,
     start_conditions,
     timed,
 )
+from sb3_wp.cli import int_at_least
 from sb3_wp.envs import RolloutVecEnv
 
 ENVS = ("sb3_wp/CartPoleSwingUp-v0", "InvertedPendulum-v5")
@@ -116,8 +116,8 @@ def batch_steps(venv: RolloutVecEnv, n_steps: int) -> tuple[int]:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=integer_at_least(1), default=7)
-    parser.add_argument("--steps", type=integer_at_least(1), default=20_000, help="control steps per run")
+    parser.add_argument("--repeats", type=int_at_least(1), default=7)
+    parser.add_argument("--steps", type=int_at_least(1), default=20_000, help="control steps per run")
     add_from_results(parser)
     args = parser.parse_args(argv)
     if args.from_results:

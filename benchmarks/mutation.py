@@ -29,11 +29,11 @@ from benchmarks.common import (
     add_from_results,
     conditions_text,
     end_conditions,
-    integer_at_least,
     publish,
     start_conditions,
     write_json,
 )
+from sb3_wp.cli import int_at_least
 
 # name -> (files or folders mutated, tests that exercise them)
 MODULES: dict[str, tuple[list[str], list[str]]] = {
@@ -254,7 +254,7 @@ def markdown(result: dict) -> str:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m benchmarks.mutation", description=__doc__.split("\n")[0])
     parser.add_argument("names", nargs="*", help=f"modules (default: all of {', '.join(MODULES)})")
-    parser.add_argument("--max-children", type=integer_at_least(1), default=2, help="mutants run in parallel")
+    parser.add_argument("--max-children", type=int_at_least(1), default=2, help="mutants run in parallel")
     parser.add_argument("--list-survivors", action="store_true", help="print the diff of every surviving mutant")
     parser.add_argument(
         "--recheck",

@@ -31,13 +31,13 @@ from benchmarks.common import (
     add_from_results,
     conditions_text,
     end_conditions,
-    integer_at_least,
     interleaved,
     median,
     publish,
     start_conditions,
     timed,
 )
+from sb3_wp.cli import int_at_least
 from sb3_wp.evaluation import OpenLoopEvaluator, VecEnvEvaluator
 from sb3_wp.policies import SplinePolicy, smoothed_square_wave
 
@@ -51,8 +51,8 @@ def no_stop(n_env_steps: int, step_locals: dict) -> bool:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=integer_at_least(1), default=5)
-    parser.add_argument("--candidates", type=integer_at_least(1), default=16)
+    parser.add_argument("--repeats", type=int_at_least(1), default=5)
+    parser.add_argument("--candidates", type=int_at_least(1), default=16)
     add_from_results(parser)
     args = parser.parse_args(argv)
     if args.from_results:

@@ -57,7 +57,6 @@ from benchmarks.common import (
     add_from_results,
     conditions_text,
     end_conditions,
-    integer_at_least,
     interleaved,
     median,
     publish,
@@ -69,6 +68,7 @@ from experiments.plate import PLATE_CONFIG
 from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from experiments.swingup import make_model as swingup_model
 from sb3_wp import WeightPerturbation
+from sb3_wp.cli import int_at_least
 from sb3_wp.evaluation.base import SeededCandidates, queue_clock, replay_episodes, sample_candidates
 from sb3_wp.evaluation.ray_workers import RayEvaluator, job_seeds
 from sb3_wp.rng import NoiseTable
@@ -265,7 +265,7 @@ def driver_markdown(result: dict[str, Any]) -> str:
 
 def integer_list(minimum: int) -> Callable[[str], list[int]]:
     """An argparse ``type`` for a comma-separated list of integers, each at least ``minimum``."""
-    parse_one = integer_at_least(minimum)
+    parse_one = int_at_least(minimum)
 
     def parse(text: str) -> list[int]:
         try:
@@ -539,16 +539,16 @@ def plot(models: dict[str, dict[str, float]], measured: dict[str, float], fitted
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=integer_at_least(1), default=5, help="interleaved rounds")
+    parser.add_argument("--repeats", type=int_at_least(1), default=5, help="interleaved rounds")
     parser.add_argument(
         "--updates",
-        type=integer_at_least(2, " (the first update after the workers start is left out of the timings)"),
+        type=int_at_least(2, " (the first update after the workers start is left out of the timings)"),
         default=3,
         help="updates per round and configuration",
     )
-    parser.add_argument("--study-repeats", type=integer_at_least(1), default=3, help="interleaved study rounds")
-    parser.add_argument("--study-runs", type=integer_at_least(1), default=4, help="cart-pole runs of the study")
-    parser.add_argument("--study-updates", type=integer_at_least(1), default=4, help="updates of each study run")
+    parser.add_argument("--study-repeats", type=int_at_least(1), default=3, help="interleaved study rounds")
+    parser.add_argument("--study-runs", type=int_at_least(1), default=4, help="cart-pole runs of the study")
+    parser.add_argument("--study-updates", type=int_at_least(1), default=4, help="updates of each study run")
     parser.add_argument(
         "--driver-scaling", action="store_true", help="measure the driver's time per update against W and K only"
     )

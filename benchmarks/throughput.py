@@ -36,7 +36,6 @@ from benchmarks.common import (
     add_from_results,
     conditions_text,
     end_conditions,
-    integer_at_least,
     interleaved,
     median,
     publish,
@@ -46,6 +45,7 @@ from benchmarks.common import (
 from benchmarks.envs import bare_batch, batch_steps
 from experiments.swingup import SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
+from sb3_wp.cli import int_at_least
 from sb3_wp.envs import RolloutVecEnv
 
 N_ENVS = 4
@@ -176,16 +176,16 @@ def run_replayed_cartpole(venv: RolloutVecEnv, states: np.ndarray, controls: np.
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=integer_at_least(1), default=7)
+    parser.add_argument("--repeats", type=int_at_least(1), default=7)
     parser.add_argument(
         "--steps",
-        type=integer_at_least(N_ENVS, f" (one vector step of the bare loop's {N_ENVS} sub-envs)"),
+        type=int_at_least(N_ENVS, f" (one vector step of the bare loop's {N_ENVS} sub-envs)"),
         default=32_000,
         help="env steps per run (10 updates of 16 x 200)",
     )
     parser.add_argument(
         "--cartpole-steps",
-        type=integer_at_least(1),
+        type=int_at_least(1),
         default=34_000,
         help="cart-pole env steps per run (10 updates of 17 x 200)",
     )
