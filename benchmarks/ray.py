@@ -30,7 +30,7 @@ parameters, against the number of actors W at K = 1,000 candidates and against K
 publishes them (``benchmarks/results/ray_driver.json``). The main run's model takes ``per_worker`` and the MLP's
 ``driver(K)`` from that fit when the file is there.
 
-    python -m benchmarks.ray [--repeats 5] [--updates 3] [--study-repeats 3] [--study-runs 4] [--study-updates 4]
+    python -m benchmarks.ray [--repeats 5] [--updates 3] [--study-repeats 3] [--study-runs 4] [--study-updates 20]
     python -m benchmarks.ray --driver-scaling [--workers-list 1,2,4,8,16] [--candidates-list 100,300,1000]
 """
 
@@ -548,7 +548,7 @@ def main(argv: list[str] | None = None) -> dict:
     )
     parser.add_argument("--study-repeats", type=int_at_least(1), default=3, help="interleaved study rounds")
     parser.add_argument("--study-runs", type=int_at_least(1), default=4, help="cart-pole runs of the study")
-    parser.add_argument("--study-updates", type=int_at_least(1), default=4, help="updates of each study run")
+    parser.add_argument("--study-updates", type=int_at_least(1), default=20, help="updates of each study run")
     parser.add_argument(
         "--driver-scaling", action="store_true", help="measure the driver's time per update against W and K only"
     )

@@ -280,6 +280,8 @@ def markdown(result: dict) -> str:
         own - vector_step_us(bare) / 4 for own, bare in zip(own_us_per_vector_step(measured), measured["bare_loop"])
     )
     wp_own_us, bare_step_us = result["wp_own_us_per_vector_step"], result["bare_loop_us_per_vector_step"]
+    # What WP's loop adds to the Pendulum step beyond its own cost on the cost-free env (noise can make it negative).
+    extra_us = vector_step_us(medians["wp"]) - bare_step_us - wp_own_us
     env_shares = result["wp_cartpole_env_step_shares"]
     n_envs, repeats = result["n_envs"], result["repeats"]
     note = f"*{result['note']}*\n\n" if "note" in result else ""
@@ -315,7 +317,7 @@ The bare loop's Pendulum vector step takes {bare_step_us:.1f} µs, so the 0.8 ta
 {bare_step_us / 4:.1f} µs. Were WP's own cost all it added on Pendulum, WP / bare loop would be
 `bare / (bare + own)` = {bare_step_us / (bare_step_us + wp_own_us):.2f}; the measured
 {ratios["wp_over_bare_loop"]:.2f} means the same Pendulum steps take
-{vector_step_us(medians["wp"]) - bare_step_us - wp_own_us:.1f} µs more inside WP's loop than in the bare one.
+{abs(extra_us):.1f} µs {"more" if extra_us >= 0 else "less"} inside WP's loop than in the bare one.
 
 Cart-pole (`--cartpole-steps {result["cartpole_steps_per_run"]}`): WP with `SWINGUP_CONFIG` on `RolloutVecEnv`
 (on the calling thread, its default) trains at {medians["wp_cartpole"]:,.0f} env steps/s, evaluations and updates
