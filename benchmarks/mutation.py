@@ -60,8 +60,6 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
             "tests/evaluation/test_evaluators.py",
         ],
     ),
-    # The Ray back-end is left out: each of its tests starts a Ray cluster, and its 383 mutants would not
-    # fit a background run on two cores.
     "evaluation": (
         [f"sb3_wp/evaluation/{name}.py" for name in ("__init__", "base", "vec_env", "open_loop")],
         [
@@ -71,6 +69,18 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
             "tests/core/test_fitness_shaping.py",
             "tests/core/test_observation_normalization.py",
             "tests/core/test_policies.py",
+        ],
+    ),
+    # A worker's own code runs in this process in test_ray_worker.py: mutmut sees only the calls made here, not
+    # those inside the Ray actors the other tests start.
+    "ray_workers": (
+        ["sb3_wp/evaluation/ray_workers.py"],
+        [
+            "tests/evaluation/test_ray_worker.py",
+            "tests/evaluation/test_ray_seeds.py",
+            "tests/evaluation/test_ray.py",
+            "tests/evaluation/test_callback_clock.py",
+            "tests/core/test_bad_input.py",
         ],
     ),
     "envs": (
@@ -98,6 +108,9 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
     ),
 }
 RESULT = RESULTS / "mutation.json"
+#: mutmut's process_isolation where its default (a fork of the process that ran the tests) is not safe: after a Ray
+#: session, that process holds gRPC threads, so each mutant forks from a server that has only imported the tests.
+PROCESS_ISOLATION = {"ray_workers": "forkserver"}
 
 
 def mutmut(work: Path, *args: str) -> subprocess.CompletedProcess:
@@ -109,12 +122,15 @@ def mutmut(work: Path, *args: str) -> subprocess.CompletedProcess:
 
 
 def prepare(name: str) -> Path:
-    """Copy the package and the tests into ``runs/mutation/NAME`` with a ``[tool.mutmut]`` table for the module."""
+    """
+    Copy the package, the tests and the studies they import into ``runs/mutation/NAME``, with a ``[tool.mutmut]``
+    table for the module.
+    """
     work = ROOT / "runs" / "mutation" / name
     shutil.rmtree(work, ignore_errors=True)
     work.mkdir(parents=True)
     ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    for folder in ("sb3_wp", "tests"):
+    for folder in ("sb3_wp", "tests", "experiments"):
         shutil.copytree(ROOT / folder, work / folder, ignore=ignore)
     write_config(work, name)
     return work
@@ -129,6 +145,9 @@ def write_config(work: Path, name: str) -> None:
             "[tool.mutmut]",
             'source_paths = ["sb3_wp"]',
             f"only_mutate = {json.dumps(paths)}",
+            # The tests import the studies' configurations (experiments/), which mutmut does not copy by itself.
+            'also_copy = ["experiments"]',
+            f'process_isolation = "{PROCESS_ISOLATION.get(name, "fork")}"',
             f"pytest_add_cli_args_test_selection = {json.dumps(tests)}",
             # A test still running after 90 s (several times the slowest of these tests) is stuck: a mutant that
             # loops forever (a job counter that no longer advances) fails it then, instead of running into

@@ -3,6 +3,7 @@ faults, save/load, zoo, no Ray."""
 
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -31,8 +32,8 @@ from experiments.reproduce import main as reproduce_main
 from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVecEnv
-from sb3_wp.evaluation import VecEnvEvaluator
-from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator
+from sb3_wp.evaluation import VecEnvEvaluator, ray_workers
+from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator, job_seeds
 from sb3_wp.rng import NoiseTable
 from sb3_wp.zoo import train
 
@@ -265,6 +266,96 @@ def test_an_env_error_names_worker_and_candidate_and_the_model_stays_consistent(
     assert model._n_updates == 2 and th.equal(model.policy.flat_parameters(), stochastic_reference())
 
 
+def always(n_env_steps: int, step_locals: dict) -> bool:
+    return True
+
+
+def test_vectors_of_several_episodes_each_give_the_local_loops_episodes_from_the_job_seeds(two_workers):
+    n_params = two_workers.policy.n_params
+    candidates = 0.3 * th.randn(3, n_params, generator=th.Generator().manual_seed(0), dtype=two_workers.policy.dtype)
+    evaluation = two_workers.evaluate(candidates, 2, always, seed=5)
+    local = VecEnvEvaluator(make_vec_env(checked_slow_cartpole, n_envs=2), two_workers.policy)
+    expected = local.evaluate(candidates, 2, always, job_seeds=job_seeds(5, 6))
+    assert evaluation.episode_returns.shape == (3, 2)
+    np.testing.assert_array_equal(evaluation.episode_returns, expected.episode_returns)
+    np.testing.assert_array_equal(evaluation.episode_lengths, expected.episode_lengths)
+    # Jobs 0-2 and 3-5 on each worker's 2 envs: two rounds of 2 x 200 steps each, idle sub-envs counted.
+    assert evaluation.n_steps == 2 * 2 * 2 * EPISODE_STEPS
+    assert sorted(two_workers.last_timings) == ["submit", "wait", "workers"]
+    assert len(two_workers.last_timings["workers"]) == 2 and min(two_workers.last_timings["workers"]) > 0
+
+
+def test_fewer_jobs_than_workers_run_on_the_first_workers_only(two_workers):
+    candidate = two_workers.policy.flat_parameters()[None]
+    evaluation = two_workers.evaluate(candidate, 1, always, seed=3)
+    local = VecEnvEvaluator(make_vec_env(checked_slow_cartpole, n_envs=2), two_workers.policy)
+    expected = local.evaluate(candidate, 1, always, job_seeds=job_seeds(3, 1))
+    np.testing.assert_array_equal(evaluation.episode_returns, expected.episode_returns)
+    # One worker's 2 envs, one of them idle.
+    assert evaluation.n_steps == 2 * EPISODE_STEPS and len(two_workers.last_timings["workers"]) == 1
+
+
+def fails_outside_any_episode(worker, failing_seed, seeds):
+    if seeds[0] == failing_seed:
+        raise ray_workers._JobFailure(None, "boom")
+    return worker.run(np.zeros((len(seeds), worker.policy.n_params)), seeds, 0)
+
+
+def raises_a_plain_error(worker):
+    raise KeyError("not a job's failure")
+
+
+def test_worker_failures_outside_episodes_name_the_worker_and_its_jobs(two_workers):
+    failing_seed = job_seeds(0, 6)[3]  # the first job of worker 1: jobs 3-5, candidates 0-2 of their second episode
+
+    def call(worker, indices, seeds):
+        return worker.__ray_call__.remote(fails_outside_any_episode, failing_seed, seeds)
+
+    with pytest.raises(EvaluationError) as error:
+        two_workers._evaluate_jobs(call, 3, 2, always, 0)
+    assert str(error.value) == "Ray worker 1 of 2 failed on its jobs 3..5 (candidates [0, 1, 2]): boom"
+
+    def plain(worker, indices, seeds):
+        return worker.__ray_call__.remote(raises_a_plain_error)
+
+    with pytest.raises(EvaluationError) as error:
+        two_workers._evaluate_jobs(plain, 3, 2, always, 0)
+    assert str(error.value) == 'Ray worker 0 of 2: KeyError: "not a job\'s failure"'
+
+
+def test_a_worker_that_dies_without_restarts_left_is_named():
+    model = cartpole_model()
+    evaluator = RayEvaluator(model.env, model.policy, num_workers=1, max_restarts=0)
+
+    def exits(worker, indices, seeds):
+        return worker.__ray_call__.remote(lambda _: os._exit(1))
+
+    with pytest.raises(EvaluationError, match=r"^Ray worker 0 of 1 died and could not be restarted: \w+"):
+        evaluator._evaluate_jobs(exits, 1, 1, always, 0)
+    evaluator.close()
+
+
+def test_by_default_one_worker_per_cluster_cpu_shares_out_the_envs_and_each_takes_one_cpu(monkeypatch):
+    model = cartpole_model(n_envs=5)
+
+    def described(worker) -> tuple:
+        return worker.env.num_envs, ray.get_runtime_context().get_assigned_resources()
+
+    # A one-CPU cluster: the default is one worker with all 5 envs.
+    monkeypatch.setattr(ray, "cluster_resources", lambda: {"CPU": 1.0})
+    alone = RayEvaluator(model.env, model.policy)
+    monkeypatch.undo()
+    assert ray.get([worker.__ray_call__.remote(described) for worker in alone.workers]) == [(5, {"CPU": 1.0})]
+    alone.close()
+    shared = RayEvaluator(model.env, model.policy, num_workers=2)
+    assert ray.get([worker.__ray_call__.remote(described) for worker in shared.workers]) == [(3, {"CPU": 1.0})] * 2
+    workers = shared.workers
+    shared.close()
+    assert shared.num_workers == 0
+    with pytest.raises(ray.exceptions.RayActorError):
+        ray.get(workers[0].pid.remote())
+
+
 class Recorder(BaseCallback):
     """
     The job and ``info`` of every episode reported as done, and every update's evaluation; returns False at call
@@ -353,14 +444,25 @@ def test_zoo_yaml_with_evaluator_ray(tmp_path):
 def test_bad_ray_arguments_fail_before_any_work():
     env = make_vec_env(CARTPOLE, n_envs=2)
     model = cartpole_model()
-    with pytest.raises(ValueError, match="num_workers must be an integer >= 1, got 0"):
-        RayEvaluator(env, model.policy, num_workers=0)
-    with pytest.raises(ValueError, match="num_workers=64 needs 64 CPUs, the Ray cluster has 8"):
-        RayEvaluator(env, model.policy, num_workers=64)
-    with pytest.raises(ValueError, match="cannot rebuild the VecEnv wrapper VecNormalize"):
-        RayEvaluator(VecNormalize(env), model.policy)
-    with pytest.raises(ValueError, match="cannot rebuild the VecEnv wrapper VecNormalize"):
-        RayEvaluator(VecNormalize(VecMonitor(RolloutVecEnv(CARTPOLE, 2))), model.policy)
+
+    def refused(message: str, **kwargs) -> None:
+        with pytest.raises(ValueError) as error:
+            RayEvaluator(**{"env": env, "policy": model.policy, **kwargs})
+        assert str(error.value) == message
+
+    refused("num_workers must be an integer >= 1, got 0", num_workers=0)
+    refused(
+        "num_workers=64 needs 64 CPUs, the Ray cluster has 8: lower num_workers or add nodes with "
+        "`ray start --address ...`",
+        num_workers=64,
+    )
+    wrapper = (
+        "RayEvaluator rebuilds the envs on its workers and cannot rebuild the VecEnv wrapper VecNormalize: train on "
+        "a plain VecEnv (e.g. without VecNormalize), or on a batch env (RolloutVecEnv) with at most a VecMonitor "
+        "over it"
+    )
+    refused(wrapper, env=VecNormalize(env))
+    refused(wrapper, env=VecNormalize(VecMonitor(RolloutVecEnv(CARTPOLE, 2))))
     with pytest.raises(ValueError, match=r"evaluator_kwargs \['n_workers'\] not accepted by RayEvaluator"):
         cartpole_model("ray", n_workers=2)
     with pytest.raises(ValueError, match="evaluator must be one of"):
@@ -401,7 +503,12 @@ def test_address_none_starts_a_local_ray_when_the_ray_start_cluster_is_gone(answ
     if answers:
         assert len(addresses) == 1 and addresses[0].endswith(f":{port}") and not stale
     else:
-        assert addresses == ["local"] and len(stale) == 1 and f":{port} " in stale[0]
+        assert addresses == ["local"] and len(stale) == 1
+        assert re.fullmatch(
+            rf"the Ray cluster at \S+:{port} \(named by RAY_ADDRESS or by the address file of an earlier "
+            r"`ray start`\) does not answer \(.+\): starting a local Ray; `ray stop` removes a stale address file",
+            stale[0],
+        )
 
 
 def test_without_ray_asking_for_it_fails_at_construction_with_one_line():

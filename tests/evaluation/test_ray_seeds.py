@@ -136,7 +136,8 @@ def test_a_worker_rebuilds_the_naive_candidates_from_the_seed(bowl_evaluator, na
 
 def test_ray_refuses_a_noise_table_smaller_than_the_policy(bowl_evaluator):
     model = WeightPerturbation("LinearPolicy", bowl_evaluator.env, seed=0)
-    with pytest.raises(ValueError, match="noise_table_size must be at least the policy's 37 parameters, got 36"):
+    with pytest.raises(ValueError) as error:
         RayEvaluator(model.env, model.policy, num_workers=1, noise_table_size=N_PARAMS - 1)
+    assert str(error.value) == "noise_table_size must be at least the policy's 37 parameters, got 36"
     with pytest.raises(ValueError, match="noise_table_size must be an integer >= 1"):
         RayEvaluator.check_arguments(noise_table_size=0)
