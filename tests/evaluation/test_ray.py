@@ -480,6 +480,14 @@ def test_address_none_starts_a_local_ray_when_the_ray_start_cluster_is_gone(answ
     (tmp_path / "ray" / "ray_current_cluster").write_text(f"127.0.0.1:{port}")
     monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    timeouts = []
+    connect = socket.create_connection
+
+    def probe(address, timeout=None):
+        timeouts.append(timeout)
+        return connect(address, timeout=timeout)
+
+    monkeypatch.setattr(ray_workers.socket, "create_connection", probe)
 
     class Joined(Exception):
         pass
@@ -499,7 +507,10 @@ def test_address_none_starts_a_local_ray_when_the_ray_start_cluster_is_gone(answ
         with pytest.raises(Joined):
             RayEvaluator(model.env, model.policy)
     server.close()
+    assert timeouts == [ray_workers.ADDRESS_PROBE_SECONDS]  # a cluster gone quiet is not waited for
     stale = [str(warning.message) for warning in caught if "does not answer" in str(warning.message)]
+    # The warning points at the code that built the evaluator.
+    assert all(warning.filename == __file__ for warning in caught if "does not answer" in str(warning.message))
     if answers:
         assert len(addresses) == 1 and addresses[0].endswith(f":{port}") and not stale
     else:
@@ -509,6 +520,14 @@ def test_address_none_starts_a_local_ray_when_the_ray_start_cluster_is_gone(answ
             r"`ray start`\) does not answer \(.+\): starting a local Ray; `ray stop` removes a stale address file",
             stale[0],
         )
+
+
+def test_address_none_without_any_cluster_named_is_a_local_ray(tmp_path, monkeypatch):
+    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))  # no address file there
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert ray_workers.default_ray_address() == "local"
 
 
 def test_without_ray_asking_for_it_fails_at_construction_with_one_line():

@@ -3,6 +3,7 @@ seeded candidates rebuilt from its own table, failures named by job, and the env
 
 import functools
 import os
+import pickle
 import types
 
 import gymnasium as gym
@@ -120,8 +121,8 @@ def test_a_seeded_runs_time_includes_rebuilding_its_candidates(monkeypatch):
     distribution.setup(len(weights))
     candidates = sample_candidates(distribution, weights, 1, True, False, TorchRNG(0), table)
     seeded_worker = worker(1, noise=table.noise)
-    # A clock that reads 0 and 10 around the rebuild, 15 and 40 around the episodes, 100 at the end.
-    readings = iter([0.0, 10.0, 15.0, 40.0, 100.0])
+    # A clock that reads 1000 at the start, 1010 in the rebuild, 1015 and 1040 around the episodes, 1100 at the end.
+    readings = iter([1000.0, 1010.0, 1015.0, 1040.0, 1100.0])
     monkeypatch.setattr(ray_workers, "time", types.SimpleNamespace(perf_counter=lambda: next(readings)))
     original = type(candidates).vectors
 
@@ -132,6 +133,48 @@ def test_a_seeded_runs_time_includes_rebuilding_its_candidates(monkeypatch):
     monkeypatch.setattr(type(candidates), "vectors", timed_vectors)
     result = seeded_worker.run_seeded(candidates.with_table(None), np.array([0, 1]), job_seeds(0, 2), 0)
     assert result.seconds == 100.0
+    readings = iter([2000.0, 2025.0])
+    assert seeded_worker.run(np.zeros((1, len(weights))), job_seeds(0, 1), 0).seconds == 25.0
+
+
+class RecordsResets(gym.Wrapper):
+    """Keeps the seed and options of every reset."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.resets: list[tuple] = []
+
+    def reset(self, *, seed=None, options=None):
+        self.resets.append((seed, options))
+        return super().reset(seed=seed, options=options)
+
+
+def recorded_hopper() -> gym.Env:
+    return RecordsResets(gym.make(HOPPER, **HOPPER_KWARGS))
+
+
+def test_sub_envs_left_idle_start_from_the_vec_envs_seed_and_jobs_from_their_own():
+    policy_class, parameters = hopper_policy()
+    table = NoiseTable(TABLE_SIZE, seed=3)
+    distribution = WeightPerturbation("LinearPolicy", make_vec_env(HOPPER, n_envs=1), seed=0).distribution
+    distribution.setup(policy_class(**parameters).n_params)
+    weights = th.zeros(policy_class(**parameters).n_params, dtype=th.float64)
+    candidates = sample_candidates(distribution, weights, 1, True, False, TorchRNG(0), table).with_table(None)
+    seeds = job_seeds(1, 2)
+    runs = {
+        "vectors": lambda worker: worker.run(random_candidates(2), seeds, 40),
+        "seeded": lambda worker: worker.run_seeded(candidates, np.array([0, 1]), seeds, 40),
+    }
+    for run in runs.values():
+        idle = EvaluationWorker(
+            functools.partial(gym_vec_env, recorded_hopper, None), 3, policy_class, parameters, table.noise
+        )
+        run(idle)
+        resets = [sub_env.env.env.resets for sub_env in idle.env.envs]
+        # Sub-envs 0 and 1 are reset as the VecEnv starts (seeds 40 and 41), then with their jobs' seeds; sub-env 2
+        # has no job and keeps the VecEnv's seed 42.
+        assert [sub_env_resets[0] for sub_env_resets in resets] == [(40, None), (41, None), (42, None)]
+        assert [sub_env_resets[1][0] for sub_env_resets in resets[:2]] == seeds.tolist()
 
 
 class FailsOn(gym.Wrapper):
@@ -237,6 +280,7 @@ def test_a_workers_gym_envs_name_the_seed_of_a_failing_episode():
     assert env.num_envs == 2
     for sub_env in env.envs:
         assert isinstance(sub_env, ray_workers._EpisodeLabel) and isinstance(sub_env.env, Monitor)
+        assert sub_env.episode_seed is None  # before any reset: no job's episode
     with pytest.raises(ray_workers._EpisodeFailure) as failure:
         env.env_method("reset", seed=7, indices=1)
     assert failure.value.seed == 7 and failure.value.message == "RuntimeError: cannot reset with seed 7"
@@ -254,3 +298,19 @@ def test_counts_are_integers_at_least_their_minimum(value):
 def test_errors_are_described_by_type_and_their_message_on_one_line():
     assert _describe(ValueError("a\n  b  c")) == "ValueError: a b c"
     assert _describe(KeyboardInterrupt()) == "KeyboardInterrupt"
+
+
+def test_an_episodes_label_passes_the_reset_options_through():
+    label = ray_workers._EpisodeLabel(recorded_hopper())
+    label.reset(seed=3, options={"any": 1})
+    assert label.env.resets == [(3, {"any": 1})] and label.episode_seed == 3
+
+
+@pytest.mark.parametrize(
+    "failure, fields",
+    [(ray_workers._EpisodeFailure(12, "ValueError: x"), ("seed", 12)), (_JobFailure(4, "ValueError: x"), ("job", 4))],
+)
+def test_failures_keep_their_fields_across_processes(failure, fields):
+    copy = pickle.loads(pickle.dumps(failure))  # as Ray sends a worker's exception to the driver
+    name, value = fields
+    assert (getattr(copy, name), copy.message, copy.args) == (value, "ValueError: x", (value, "ValueError: x"))
