@@ -81,6 +81,10 @@ MODULES: dict[str, tuple[list[str], list[str]]] = {
             "tests/evaluation/test_ray.py",
             "tests/evaluation/test_callback_clock.py",
             "tests/core/test_bad_input.py",
+            # Whole zoo, compare and plate runs on Ray test the plumbing around the back-end, which the tests above
+            # already hold to the local loop; each costs a minute per surviving mutant.
+            "-k",
+            "not zoo_yaml and not compare_with_evaluator_ray and not noisy_plate and not sb3_wp_train",
         ],
     ),
     "envs": (
