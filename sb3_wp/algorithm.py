@@ -358,6 +358,13 @@ class WeightPerturbation(BaseAlgorithm):
             ``n_calls`` and ``num_timesteps`` advance together as on SB3's own loop
         :return: the evaluation, or None if the callback stopped it
         """
+        if not isinstance(candidates, CandidateBatch):
+            # The policy's compiled forward reads each row at the policy's offsets, whatever the row's length.
+            if candidates.ndim != 2 or len(candidates) == 0 or candidates.shape[1] != self.policy.n_params:
+                raise ValueError(
+                    f"candidates must have shape (K, {self.policy.n_params}) with K >= 1 (one parameter vector of "
+                    f"the policy per row), got {tuple(candidates.shape)}"
+                )
         evaluator = self._candidate_evaluator()
 
         def on_step(n_env_steps: int, step_locals: dict[str, Any]) -> bool:

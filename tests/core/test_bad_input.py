@@ -3,6 +3,7 @@
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch as th
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 
@@ -171,3 +172,17 @@ def test_keyboard_interrupt_leaves_a_consistent_saveable_model(tmp_path):
     np.testing.assert_array_equal(loaded.policy.parameters_to_vector(), weights)
     loaded.learn(400, reset_num_timesteps=False)
     assert np.all(np.isfinite(loaded.policy.parameters_to_vector()))
+
+
+@pytest.mark.parametrize("rows, width", [(3, -1), (3, +1), (0, 0), (None, 0), (2, "extra axis")])
+def test_candidates_of_another_shape_than_the_policys_are_refused_before_any_step(rows, width):
+    model = WeightPerturbation("LinearPolicy", bowl(), seed=0)
+    n_params = model.policy.n_params
+    shape = (n_params,) if rows is None else (rows, n_params, 1) if width == "extra axis" else (rows, n_params + width)
+    with pytest.raises(ValueError) as error:
+        model.evaluate_candidates(th.zeros(shape))
+    assert str(error.value) == (
+        f"candidates must have shape (K, {n_params}) with K >= 1 (one parameter vector of the policy per row), "
+        f"got {shape}"
+    )
+    assert model.num_timesteps == 0 and model.evaluator is None
