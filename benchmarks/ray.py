@@ -132,32 +132,34 @@ def driver_scaling(workers: list[int], populations: list[int], n_updates: int) -
     :return: one row per point, with the parameter count
     """
     pickle_this_module_by_value()
-    ray.init(num_cpus=max(workers), include_dashboard=False, log_to_driver=False)
     population = POPULATION if POPULATION in populations else max(populations)
     points = [(count, population) for count in workers]
     points += [(max(workers), count) for count in populations if count != population]
     rows, n_params = [], None
-    for num_workers, n_candidates in points:
-        timer = UpdateTimer(driver_model(num_workers, n_candidates), n_updates + 1)
-        timer()
-        timings = timer.timings[1:]
-        update = [timing["update"] for timing in timings]
-        slowest = [max(timing["workers"]) for timing in timings]
-        driver = [timing["driver_cpu"] for timing in timings]
-        rows.append(
-            {
-                "workers": num_workers,
-                "candidates": n_candidates,
-                "update_s": median(update),
-                "workers_slowest_s": median(slowest),
-                "driver_wall_s": median([total - worker for total, worker in zip(update, slowest)]),
-                "driver_s": median(driver),
-                "driver_per_update_s": driver,
-            }
-        )
-        n_params = timer.model.policy.n_params
-        timer.model.evaluator.close()
-    ray.shutdown()
+    ray.init(num_cpus=max(workers), include_dashboard=False, log_to_driver=False)
+    try:
+        for num_workers, n_candidates in points:
+            timer = UpdateTimer(driver_model(num_workers, n_candidates), n_updates + 1)
+            timer()
+            timings = timer.timings[1:]
+            update = [timing["update"] for timing in timings]
+            slowest = [max(timing["workers"]) for timing in timings]
+            driver = [timing["driver_cpu"] for timing in timings]
+            rows.append(
+                {
+                    "workers": num_workers,
+                    "candidates": n_candidates,
+                    "update_s": median(update),
+                    "workers_slowest_s": median(slowest),
+                    "driver_wall_s": median([total - worker for total, worker in zip(update, slowest)]),
+                    "driver_s": median(driver),
+                    "driver_per_update_s": driver,
+                }
+            )
+            n_params = timer.model.policy.n_params
+            timer.model.evaluator.close()
+    finally:
+        ray.shutdown()
     return {
         "n_params": n_params,
         "updates_per_point": n_updates,
@@ -580,9 +582,13 @@ def main(argv: list[str] | None = None) -> dict:
     # One logical CPU more than the cores: the 1-worker and 2-worker models keep their workers side by
     # side for the interleaved rounds (idle between calls), which Ray would otherwise queue.
     ray.init(num_cpus=(os.cpu_count() or 1) + 1, include_dashboard=False, log_to_driver=False)
-    tasks = {name: measure_task(env_id, config, args.repeats, args.updates) for name, (env_id, config) in TASKS.items()}
-    mlp_episode, mlp_driver, mlp_params = mlp_episode_seconds(args.repeats)
-    ray.shutdown()
+    try:
+        tasks = {
+            name: measure_task(env_id, config, args.repeats, args.updates) for name, (env_id, config) in TASKS.items()
+        }
+        mlp_episode, mlp_driver, mlp_params = mlp_episode_seconds(args.repeats)
+    finally:
+        ray.shutdown()
 
     cartpole = tasks["cart-pole"]
     cartpole_model = make_model(*TASKS["cart-pole"], None)
