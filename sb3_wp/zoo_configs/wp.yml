@@ -149,21 +149,24 @@ Hopper-v5:
   fitness_shaping: centered_ranks
   baseline: none
 
-# HalfCheetah-v5: best of 16 trials (trial 2), mean evaluation return 0.05 after 3e5 steps; 32.3 min on
-# the 2-core machine, shared. No trial learned to run within 3e5 steps: the best ones stayed near the zero
-# start (return 0), the others diverged (down to -738).
+# HalfCheetah-v5: best of 16 trials, trial 0, ARS's point enqueued (rl_zoo3's ARS entry in WP's terms): a mean
+# evaluation return of 1681 over seeds 0 and 1 (1529, 1833) after 6e5 env steps each, the trial budget from ARS's
+# kept curve; no sampled trial came near it (the next best -0.13). 46 min on the 2-core machine, shared, with
+# `sb3-wp train --env HalfCheetah-v5 -optimize --n-trials 16 --n-trial-seeds 2 --seed 0 --no-optim-plots
+# --storage docs/figures/standard/HalfCheetah-v5/tuning.log --study-name wp-HalfCheetah-v5 -f runs/tuning`
+# (the study's journal is kept in that file: the same --storage and --study-name add trials to it).
 HalfCheetah-v5:
   n_envs: 8
   vec_env: batch
   n_timesteps: !!float 1e6
   policy: LinearPolicy
   normalize_observations: true
-  learning_rate: 0.0135
-  noise: shell
-  noise_kwargs: "dict(sigma=0.0234)"
-  n_perturbations: 8
+  learning_rate: 1.2472191289246473
+  noise: gaussian
+  noise_kwargs: "dict(sigma=0.03)"
+  n_perturbations: 32
   antithetic: true
-  n_top: 2
+  n_top: 4
   fitness_shaping: std
   baseline: none
 
