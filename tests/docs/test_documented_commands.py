@@ -70,7 +70,8 @@ TINY: dict[str, dict] = {
         # One seed per trial: the multi-seed objective has its own tests; here the pages' commands only run.
         "--n-trial-seeds": "1",
         **dict.fromkeys(("--env", "--algo", "-tb", "-f", "--seed", "-params", "-optimize", "--no-optim-plots"), KEEP),
-        **dict.fromkeys(("--num-threads", "--eval-env-kwargs"), KEEP),
+        # A study's journal and name: the trials are added to the copy's journal, at the budgets above.
+        **dict.fromkeys(("--num-threads", "--eval-env-kwargs", "--storage", "--study-name"), KEEP),
     },
     "sb3-wp enjoy": {"-n": "100", "--env": KEEP, "--no-render": KEEP},
     # A rolling window of 2 training episodes: a tiny run has fewer than the default 10.
