@@ -33,8 +33,9 @@ from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVecEnv
 from sb3_wp.evaluation import VecEnvEvaluator, ray_workers
+from sb3_wp.evaluation.base import sample_candidates
 from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator, job_seeds
-from sb3_wp.rng import NoiseTable
+from sb3_wp.rng import NoiseTable, TorchRNG
 from sb3_wp.zoo import train
 
 # The workers unpickle this module's env factories; they cannot import it by name.
@@ -293,6 +294,46 @@ def test_fewer_jobs_than_workers_run_on_the_first_workers_only(two_workers):
     np.testing.assert_array_equal(evaluation.episode_returns, expected.episode_returns)
     # One worker's 2 envs, one of them idle.
     assert evaluation.n_steps == 2 * EPISODE_STEPS and len(two_workers.last_timings["workers"]) == 1
+
+
+class RecordsResets(gym.Wrapper):
+    """Keeps the seed of every reset."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.reset_seeds: list = []
+
+    def reset(self, *, seed=None, options=None):
+        self.reset_seeds.append(seed)
+        return super().reset(seed=seed, options=options)
+
+
+def recorded_cartpole() -> gym.Env:
+    return RecordsResets(gym.make(CARTPOLE))
+
+
+@pytest.mark.parametrize("path", ["vectors", "seeded"])
+def test_a_workers_idle_sub_env_starts_from_the_seed_of_its_first_job(path):
+    model = cartpole_model("ray")
+    evaluator = RayEvaluator(model.env, model.policy, num_workers=1, envs_per_worker=2, env_id=recorded_cartpole)
+    candidate = model.policy.flat_parameters()[None]
+    if path == "vectors":
+        evaluator.evaluate(candidate, 1, always, seed=5)
+    else:
+        model.evaluator = evaluator
+        table = evaluator.noise_table
+        batch = sample_candidates(model.distribution, candidate[0].double(), 1, False, False, TorchRNG(0), table)
+        evaluator.evaluate_batch(batch, 1, always, seed=5)
+
+    def reset_seeds(worker) -> list:
+        return [sub_env.env.env.reset_seeds for sub_env in worker.env.envs]
+
+    (seeds,) = ray.get([worker.__ray_call__.remote(reset_seeds) for worker in evaluator.workers])
+    first_job = int(job_seeds(5, 1)[0])
+    # The VecEnv is seeded with the worker's first job seed (sub-env 0 then resets with it again for its job):
+    # sub-env 1, which has no job, starts from that seed + 1. Both reset unseeded when their episodes end.
+    assert seeds == [[first_job, first_job, None], [first_job + 1, None]]
+    evaluator.close()
 
 
 def fails_outside_any_episode(worker, failing_seed, seeds):

@@ -235,13 +235,13 @@ def test_a_worker_takes_the_open_loop_path_where_it_applies_and_names_its_proces
 
 def test_a_workers_batch_env_has_the_training_envs_constructor_arguments_and_writes_no_file(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    env = batch_vec_env("sb3_wp/CartPoleSwingUp-v0", 1, 120, {"force_limit": 50.0}, ("is_success",), 3)
+    env = batch_vec_env("sb3_wp/CartPoleSwingUp-v0", 2, 120, {"force_limit": 50.0}, ("is_success",), 3)
     assert isinstance(env, VecMonitor) and isinstance(env.venv, RolloutVecEnv)
     batch = env.venv
     assert (batch.env_id, batch.num_envs, batch.n_threads, batch.max_episode_steps, batch.env_kwargs) == (
         "sb3_wp/CartPoleSwingUp-v0",
         3,
-        1,
+        2,
         120,
         {"force_limit": 50.0},
     )
