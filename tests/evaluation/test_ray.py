@@ -33,7 +33,7 @@ from experiments.swingup import ENV_KEYS, SWINGUP_CONFIG
 from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVecEnv
 from sb3_wp.evaluation import VecEnvEvaluator, ray_workers
-from sb3_wp.evaluation.base import sample_candidates
+from sb3_wp.evaluation.base import DenseCandidates, SeededCandidates, sample_candidates
 from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator, job_seeds
 from sb3_wp.rng import NoiseTable, TorchRNG
 from sb3_wp.zoo import train
@@ -334,6 +334,24 @@ def test_a_workers_idle_sub_env_starts_from_the_seed_of_its_first_job(path):
     # sub-env 1, which has no job, starts from that seed + 1. Both reset unseeded when their episodes end.
     assert seeds == [[first_job, first_job, None], [first_job + 1, None]]
     evaluator.close()
+
+
+def test_seeded_candidates_travel_as_their_seed_and_others_as_vectors(two_workers, monkeypatch):
+    model = shared_model(two_workers)
+    weights = model.policy.flat_parameters().double()
+    seeded = sample_candidates(model.distribution, weights, 1, True, False, TorchRNG(0), two_workers.noise_table)
+    dense = DenseCandidates(weights, th.from_numpy(seeded.perturbations(np.arange(2)).numpy()), False)
+    expected = two_workers.evaluate(seeded.vectors().to(model.policy.dtype), 1, always, seed=2)
+    from_vectors = two_workers.evaluate_batch(dense, 1, always, seed=2)
+    assert np.array_equal(from_vectors.episode_returns, expected.episode_returns)
+
+    def built_here(self, indices=None):
+        raise AssertionError("the driver built the vectors of seeded candidates")
+
+    # The workers rebuild them in their own processes: here, only the update reads the table.
+    monkeypatch.setattr(SeededCandidates, "vectors", built_here)
+    evaluation = two_workers.evaluate_batch(seeded, 1, always, seed=2)
+    assert np.array_equal(evaluation.episode_returns, expected.episode_returns)
 
 
 def fails_outside_any_episode(worker, failing_seed, seeds):
