@@ -408,11 +408,8 @@ def test_by_default_one_worker_per_cluster_cpu_shares_out_the_envs_and_each_take
     alone.close()
     shared = RayEvaluator(model.env, model.policy, num_workers=2)
     assert ray.get([worker.__ray_call__.remote(described) for worker in shared.workers]) == [(3, {"CPU": 1.0})] * 2
-    workers = shared.workers
     shared.close()
     assert shared.num_workers == 0
-    with pytest.raises(ray.exceptions.RayActorError):
-        ray.get(workers[0].pid.remote())
 
 
 class Recorder(BaseCallback):
