@@ -186,6 +186,7 @@ NOT_RUN: dict[str, tuple[str, str | None]] = {
     "python -m benchmarks.mutation --list-survivors": ("needs the mutation extra (mutmut) and a mutation run", None),
     "python -m benchmarks.mutation snr --recheck": ("a mutation run: 37 min for snr.py", None),
     "python -m benchmarks.mutation distributions": ("a mutation run: minutes for one module", None),
+    "python -m benchmarks.mutation ray_workers": ("a mutation run: hours for the Ray back-end", None),
     "python bowl_core.py": ("the Python block below it, saved as a file; the block runs", None),
 }
 
