@@ -60,3 +60,40 @@ sb3_wp/FlappingPlate-v0:
   n_epochs: 20
   max_grad_norm: 0.792
   policy_kwargs: "dict(net_arch=dict(pi=[64, 64], vf=[64, 64]), activation_fn=nn.Tanh)"
+
+# The locomotion tasks WP meets PPO on at equal wall-clock (docs/RESULTS.md, "Standard tasks"): rl_zoo3's
+# HalfCheetah-v4 and Hopper-v4 entries, unchanged and with their own budget, on gymnasium's v5 of the same
+# tasks (as ars.yml's locomotion entries are).
+HalfCheetah-v5:
+  normalize: true
+  n_envs: 1
+  policy: MlpPolicy
+  n_timesteps: !!float 1e6
+  batch_size: 64
+  n_steps: 512
+  gamma: 0.98
+  learning_rate: !!float 2.0633e-05
+  ent_coef: 0.000401762
+  clip_range: 0.1
+  n_epochs: 20
+  gae_lambda: 0.92
+  max_grad_norm: 0.8
+  vf_coef: 0.58096
+  policy_kwargs: "dict(log_std_init=-2, ortho_init=False, activation_fn=nn.ReLU, net_arch=dict(pi=[256, 256], vf=[256, 256]))"
+
+Hopper-v5:
+  normalize: true
+  n_envs: 1
+  policy: MlpPolicy
+  n_timesteps: !!float 1e6
+  batch_size: 32
+  n_steps: 512
+  gamma: 0.999
+  learning_rate: !!float 9.80828e-05
+  ent_coef: 0.00229519
+  clip_range: 0.2
+  n_epochs: 5
+  gae_lambda: 0.99
+  max_grad_norm: 0.7
+  vf_coef: 0.835671
+  policy_kwargs: "dict(log_std_init=-2, ortho_init=False, activation_fn=nn.ReLU, net_arch=dict(pi=[256, 256], vf=[256, 256]))"

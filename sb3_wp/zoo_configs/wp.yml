@@ -109,11 +109,13 @@ InvertedPendulum-v5:
   normalize_observations: false
 
 # The gymnasium MuJoCo locomotion suite, linear policy, the same observation normalisation as
-# rl_zoo3's ARS entries (none on Swimmer), done the way random search needs it. The update's knobs of
-# the tuned entries were found by `sb3-wp train --algo wp --env ENV -optimize --n-trials 16 -n 300000 --n-evaluations 3
-# --eval-episodes 3 --n-startup-trials 8 --seed 0 --num-threads 1 --no-optim-plots
-# --storage sqlite:///runs/tune/locomotion.db --study-name wp-ENV -f runs/tune/locomotion`
-# (TPE with median pruning; the sampler leaves policy, n_envs and normalize_observations to the entry).
+# rl_zoo3's ARS entries (none on Swimmer), done the way random search needs it. Swimmer's, Hopper's and
+# Walker2d's update knobs were found by the first protocol: `sb3-wp train --algo wp --env ENV -optimize
+# --n-trials 16 -n 300000 --n-evaluations 3 --eval-episodes 3 --n-startup-trials 8 --seed 0 --num-threads 1
+# --no-optim-plots --storage sqlite:///runs/tune/locomotion.db --study-name wp-ENV -f runs/tune/locomotion`
+# (TPE with median pruning, one seed per trial, no enqueued point). HalfCheetah's by today's `-optimize`:
+# the env's ARS entry enqueued as trial 0, two seeds per trial, the trial budget read from ARS's kept curve
+# (its command is given with the entry). The sampler leaves policy, n_envs and normalize_observations to the entry.
 # vec_env: batch steps the sub-envs as one MuJoCo batch (sb3_wp.envs.make_batch_vec_env), each sub-env bitwise
 # gymnasium's env, so that the runs above train the same weights as on DummyVecEnv; `-params vec_env:"'dummy'"` gives DummyVecEnv.
 # Swimmer-v5: best of 16 trials (trial 13), mean evaluation return 199 after 3e5 steps; 13.6 min on the

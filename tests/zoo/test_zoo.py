@@ -36,6 +36,7 @@ from sb3_wp.zoo import (
     train,
     zoo_config,
 )
+from sb3_wp.zoo.configs import evaluate_string
 
 PENDULUM_STEPS = 200  # Pendulum-v1's episode length, fixed by its TimeLimit
 PENDULUM_CONFIG = {
@@ -447,3 +448,19 @@ def test_a_short_zoo_run_logs_the_snr_online(tmp_path):
     # A value every 5 updates, and the last partial window when training ends.
     assert windows[:3] == [5.0, 10.0, 15.0] and windows[-1] > 15.0
     assert len(accumulator.Scalars("snr/measured")) == len(windows)
+
+
+RL_ZOO3_V4_ENTRIES = [("ars", task) for task in ("Swimmer", "Hopper", "HalfCheetah", "Walker2d", "Ant")] + [
+    ("ppo", task) for task in ("HalfCheetah", "Hopper")
+]
+
+
+@pytest.mark.parametrize("algo, task", RL_ZOO3_V4_ENTRIES)
+def test_a_locomotion_baseline_is_rl_zoo3s_v4_entry_unchanged_on_v5(algo, task):
+    # The baselines WP is measured against are rl_zoo3's own tuning, not ours: a changed value would change them.
+    theirs = yaml.safe_load((Path(rl_zoo3.__file__).parent / "hyperparams" / f"{algo}.yml").read_text())[f"{task}-v4"]
+    theirs = {
+        key: evaluate_string(value) if key.endswith("_kwargs") else int(value) if key == "n_timesteps" else value
+        for key, value in theirs.items()
+    }
+    assert packaged_entry(algo, f"{task}-v5") == theirs
