@@ -45,6 +45,9 @@ KEEP = object()
 FLAG = object()
 #: The port of the Ray head the test starts (a free one, found when the run begins).
 FREE_PORT = object()
+#: An output folder, kept unless it is under docs/: there the tiny run writes under runs/pages/ instead, so that
+#: it leaves the kept runs alone that other blocks read (e.g. RESULTS' confidence intervals).
+SCRATCH = object()
 
 #: ``sb3-wp reproduce FIG``: a figure's quick run at the fewest seeds (or Monte Carlo samples per point) it takes;
 #: the quick run's own are sized to resolve its claims, which this test does not read.
@@ -81,7 +84,8 @@ TINY: dict[str, dict] = {
         "--budget": "1000",
         "--n-evals": "1",
         "--eval-episodes": "1",
-        **dict.fromkeys(("--env", "--algos", "--workers", "--out", "--resume", "--evaluator", "--cluster"), KEEP),
+        "--out": SCRATCH,
+        **dict.fromkeys(("--env", "--algos", "--workers", "--resume", "--evaluator", "--cluster"), KEEP),
     },
     "sb3-wp reproduce": REPRODUCE,
     # The figures that train WP on an env: one update per run.
@@ -379,6 +383,8 @@ def shrink(text: str, port: int = 0) -> str:
     for option, values in parsed[1:]:
         if table[option] is KEEP:
             shrunk += [option, *values]
+        elif table[option] is SCRATCH:
+            shrunk += [option, *(f"runs/pages/{value}" if value.startswith("docs/") else value for value in values)]
     for option, setting in table.items():
         if setting is FLAG:
             shrunk.append(option)
@@ -386,7 +392,7 @@ def shrink(text: str, port: int = 0) -> str:
             shrunk.append(f"{option}={port}")
         elif isinstance(setting, list):
             shrunk += [word for value in setting for word in (option, value)]
-        elif setting is not KEEP:
+        elif setting is not KEEP and setting is not SCRATCH:
             shrunk += [option, setting]
     return shlex.join([*head, *key.split(), *shrunk])
 
@@ -723,6 +729,10 @@ def test_shrinking_sets_every_budget_and_keeps_the_rest():
     )
     assert shrink("sb3-wp reproduce fig3 --seeds 500 --out runs/f") == (
         "sb3-wp reproduce fig3 --out runs/f --quick --seeds 2"
+    )
+    assert shrink("sb3-wp compare --env Hopper-v5 --out docs/figures/standard/Hopper-v5/ppo") == (
+        "sb3-wp compare --env Hopper-v5 --out runs/pages/docs/figures/standard/Hopper-v5/ppo --seeds 1 --budget 1000 "
+        "--n-evals 1 --eval-episodes 1"
     )
     assert shrink("ray start --head --port=6379", port=4321) == (
         "ray start --head --port=4321 --num-cpus 3 --include-dashboard false"
