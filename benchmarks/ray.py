@@ -12,11 +12,14 @@ plate (``PLATE_CONFIG``: 5 open-loop candidates of 600 steps):
   (sampling, the weight update, the callbacks' replay of the episodes).
 
 Modelled (Amdahl, a population of K = 1,000 candidates of one episode each, as evolution strategies
-run): ``T(W) = driver(K) + W · per_worker + ceil(K / W) · episode``, speed-up ``T(1) / T(W)``, for the
-cart-pole and for a 10,000-parameter MLP (``MlpPolicy``, ``net_arch=[90, 90]``, 10,356 parameters) on
-HalfCheetah-v5. ``driver(K)`` (sampling, serialisation and update for K candidates) and ``episode`` are
-measured on this machine; ``per_worker`` is the measured scheduling cost per worker call; everything
-beyond 2 workers is extrapolation.
+run): the driver calls the relays of ``ceil(W / g)`` groups of ``g = ceil(sqrt(W))`` workers, and the first
+relay calls its ``g - 1`` members (``sb3_wp.evaluation.ray_workers.worker_groups``), so
+``T(W) = driver(K) + ceil(W / g) · per_call + (g - 1) · per_member + ceil(K / W) · episode``, speed-up
+``T(1) / T(W)``, for the cart-pole and for a 10,000-parameter MLP (``MlpPolicy``, ``net_arch=[90, 90]``,
+10,356 parameters) on HalfCheetah-v5. ``driver(K)`` (sampling, serialisation and update for K candidates) and
+``episode`` are measured on this machine; ``per_call`` (the driver's cost per call) and ``per_member`` (a
+relay's cost per member) are fitted by ``--driver-scaling`` (without its results, both are the measured
+2-worker scheduling cost ÷ 2); everything beyond the measured workers is extrapolation.
 
 Measured too, a seed-level study: independent cart-pole runs as Ray tasks (``experiments.figures.run_tasks``
 with ``cluster="local"``) on a local Ray of 1 CPU and of 2 CPUs, interleaved, the ratio of their wall times.
@@ -25,9 +28,11 @@ with ``cluster="local"``) on a local Ray of 1 CPU and of 2 CPUs, interleaved, th
 update, its Ray threads included: sampling, the object store, scheduling, gathering, the update; beside it the
 update's wall time less the slowest worker's own time, which on a machine with fewer cores than actors also holds
 the other workers' turns on the cores) on a cost-free env with HalfCheetah's spaces and the MLP's 10,356
-parameters, against the number of actors W at K = 1,000 candidates and against K at the largest W, fits
-``per_worker`` (the slope against W) and the per-candidate cost (the slope against K) by least squares, and
-publishes them (``benchmarks/results/ray_driver.json``). The main run's model takes ``per_worker`` and the MLP's
+parameters, against the number of actors W at K = 1,000 candidates and against K at the largest W, and each
+relay's CPU time relaying its members' calls (``RayEvaluator.last_timings["relays"]``); fits ``per_call`` (the
+driver's slope against its calls, ``ceil(W / g)``), ``per_member`` (the relays' slope against their members)
+and the per-candidate cost (the driver's slope against K) by least squares, and publishes them
+(``benchmarks/results/ray_driver.json``). The main run's model takes ``per_call``, ``per_member`` and the MLP's
 ``driver(K)`` from that fit when the file is there.
 
     python -m benchmarks.ray [--repeats 5] [--updates 3] [--study-repeats 3] [--study-runs 4] [--study-updates 20]
@@ -70,7 +75,7 @@ from experiments.swingup import make_model as swingup_model
 from sb3_wp import WeightPerturbation
 from sb3_wp.cli import int_at_least
 from sb3_wp.evaluation.base import SeededCandidates, queue_clock, replay_episodes, sample_candidates
-from sb3_wp.evaluation.ray_workers import RayEvaluator, job_seeds
+from sb3_wp.evaluation.ray_workers import RayEvaluator, job_seeds, worker_groups
 from sb3_wp.rng import NoiseTable
 
 TARGETS = {"ray_2_over_ray_1": Target(1.6), "ray_1_over_local": Target(0.9)}
@@ -145,15 +150,25 @@ def driver_scaling(workers: list[int], populations: list[int], n_updates: int) -
             update = [timing["update"] for timing in timings]
             slowest = [max(timing["workers"]) for timing in timings]
             driver = [timing["driver_cpu"] for timing in timings]
+            # The groups called are those of every update: the same workers get jobs in each.
+            called = timings[0]["relays"]
             rows.append(
                 {
                     "workers": num_workers,
                     "candidates": n_candidates,
+                    "driver_calls": len(called),
                     "update_s": median(update),
                     "workers_slowest_s": median(slowest),
                     "driver_wall_s": median([total - worker for total, worker in zip(update, slowest)]),
                     "driver_s": median(driver),
                     "driver_per_update_s": driver,
+                    "relays": [
+                        {
+                            "members": relay["members"],
+                            "seconds": median([timing["relays"][index]["seconds"] for timing in timings]),
+                        }
+                        for index, relay in enumerate(called)
+                    ],
                 }
             )
             n_params = timer.model.policy.n_params
@@ -186,15 +201,22 @@ def driver_fit(points: list[dict[str, Any]], population: int) -> dict[str, float
 
     :param points: its rows
     :param population: the K of its points against W
-    :return: ``per_worker_s`` and ``driver_s`` (slope and intercept against W at K = ``population``: the driver's
-        time without any actor), ``per_candidate_s`` and ``fixed_s`` (slope and intercept against K at the most
+    :return: ``per_call_s`` and ``driver_s`` (slope and intercept of the driver's time against its calls at
+        K = ``population``: the driver's time without any call), ``per_member_s`` and ``relay_fixed_s`` (slope and
+        intercept of a relay's time against its members, every relay of the points at K = ``population``),
+        ``per_candidate_s`` and ``fixed_s`` (slope and intercept of the driver's time against K at the most
         actors); a line is left out where its points have fewer than two distinct abscissae
     """
     fit: dict[str, float] = {}
     against_workers = [row for row in points if row["candidates"] == population]
-    if len({row["workers"] for row in against_workers}) >= 2:
-        fit["per_worker_s"], fit["driver_s"] = fit_line(
-            [row["workers"] for row in against_workers], [row["driver_s"] for row in against_workers]
+    if len({row["driver_calls"] for row in against_workers}) >= 2:
+        fit["per_call_s"], fit["driver_s"] = fit_line(
+            [row["driver_calls"] for row in against_workers], [row["driver_s"] for row in against_workers]
+        )
+    relays = [relay for row in against_workers for relay in row["relays"]]
+    if len({relay["members"] for relay in relays}) >= 2:
+        fit["per_member_s"], fit["relay_fixed_s"] = fit_line(
+            [relay["members"] for relay in relays], [relay["seconds"] for relay in relays]
         )
     most = max(row["workers"] for row in points)
     against_candidates = [row for row in points if row["workers"] == most]
@@ -231,26 +253,37 @@ def driver_markdown(result: dict[str, Any]) -> str:
         "the other workers' turns on the cores. On a cost-free env with HalfCheetah's spaces and the MLP of "
         f"{result['n_params']} parameters, each worker stepping its share of the candidates in one vector step; "
         f"medians of {result['updates_per_point']} updates per point after the first (against W at K = "
-        f"{result['population']}, against K at the most actors). The target is met where every update meets it.",
+        f"{result['population']}, against K at the most actors). The target is met where every update meets it. "
+        "The driver calls one relay per group of `g = ceil(sqrt(W))` workers, and each relay calls its group's "
+        "other members: the relays' CPU time submitting their members' calls and gathering their results (their "
+        "own jobs aside), in the relays' processes, is the last column, one value per relay.",
         "",
         conditions_text(result),
         "",
-        "| actors W | candidates K | update (ms) | slowest worker (ms) | update less slowest worker (ms) "
-        "| driver CPU (ms) |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| actors W | candidates K | driver calls | update (ms) | slowest worker (ms) "
+        "| update less slowest worker (ms) | driver CPU (ms) | relays: members, CPU (ms) |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for row in result["points"]:
+        relays = ", ".join(f"{relay['members']}: {1e3 * relay['seconds']:.2f}" for relay in row["relays"])
         lines.append(
-            f"| {row['workers']} | {row['candidates']} | {1e3 * row['update_s']:.1f} | "
-            f"{1e3 * row['workers_slowest_s']:.1f} | {1e3 * row['driver_wall_s']:.1f} | {1e3 * row['driver_s']:.1f} |"
+            f"| {row['workers']} | {row['candidates']} | {row['driver_calls']} | {1e3 * row['update_s']:.1f} | "
+            f"{1e3 * row['workers_slowest_s']:.1f} | {1e3 * row['driver_wall_s']:.1f} | {1e3 * row['driver_s']:.1f} "
+            f"| {relays} |"
         )
     fit = result["fit"]
     lines += ["", "| quantity | measured | target | |", "| --- | --- | --- | --- |", driver_target_row(result), ""]
     fitted = []
-    if "per_worker_s" in fit:
+    if "per_call_s" in fit:
         fitted.append(
-            f"against W at K = {result['population']}: `driver = {1e3 * fit['driver_s']:.2f} ms + W · "
-            f"{1e3 * fit['per_worker_s']:.3f} ms` (`per_worker` {1e3 * fit['per_worker_s']:.3f} ms)"
+            f"against the driver's calls at K = {result['population']}: `driver = {1e3 * fit['driver_s']:.2f} ms + "
+            f"calls · {1e3 * fit['per_call_s']:.3f} ms` (`per_call` {1e3 * fit['per_call_s']:.3f} ms)"
+        )
+    if "per_member_s" in fit:
+        fitted.append(
+            f"a relay against its members at K = {result['population']}: `relay = "
+            f"{1e3 * fit['relay_fixed_s']:.3f} ms + members · {1e3 * fit['per_member_s']:.3f} ms` (`per_member` "
+            f"{1e3 * fit['per_member_s']:.3f} ms)"
         )
     if "per_candidate_s" in fit:
         most = max(row["workers"] for row in result["points"])
@@ -262,7 +295,27 @@ def driver_markdown(result: dict[str, Any]) -> str:
         lines.append("Least-squares lines through the medians (`numpy.polyfit`, degree 1): " + "; ".join(fitted) + ".")
     else:
         lines.append("Too few distinct W or K to fit a line.")
+    if "per_call_s" in fit:
+        lines += ["", call_line_reading(result)]
     return "\n".join(lines)
+
+
+def call_line_reading(result: dict[str, Any]) -> str:
+    """:return: how far the driver's points against its calls lie from their line, and why they can"""
+    fit = result["fit"]
+    against_calls = [row for row in result["points"] if row["candidates"] == result["population"]]
+    worst = max(
+        against_calls, key=lambda row: abs(row["driver_s"] - fit["driver_s"] - row["driver_calls"] * fit["per_call_s"])
+    )
+    on_line = fit["driver_s"] + worst["driver_calls"] * fit["per_call_s"]
+    return (
+        f"The points lie up to {1e3 * abs(worst['driver_s'] - on_line):.1f} ms off the driver's line (W = "
+        f"{worst['workers']}: {1e3 * worst['driver_s']:.1f} ms measured, {1e3 * on_line:.1f} ms on the line, its "
+        f"updates within {1e3 * (max(worst['driver_per_update_s']) - min(worst['driver_per_update_s'])):.1f} ms of "
+        "each other): the driver's CPU time over an update also holds what its Ray threads do while it waits for "
+        "the relays, which grows with the wait (the update column) rather than with the calls, and the line does "
+        "not tell the two apart. The relays' times hold the same share of their own waits for their members."
+    )
 
 
 def integer_list(minimum: int) -> Callable[[str], list[int]]:
@@ -477,29 +530,40 @@ def measure_study(runs: int, n_updates: int, repeats: int) -> dict[str, Any]:
 
 def fitted_constants(curves: dict[str, dict[str, float]], sweep: dict[str, Any] | None) -> str:
     """
-    Put the ``--driver-scaling`` fit into the model's ``curves`` where it has it: ``per_worker`` for every curve,
-    and the MLP's ``driver(K)`` (the fit's driver time without any actor, measured at K = :data:`POPULATION`).
+    Put the ``--driver-scaling`` fit into the model's ``curves`` where it has it: ``per_call`` and ``per_member``
+    for every curve, and the MLP's ``driver(K)`` (the fit's driver time without any call, measured at
+    K = :data:`POPULATION`).
 
     :return: where the constants came from, for the page
     """
     fit = {} if sweep is None else sweep["fit"]
-    if "per_worker_s" not in fit:
-        return "the 2-worker scheduling cost of the cart-pole ÷ 2 (no `--driver-scaling` fit stored)"
+    if "per_call_s" not in fit or "per_member_s" not in fit:
+        return (
+            "the 2-worker scheduling cost of the cart-pole ÷ 2, one driver call and one relay call "
+            "(no `--driver-scaling` fit stored)"
+        )
     for name, parts in curves.items():
-        parts["per_worker"] = fit["per_worker_s"]
+        parts["per_call"], parts["per_member"] = fit["per_call_s"], fit["per_member_s"]
         if name.startswith("MLP") and sweep["population"] == POPULATION:
             # A driver's time is not negative: a noisy fit's intercept below 0 counts as none.
             parts["driver"] = max(fit["driver_s"], 0.0)
     return f"the `--driver-scaling` fit of {sweep['conditions']['date']} (`benchmarks/results/ray_driver.json`)"
 
 
-def amdahl(driver: float, per_worker: float, episode: float, workers: np.ndarray) -> np.ndarray:
+def serial_calls(workers: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:return: the driver's calls and the first (largest) group's members, for each worker count of ``workers``"""
+    groups = [worker_groups(int(count)) for count in workers]
+    return np.array([len(each) for each in groups]), np.array([len(each[0]) - 1 for each in groups])
+
+
+def amdahl(driver: float, per_call: float, per_member: float, episode: float, workers: np.ndarray) -> np.ndarray:
     """Speed-up ``T(1) / T(W)`` of a population of :data:`POPULATION` one-episode candidates."""
 
     def seconds(count: np.ndarray) -> np.ndarray:
-        return driver + count * per_worker + np.ceil(POPULATION / count) * episode
+        calls, members = serial_calls(count)
+        return driver + calls * per_call + members * per_member + np.ceil(POPULATION / count) * episode
 
-    return seconds(np.ones(1)) / seconds(workers)
+    return seconds(np.ones(1, dtype=int)) / seconds(workers)
 
 
 def plot(models: dict[str, dict[str, float]], measured: dict[str, float], fitted_workers: list[int], path) -> None:
@@ -508,7 +572,8 @@ def plot(models: dict[str, dict[str, float]], measured: dict[str, float], fitted
 
     :param models: the curves' constants, by name
     :param measured: the measured 2-worker ratio, by curve name
-    :param fitted_workers: the actor counts ``per_worker`` was fitted at (none: only 2 workers were measured)
+    :param fitted_workers: the actor counts ``per_call`` and ``per_member`` were fitted at (none: only 2 workers
+        were measured)
     :param path: where to save the figure
     """
     import matplotlib
@@ -520,12 +585,12 @@ def plot(models: dict[str, dict[str, float]], measured: dict[str, float], fitted
     figure, axes = plt.subplots(figsize=(6.4, 4.2))
     axes.plot(workers, workers, color="0.7", lw=1, label="ideal")
     if len(fitted_workers) >= 2:
-        axes.axvspan(min(fitted_workers), max(fitted_workers), color="0.9", label="per_worker fitted here")
+        axes.axvspan(min(fitted_workers), max(fitted_workers), color="0.9", label="per_call, per_member fitted here")
     # The model is drawn solid up to the most workers its constants were measured at, dashed from there on (the
     # two lines meet there); the workers are sorted, so those measured are a prefix.
     edge = int((workers <= max(fitted_workers, default=2)).sum())
     for (name, parts), color in zip(models.items(), ("C0", "C1")):
-        speedup = amdahl(parts["driver"], parts["per_worker"], parts["episode"], workers)
+        speedup = amdahl(parts["driver"], parts["per_call"], parts["per_member"], parts["episode"], workers)
         axes.plot(workers[:edge], speedup[:edge], color=color, label=f"{name}: model, measured workers")
         axes.plot(workers[edge - 1 :], speedup[edge - 1 :], color=color, ls="--", label=f"{name}: model (extrapolated)")
         if name in measured:
@@ -592,28 +657,32 @@ def main(argv: list[str] | None = None) -> dict:
 
     cartpole = tasks["cart-pole"]
     cartpole_model = make_model(*TASKS["cart-pole"], None)
-    split = cartpole["ray_2"]["driver_split_s"]
-    per_worker = split["scheduling"] / 2
+    # 2 workers are one group: one driver call, which its relay passes on in one call.
+    per_call = cartpole["ray_2"]["driver_split_s"]["scheduling"] / 2
     models = {
         "cart-pole (288 parameters)": {
             "driver": sum(driver_seconds(cartpole_model, POPULATION).values()),
-            "per_worker": per_worker,
+            "per_call": per_call,
+            "per_member": per_call,
             "episode": cartpole["ray_1"]["driver_split_s"]["episode"],
         },
         f"MLP on {MLP_TASK[0]} ({mlp_params} parameters)": {
             "driver": sum(mlp_driver.values()),
-            "per_worker": per_worker,
+            "per_call": per_call,
+            "per_member": per_call,
             "episode": mlp_episode,
         },
     }
     sweep = read_json("ray_driver") if (RESULTS / "ray_driver.json").exists() else None
     constants = fitted_constants(models, sweep)
     for parts in models.values():
-        speedup = amdahl(parts["driver"], parts["per_worker"], parts["episode"], np.arange(1, MAX_WORKERS + 1))
+        speedup = amdahl(
+            parts["driver"], parts["per_call"], parts["per_member"], parts["episode"], np.arange(1, MAX_WORKERS + 1)
+        )
         parts["speedup_at"] = {str(workers): round(float(speedup[workers - 1]), 1) for workers in (10, 100, 1000)}
         parts["max_speedup"] = float(speedup.max())
     fitted_workers = (
-        sorted({row["workers"] for row in sweep["points"]}) if sweep and "per_worker_s" in sweep["fit"] else []
+        sorted({row["workers"] for row in sweep["points"]}) if sweep and "per_call_s" in sweep["fit"] else []
     )
     plot(models, {"cart-pole (288 parameters)": cartpole["ray_2_over_ray_1"]}, fitted_workers, FIGURE)
     result = {
@@ -730,26 +799,31 @@ def markdown(result: dict) -> str:
     lines += ["", *study_lines(result.get("study")), "", two_worker_reading(result["tasks"]["cart-pole"])]
     model = result["model"]
     constants = model.get("constants", "the 2-worker scheduling cost of the cart-pole ÷ 2")
+    calls, members = (int(count[0]) for count in serial_calls(np.array([MAX_WORKERS])))
     lines += [
         "",
-        f"Speed-up model (extrapolated): a population of K = {model['population']} one-episode candidates, "
-        "`T(W) = driver(K) + W · per_worker + ceil(K / W) · episode`, speed-up `T(1) / T(W)`. Measured inputs: "
+        f"Speed-up model (extrapolated): a population of K = {model['population']} one-episode candidates on W "
+        "workers in groups of `g = ceil(sqrt(W))`, the driver calling each group's relay and the relay its "
+        "`g - 1` members, "
+        "`T(W) = driver(K) + ceil(W / g) · per_call + (g - 1) · per_member + ceil(K / W) · episode`, speed-up "
+        "`T(1) / T(W)`. Measured inputs: "
         "`driver(K)` (sampling, job seeds, update, replay, serialisation of K candidates, timed here without "
         "evaluating them; the MLP's from the fit below where it is stored), `episode` (a worker's time per "
-        f"episode) and `per_worker`, from {constants}. The curves beyond the measured points are the model; "
-        "its targets are judged on its one value at "
-        f"{MAX_WORKERS} workers.",
+        f"episode), `per_call` (the driver's CPU per call) and `per_member` (a relay's CPU per member), from "
+        f"{constants}. The curves beyond the measured points are the model; its targets are judged on its one "
+        f"value at {MAX_WORKERS} workers ({calls} driver calls, {members} members on the first relay).",
         "",
-        "| policy | driver(K) ms | per worker ms | episode ms | speed-up at 10 / 100 / 1000 workers | best | "
-        "target | |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| policy | driver(K) ms | per call ms | per member ms | episode ms | speed-up at 10 / 100 / 1000 workers "
+        "| best | target | |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for name, parts in model["curves"].items():
         at = parts["speedup_at"]
         target = MODEL_TARGETS[name.split(" ")[0]]
         lines.append(
-            f"| {name} | {1e3 * parts['driver']:.0f} | {1e3 * parts['per_worker']:.1f} "
-            f"| {1e3 * parts['episode']:.1f} | {at['10']} / {at['100']} / {at['1000']} | {parts['max_speedup']:.0f} "
+            f"| {name} | {1e3 * parts['driver']:.0f} | {1e3 * parts['per_call']:.2f} "
+            f"| {1e3 * parts['per_member']:.2f} | {1e3 * parts['episode']:.1f} "
+            f"| {at['10']} / {at['100']} / {at['1000']} | {parts['max_speedup']:.0f} "
             f"| {target} | {target.status([at[str(MAX_WORKERS)]])} |"
         )
     lines += [
@@ -762,12 +836,15 @@ def markdown(result: dict) -> str:
         "measures. "
         "The model's `episode` is the per-episode cost of a worker stepping its envs batched (17 or 9 per "
         "policy forward); with a few episodes per worker it is higher. It leaves out network latency between "
-        "machines. The candidates travel as one seed per update (each worker rebuilds its own from a noise table "
-        "put once in Ray's object store), so `driver(K)` holds no K × n_params array; what bends the curves down "
-        f"at {MAX_WORKERS} workers is Ray's scheduling, serial in the driver: `W · per_worker` is "
+        "machines, and takes the driver's and the relays' costs per call as measured with up to 16 actors on "
+        "this machine, where the relays and the workers share its cores. The candidates travel as one seed "
+        "per update (each worker rebuilds its own from a noise table put once in Ray's object store), so "
+        "`driver(K)` holds no K × n_params array; the serial calls at "
+        f"{MAX_WORKERS} workers, `{calls} · per_call + {members} · per_member`, take "
         + ", ".join(
-            f"{MAX_WORKERS * parts['per_worker']:.1f} s for the {name.split(' (')[0]} "
-            f"(driver(K) {1e3 * parts['driver']:.0f} ms)"
+            f"{1e3 * (calls * parts['per_call'] + members * parts['per_member']):.0f} ms for the "
+            f"{name.split(' (')[0]} (driver(K) {1e3 * parts['driver']:.0f} ms, "
+            f"{MAX_WORKERS * parts['per_call']:.1f} s if the driver called every worker itself)"
             for name, parts in model["curves"].items()
         )
         + ".",

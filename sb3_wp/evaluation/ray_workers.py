@@ -3,11 +3,16 @@
 Each worker is a Ray actor that owns its envs (built on the worker: the training env's batch env with a
 ``VecMonitor`` over it, or gymnasium envs with the wrappers ``make_vec_env`` adds) and a copy of the policy
 (built from its class and constructor parameters), and reads the evaluator's noise table (put once into Ray's
-object store). An update costs one round trip per worker: the current weights and the update's seed go
-into the object store once, each worker gets the indices and seeds of its share of the jobs, rebuilds
-their candidates from the noise table (:class:`~sb3_wp.evaluation.base.SeededCandidates`, Salimans et al.
-2017), runs them with the loop of :class:`~sb3_wp.evaluation.VecEnvEvaluator` (or the open-loop fast path
-where it applies) and sends back the episodes' returns, lengths, infos and its step count.
+object store). The current weights and the update's seed go into the object store once, each worker gets the
+indices and seeds of its share of the jobs, rebuilds their candidates from the noise table
+(:class:`~sb3_wp.evaluation.base.SeededCandidates`, Salimans et al. 2017), runs them with the loop of
+:class:`~sb3_wp.evaluation.VecEnvEvaluator` (or the open-loop fast path where it applies) and sends back the
+episodes' returns, lengths, infos and its step count.
+
+An update costs the driver one round trip per group of about ``sqrt(W)`` workers (:func:`worker_groups`): the
+group's first worker, its relay, submits its members' calls, runs its own, and sends back all their results. The
+calls submitted one after another are then ``ceil(W / g)`` on the driver and ``g - 1`` on each relay, with
+``g = ceil(sqrt(W))``, instead of ``W`` on the driver.
 
 Job ``j`` (episode ``j // K`` of candidate ``j % K``, the order of the other back-ends) starts from
 an env reset with the ``j``-th word of ``SeedSequence(seed)``'s state (:func:`job_seeds`), so results
@@ -23,9 +28,9 @@ import os
 import socket
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -89,12 +94,63 @@ class _EpisodeFailure(Exception):
 
 
 class _JobFailure(Exception):
-    """Sent from a worker to the driver: what failed, ``job`` the worker's own index of it (None: unknown)."""
+    """Raised by a worker's jobs: what failed, ``job`` the worker's own index of it (None: unknown)."""
 
     def __init__(self, job: int | None, message: str) -> None:
         super().__init__(job, message)
         self.job = job
         self.message = message
+
+
+class _WorkerFailure(Exception):
+    """
+    Sent from a relay to the driver: a worker of its group failed.
+
+    :param position: the worker's position in its group (0: the relay)
+    :param kind: ``"jobs"`` (its jobs raised a :class:`_JobFailure`), ``"error"`` (it raised outside its jobs) or
+        ``"died"`` (its actor died and could not be restarted)
+    :param job: the worker's own index of the failing job (None: no job's)
+    :param message: the error, described
+    """
+
+    def __init__(self, position: int, kind: Literal["jobs", "error", "died"], job: int | None, message: str) -> None:
+        super().__init__(position, kind, job, message)
+        self.position = position
+        self.kind = kind
+        self.job = job
+        self.message = message
+
+    @classmethod
+    def of(cls, position: int, error: Exception) -> _WorkerFailure:
+        """
+        :param position: the failing worker's position in its group
+        :param error: what its call raised, in its own process or through Ray
+        :return: the failure
+        """
+        cause = error.cause if isinstance(error, RayTaskError) else error
+        if isinstance(cause, _JobFailure):
+            return cls(position, "jobs", cause.job, cause.message)
+        if isinstance(error, RayActorError):
+            return cls(position, "died", None, _describe(error))
+        return cls(position, "error", None, _describe(cause))
+
+    def describe(self, where: str, block: np.ndarray, n_candidates: int) -> str:
+        """
+        :param where: the worker, by its index among all workers
+        :param block: its jobs, by their indices in the update
+        :param n_candidates: candidates of the update
+        :return: the failure, with the candidate (and episode) of the failing job where it is known
+        """
+        if self.kind == "died":
+            return f"{where} died and could not be restarted: {self.message}"
+        if self.kind == "error":
+            return f"{where}: {self.message}"
+        if self.job is None:
+            what = f"its jobs {block[0]}..{block[-1]} (candidates {sorted(set((block % n_candidates).tolist()))})"
+        else:
+            job = int(block[self.job])
+            what = f"candidate {job % n_candidates} (episode {job // n_candidates})"
+        return f"{where} failed on {what}: {self.message}"
 
 
 class _EpisodeLabel(gym.Wrapper):
@@ -140,6 +196,65 @@ class WorkerResult:
     seconds: float
 
 
+@dataclass(frozen=True)
+class RelayResult:
+    """
+    What a relay sends back: its group's results, and its own cost of relaying.
+
+    :param results: the relay's result, then its members', in their order
+    :param seconds: the relay's CPU time submitting its members' calls and gathering their results (its own jobs
+        aside)
+    """
+
+    results: list[WorkerResult]
+    seconds: float
+
+
+@dataclass(frozen=True)
+class WorkerCall:
+    """
+    One worker's call of an update, as the driver describes it to the worker's relay.
+
+    :param method: the name of an :class:`EvaluationWorker` method, or a picklable function called with the
+        worker first
+    :param arguments: the call's arguments; an ``ObjectRef`` among them reaches the worker resolved
+    """
+
+    method: str | Callable[..., WorkerResult]
+    arguments: tuple[Any, ...]
+
+    def submit(self, actor: ray.actor.ActorHandle) -> ray.ObjectRef:
+        """
+        :param actor: the worker's actor
+        :return: the call, submitted to it (Ray resolves the object references among its top-level arguments)
+        """
+        if isinstance(self.method, str):
+            return getattr(actor, self.method).remote(*self.arguments)
+        return actor.__ray_call__.remote(self.method, *self.arguments)
+
+    def run(self, worker: EvaluationWorker) -> WorkerResult:
+        """
+        :param worker: the worker, in this process
+        :return: the call's result, run here, its object references resolved first as Ray resolves them
+        """
+        arguments = [ray.get(value) if isinstance(value, ray.ObjectRef) else value for value in self.arguments]
+        if isinstance(self.method, str):
+            return getattr(worker, self.method)(*arguments)
+        return self.method(worker, *arguments)
+
+
+def worker_groups(n_workers: int) -> list[range]:
+    """
+    The workers' groups: contiguous, ``ceil(sqrt(n_workers))`` workers each (the last one may have fewer), so that
+    the driver's calls (one per group) and each relay's (one per other member) both number about ``sqrt(W)``.
+
+    :param n_workers: number of workers
+    :return: each group's workers, by their indices; its first is its relay
+    """
+    size = math.isqrt(n_workers - 1) + 1
+    return [range(start, min(start + size, n_workers)) for start in range(0, n_workers, size)]
+
+
 class EvaluationWorker:
     """
     Evaluates jobs in envs of its own; :class:`RayEvaluator` runs it as a Ray actor.
@@ -151,6 +266,8 @@ class EvaluationWorker:
     :param policy_class: the policy's class
     :param policy_parameters: its constructor parameters (``_get_constructor_parameters()``)
     :param noise: the numbers of the driver's noise table (from the object store, read without a copy)
+    :param members: the actors of the other workers of its group, if it is their relay (a restarted relay gets
+        them again with its other constructor arguments)
     """
 
     def __init__(
@@ -160,7 +277,9 @@ class EvaluationWorker:
         policy_class: type[PerturbablePolicy],
         policy_parameters: dict[str, Any],
         noise: np.ndarray,
+        members: Sequence[ray.actor.ActorHandle] = (),
     ) -> None:
+        self.members = members
         self.noise_table = NoiseTable.from_array(noise)
         self.env = make_env(n_envs)
         self.policy = policy_class(**policy_parameters)
@@ -172,6 +291,30 @@ class EvaluationWorker:
     def pid(self) -> int:
         """:return: the process id of this worker"""
         return os.getpid()
+
+    def relay(self, own: WorkerCall, calls: list[WorkerCall]) -> RelayResult:
+        """
+        Run the group's calls: submit the members' first, so that they run while this worker runs its own.
+
+        :param own: this worker's call
+        :param calls: the calls of the first ``len(calls)`` members, in their order
+        :return: the results, this worker's first
+        :raises _WorkerFailure: naming the failing worker by its position in the group
+        """
+        start = time.process_time()
+        pending = [call.submit(member) for member, call in zip(self.members, calls)]
+        submitted = time.process_time()
+        try:
+            results = [own.run(self)]
+        except Exception as error:
+            raise _WorkerFailure.of(0, error) from None
+        gathering = time.process_time()
+        for position, reply in enumerate(pending, 1):
+            try:
+                results.append(ray.get(reply))
+            except Exception as error:
+                raise _WorkerFailure.of(position, error) from None
+        return RelayResult(results, submitted - start + time.process_time() - gathering)
 
     def run_seeded(
         self, candidates: SeededCandidates, indices: np.ndarray, seeds: np.ndarray, seed: int
@@ -227,7 +370,9 @@ class RayEvaluator(CandidateEvaluator):
 
     The K candidates × ``n_episodes`` jobs are split into contiguous blocks, one per worker; each
     worker runs its block with the batched loop of :class:`~sb3_wp.evaluation.VecEnvEvaluator` (or
-    :class:`~sb3_wp.evaluation.OpenLoopEvaluator`'s fast path) in one remote call. Every job's episode
+    :class:`~sb3_wp.evaluation.OpenLoopEvaluator`'s fast path) in one remote call. The driver sends the calls
+    of each group of :func:`worker_groups` to the group's relay, which submits its members' calls, runs its own
+    and sends back all of their results (:meth:`EvaluationWorker.relay`). Every job's episode
     starts from a reset seeded by :func:`job_seeds` from ``(seed, job index)``: the results are the
     same bit for bit on any number of workers and envs per worker, and on a deterministic env they
     are those of :class:`~sb3_wp.evaluation.VecEnvEvaluator` evaluating the same candidates.
@@ -251,9 +396,10 @@ class RayEvaluator(CandidateEvaluator):
     callback cannot stop an update half-way through its episodes (it can still reject the update, which is
     then not applied), the episodes of idle sub-envs are not reported, and the workers' Monitors write no files.
 
-    Faults: a worker whose process dies is restarted by Ray (``max_restarts``) and its call retried;
-    the job seeds make the retried jobs give the results the lost ones would have. An env raising on
-    a worker surfaces as an :class:`EvaluationError` naming the worker and the candidate.
+    Faults: a worker whose process dies is restarted by Ray (``max_restarts``) and its call retried (a relay's
+    call submits its members' calls again); the job seeds make the retried jobs give the results the lost ones
+    would have. An env raising on a worker surfaces as an :class:`EvaluationError` naming the worker and the
+    candidate.
 
     :param env: the training environment: a plain VecEnv, or a batch env (:class:`~sb3_wp.envs.RolloutVecEnv`) with
         or without a ``VecMonitor`` over it; other VecEnv wrappers (e.g. ``VecNormalize``) are not rebuilt on the
@@ -344,12 +490,19 @@ class RayEvaluator(CandidateEvaluator):
         # object store too, without a copy of its own.
         self._noise_ref = ray.put(NoiseTable(noise_table_size).noise)
         self.noise_table = NoiseTable.from_array(ray.get(self._noise_ref))
-        self.workers = [
-            actor.remote(make_env, envs_per_worker, type(policy), policy_parameters, self._noise_ref)
-            for _ in range(num_workers)
-        ]
-        #: Driver-side times of the last evaluation (seconds): ``submit`` (serialising and sending the
-        #: calls), ``wait`` (until every result is back, deserialised), ``workers`` (each worker's own time).
+        self.groups = worker_groups(num_workers)
+        self.workers: list[ray.actor.ActorHandle] = []
+        for group in self.groups:
+            # The members exist before their relay, which gets their actors as a constructor argument.
+            members = [
+                actor.remote(make_env, envs_per_worker, type(policy), policy_parameters, self._noise_ref)
+                for _ in group[1:]
+            ]
+            relay = actor.remote(make_env, envs_per_worker, type(policy), policy_parameters, self._noise_ref, members)
+            self.workers += [relay, *members]
+        #: Times of the last evaluation (seconds): ``submit`` (serialising and sending the driver's calls),
+        #: ``wait`` (until every result is back, deserialised), ``workers`` (each worker's own time), ``relays``
+        #: (each relay called: its ``members`` called and its ``seconds`` relaying them, :class:`RelayResult`).
         self.last_timings: dict[str, Any] = {}
 
     @classmethod
@@ -392,8 +545,8 @@ class RayEvaluator(CandidateEvaluator):
     ) -> Evaluation | None:
         rows = candidates.detach().cpu().numpy()
 
-        def call(worker: ray.actor.ActorHandle, candidates: np.ndarray, seeds: np.ndarray) -> ray.ObjectRef:
-            return worker.run.remote(rows[candidates], seeds, int(seeds[0]))
+        def call(indices: np.ndarray, seeds: np.ndarray) -> WorkerCall:
+            return WorkerCall("run", (rows[indices], seeds, int(seeds[0])))
 
         return self._evaluate_jobs(call, len(candidates), n_episodes, on_step, seed)
 
@@ -414,23 +567,25 @@ class RayEvaluator(CandidateEvaluator):
             return super().evaluate_batch(candidates, n_episodes, on_step, seed=seed)
         batch = ray.put(candidates.with_table(None))
 
-        def call(worker: ray.actor.ActorHandle, indices: np.ndarray, seeds: np.ndarray) -> ray.ObjectRef:
-            return worker.run_seeded.remote(batch, indices, seeds, int(seeds[0]))
+        def call(indices: np.ndarray, seeds: np.ndarray) -> WorkerCall:
+            # A top-level argument of the members' calls: Ray hands it to them resolved.
+            return WorkerCall("run_seeded", (batch, indices, seeds, int(seeds[0])))
 
         return self._evaluate_jobs(call, len(candidates), n_episodes, on_step, seed)
 
     def _evaluate_jobs(
         self,
-        call: Callable[[ray.actor.ActorHandle, np.ndarray, np.ndarray], ray.ObjectRef],
+        call: Callable[[np.ndarray, np.ndarray], WorkerCall],
         n_candidates: int,
         n_episodes: int,
         on_step: StepHook,
         seed: int | None,
     ) -> Evaluation | None:
         """
-        Split the jobs into one contiguous block per worker and gather the results.
+        Split the jobs into one contiguous block per worker, send each group's calls to its relay and gather the
+        results.
 
-        :param call: submits a worker's jobs, given the worker, their candidates' indices and their seeds
+        :param call: describes a worker's call, given its jobs' candidate indices and seeds
         :param n_candidates: candidates
         :param n_episodes: episodes per candidate
         :param on_step: hook called after every environment step batch
@@ -441,13 +596,21 @@ class RayEvaluator(CandidateEvaluator):
         n_jobs = n_candidates * n_episodes
         seeds = job_seeds(seed, n_jobs)
         blocks = [block for block in np.array_split(np.arange(n_jobs), self.num_workers) if len(block)]
-        calls = [call(worker, block % n_candidates, seeds[block]) for worker, block in zip(self.workers, blocks)]
+        calls = [call(block % n_candidates, seeds[block]) for block in blocks]
+        # The workers with jobs are the first ones: a group whose relay has none has none at all.
+        groups = [group for group in self.groups if group.start < len(calls)]
+        replies = [
+            self.workers[group.start].relay.remote(calls[group.start], calls[group.start + 1 : group.stop])
+            for group in groups
+        ]
         submitted = time.perf_counter()
-        results = [self._result(index, *pair, n_candidates) for index, pair in enumerate(zip(calls, blocks))]
+        relayed = [self._relayed(group, reply, blocks, n_candidates) for group, reply in zip(groups, replies)]
+        results = [result for relay in relayed for result in relay.results]
         self.last_timings = {
             "submit": submitted - start,
             "wait": time.perf_counter() - submitted,
             "workers": [result.seconds for result in results],
+            "relays": [{"members": len(relay.results) - 1, "seconds": relay.seconds} for relay in relayed],
         }
         returns = np.concatenate([result.episode_returns for result in results])
         lengths = np.concatenate([result.episode_lengths for result in results])
@@ -460,22 +623,25 @@ class RayEvaluator(CandidateEvaluator):
             returns.reshape(n_episodes, n_candidates).T, lengths.reshape(n_episodes, n_candidates).T, clock.n_steps
         )
 
-    def _result(self, index: int, call: ray.ObjectRef, block: np.ndarray, n_candidates: int) -> WorkerResult:
-        where = f"Ray worker {index} of {self.num_workers}"
+    def _relayed(self, group: range, reply: ray.ObjectRef, blocks: list[np.ndarray], n_candidates: int) -> RelayResult:
+        """
+        :param group: the group's workers
+        :param reply: its relay's reply
+        :param blocks: every worker's jobs
+        :param n_candidates: candidates
+        :return: the group's results
+        :raises EvaluationError: naming the failing worker by its index among all workers, and its failing job
+        """
         try:
-            return ray.get(call)
+            return ray.get(reply)
         except RayTaskError as error:
-            failure = error.cause
-            if not isinstance(failure, _JobFailure):
-                raise EvaluationError(f"{where}: {_describe(failure)}") from error
-            if failure.job is None:
-                what = f"its jobs {block[0]}..{block[-1]} (candidates {sorted(set((block % n_candidates).tolist()))})"
-            else:
-                job = int(block[failure.job])
-                what = f"candidate {job % n_candidates} (episode {job // n_candidates})"
-            raise EvaluationError(f"{where} failed on {what}: {failure.message}") from None
+            # A relay reports its members' failures and its own jobs'; anything else failed in the relay itself.
+            failure = error.cause if isinstance(error.cause, _WorkerFailure) else _WorkerFailure.of(0, error)
         except RayActorError as error:
-            raise EvaluationError(f"{where} died and could not be restarted: {_describe(error)}") from error
+            failure = _WorkerFailure.of(0, error)
+        index = group.start + failure.position
+        where = f"Ray worker {index} of {self.num_workers}"
+        raise EvaluationError(failure.describe(where, blocks[index], n_candidates)) from None
 
 
 def default_ray_address() -> str:

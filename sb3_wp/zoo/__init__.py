@@ -13,7 +13,7 @@ Zoo configs are evaluated as Python (rl_zoo3 evaluates ``policy_kwargs`` strings
 here ``noise_kwargs`` and ``evaluator_kwargs`` strings too) and saved models are pickles: use only files you trust.
 """
 
-from sb3_wp.zoo.ars import wp_hyperparams_from_ars
+from sb3_wp.zoo.ars import RewardOffset, wp_hyperparams_from_ars
 from sb3_wp.zoo.commands import DEFAULT_LOG_FOLDER, enjoy, plot, train
 from sb3_wp.zoo.configs import (
     ALGO,
@@ -42,6 +42,7 @@ __all__ = [
     "DEFAULT_TRIAL_SEEDS",
     "UPDATE_ARGUMENTS",
     "ConfigError",
+    "RewardOffset",
     "ZooExperimentManager",
     "ars_trial_budget",
     "ars_trial_params",

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import functools
 import inspect
-import operator
-from typing import Any
+from typing import Any, SupportsFloat
 
+import gymnasium as gym
 import numpy as np
 from sb3_contrib import ARS
 
@@ -87,6 +86,24 @@ def ars_values(ars_hyperparams: dict[str, Any]) -> dict[str, Any]:
     return {**values, "n_delta": n_delta, "n_top": n_top, "alive_bonus_offset": offset}
 
 
+class RewardOffset(gym.RewardWrapper):
+    """
+    Adds a constant to every reward: ARS's ``alive_bonus_offset``, which takes the alive bonus off the training
+    rewards of Hopper, Walker2d and Ant. A class with a plain argument, so that a YAML entry can name it
+    (``env_wrapper: [{sb3_wp.zoo.RewardOffset: {offset: -1.0}}]``).
+
+    :param env: the env
+    :param offset: added to each reward
+    """
+
+    def __init__(self, env: gym.Env, offset: float) -> None:
+        super().__init__(env)
+        self.offset = float(offset)
+
+    def reward(self, reward: SupportsFloat) -> float:
+        return float(reward) + self.offset
+
+
 def reward_offset_hyperparams(offset: float) -> dict[str, Any]:
     """
     ARS's ``alive_bonus_offset`` as weight perturbation's zoo hyperparameters.
@@ -98,11 +115,8 @@ def reward_offset_hyperparams(offset: float) -> dict[str, Any]:
     if not offset:
         return {}
     return {
-        # A wrapper class and its arguments, as rl_zoo3 reads env_wrapper; SB3's make_vec_env puts it outside the
-        # Monitor.
-        "env_wrapper": [
-            {"gymnasium.wrappers.TransformReward": {"func": functools.partial(operator.add, float(offset))}}
-        ],
+        # As rl_zoo3 reads env_wrapper (class path and arguments); SB3's make_vec_env puts it outside the Monitor.
+        "env_wrapper": [{"sb3_wp.zoo.RewardOffset": {"offset": float(offset)}}],
         # A wrapper around each sub-env needs sub-envs of their own: DummyVecEnv (the batch env's trajectories are the
         # same, so the entry's vec_env: batch changes nothing but the speed).
         "vec_env": "dummy",

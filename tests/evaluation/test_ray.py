@@ -34,7 +34,7 @@ from sb3_wp import WeightPerturbation
 from sb3_wp.envs import RolloutVecEnv
 from sb3_wp.evaluation import VecEnvEvaluator, ray_workers
 from sb3_wp.evaluation.base import DenseCandidates, SeededCandidates, sample_candidates
-from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator, job_seeds
+from sb3_wp.evaluation.ray_workers import EvaluationError, RayEvaluator, WorkerCall, job_seeds
 from sb3_wp.rng import NoiseTable, TorchRNG
 from sb3_wp.zoo import train
 
@@ -167,11 +167,13 @@ def test_ray_rebuilds_the_batch_env_and_equals_the_local_loop(num_workers, seede
     )
 
 
-@pytest.mark.parametrize("num_workers, envs_per_worker", [(2, 3), (4, 1)])
-def test_worker_layouts_give_the_same_weights_on_the_stochastic_cartpole(num_workers, envs_per_worker):
+@pytest.mark.parametrize("num_workers, envs_per_worker, members", [(2, 3, [1]), (4, 1, [1, 1]), (5, 1, [2, 1])])
+def test_worker_layouts_give_the_same_weights_on_the_stochastic_cartpole(num_workers, envs_per_worker, members):
     model = cartpole_model("ray", STOCHASTIC, num_workers=num_workers, envs_per_worker=envs_per_worker)
     weights = trained(model)
     assert th.equal(weights, stochastic_reference())
+    # One driver call per group, its relay passing the calls on to the group's other members.
+    assert [relay["members"] for relay in model.evaluator.last_timings["relays"]] == members
     # Not a property of the policy alone: the random starts matter, so the seeds are really used.
     assert not th.equal(weights, trained(cartpole_model(env_kwargs=STOCHASTIC)))
 
@@ -214,9 +216,19 @@ def checked_slow_cartpole() -> gym.Env:
 
 @pytest.fixture(scope="module")
 def two_workers():
-    """2 workers with 2 envs each, shared by the tests below (starting workers takes seconds)."""
+    """2 workers with 2 envs each, one group, shared by the tests below (starting workers takes seconds)."""
     model = cartpole_model()
     evaluator = RayEvaluator(model.env, model.policy, num_workers=2, envs_per_worker=2, env_id=checked_slow_cartpole)
+    yield evaluator
+    evaluator.close()
+
+
+@pytest.fixture
+def four_workers():
+    """4 workers with 1 env each: two groups, workers 0-1 and 2-3, relayed by workers 0 and 2."""
+    model = cartpole_model()
+    evaluator = RayEvaluator(model.env, model.policy, num_workers=4, envs_per_worker=1, env_id=checked_slow_cartpole)
+    assert evaluator.groups == [range(0, 2), range(2, 4)]
     yield evaluator
     evaluator.close()
 
@@ -228,27 +240,33 @@ def shared_model(evaluator: RayEvaluator) -> WeightPerturbation:
 
 
 class KillWorkerDuringUpdate(BaseCallback):
-    """At the start of update ``update``, kills worker 0's process while its jobs are running."""
+    """At the start of update ``update``, kills worker ``worker``'s process while its jobs are running."""
 
-    def __init__(self, update: int, delay: float) -> None:
+    def __init__(self, update: int, worker: int, delay: float) -> None:
         super().__init__()
-        self.update, self.delay = update, delay
+        self.update, self.worker, self.delay = update, worker, delay
         self.killed_pid: int | None = None
 
     def _on_rollout_start(self) -> None:
         if self.model._n_updates + 1 == self.update:
-            self.killed_pid = self.model.evaluator.worker_pids()[0]
+            self.killed_pid = self.model.evaluator.worker_pids()[self.worker]
             threading.Timer(self.delay, os.kill, (self.killed_pid, signal.SIGKILL)).start()
 
     def _on_step(self) -> bool:
         return True
 
 
-def test_a_worker_killed_mid_update_is_replaced_and_the_update_is_the_fault_free_one(two_workers):
-    model = shared_model(two_workers)
-    killer = KillWorkerDuringUpdate(update=2, delay=0.2)
+@pytest.mark.parametrize(
+    "workers, killed",
+    [("two_workers", 0), ("two_workers", 1), ("four_workers", 3)],
+    ids=["the relay", "its member", "a member of the second group"],
+)
+def test_a_worker_killed_mid_update_is_replaced_and_the_update_is_the_fault_free_one(workers, killed, request):
+    evaluator = request.getfixturevalue(workers)
+    model = shared_model(evaluator)
+    killer = KillWorkerDuringUpdate(update=2, worker=killed, delay=0.1)
     model.learn(2 * STEPS_PER_UPDATE, callback=killer)
-    assert killer.killed_pid is not None and two_workers.worker_pids()[0] != killer.killed_pid
+    assert killer.killed_pid is not None and evaluator.worker_pids()[killed] != killer.killed_pid
     assert th.equal(model.policy.flat_parameters(), stochastic_reference())
 
 
@@ -267,6 +285,14 @@ def test_an_env_error_names_worker_and_candidate_and_the_model_stays_consistent(
     assert model._n_updates == 2 and th.equal(model.policy.flat_parameters(), stochastic_reference())
 
 
+def test_an_env_error_on_a_member_of_the_second_group_names_it_and_its_candidate(four_workers):
+    model = shared_model(four_workers)
+    candidates = model.policy.flat_parameters().repeat(5, 1)
+    candidates[4] = float("nan")  # jobs 0-1 on worker 0, then one each: job 4 on worker 3, the second relay's member
+    with pytest.raises(EvaluationError, match=r"^Ray worker 3 of 4 failed on candidate 4 \(episode 0\): ValueError"):
+        model.evaluate_candidates(candidates)
+
+
 def always(n_env_steps: int, step_locals: dict) -> bool:
     return True
 
@@ -282,8 +308,10 @@ def test_vectors_of_several_episodes_each_give_the_local_loops_episodes_from_the
     np.testing.assert_array_equal(evaluation.episode_lengths, expected.episode_lengths)
     # Jobs 0-2 and 3-5 on each worker's 2 envs: two rounds of 2 x 200 steps each, idle sub-envs counted.
     assert evaluation.n_steps == 2 * 2 * 2 * EPISODE_STEPS
-    assert sorted(two_workers.last_timings) == ["submit", "wait", "workers"]
+    assert sorted(two_workers.last_timings) == ["relays", "submit", "wait", "workers"]
     assert len(two_workers.last_timings["workers"]) == 2 and min(two_workers.last_timings["workers"]) > 0
+    # One group: worker 0 relays worker 1's call.
+    assert [relay["members"] for relay in two_workers.last_timings["relays"]] == [1]
 
 
 def test_fewer_jobs_than_workers_run_on_the_first_workers_only(two_workers):
@@ -367,15 +395,15 @@ def raises_a_plain_error(worker):
 def test_worker_failures_outside_episodes_name_the_worker_and_its_jobs(two_workers):
     failing_seed = job_seeds(0, 6)[3]  # the first job of worker 1: jobs 3-5, candidates 0-2 of their second episode
 
-    def call(worker, indices, seeds):
-        return worker.__ray_call__.remote(fails_outside_any_episode, failing_seed, seeds)
+    def call(indices, seeds):
+        return WorkerCall(fails_outside_any_episode, (failing_seed, seeds))
 
     with pytest.raises(EvaluationError) as error:
         two_workers._evaluate_jobs(call, 3, 2, always, 0)
     assert str(error.value) == "Ray worker 1 of 2 failed on its jobs 3..5 (candidates [0, 1, 2]): boom"
 
-    def plain(worker, indices, seeds):
-        return worker.__ray_call__.remote(raises_a_plain_error)
+    def plain(indices, seeds):
+        return WorkerCall(raises_a_plain_error, ())
 
     with pytest.raises(EvaluationError) as error:
         two_workers._evaluate_jobs(plain, 3, 2, always, 0)
@@ -386,8 +414,8 @@ def test_a_worker_that_dies_without_restarts_left_is_named():
     model = cartpole_model()
     evaluator = RayEvaluator(model.env, model.policy, num_workers=1, max_restarts=0)
 
-    def exits(worker, indices, seeds):
-        return worker.__ray_call__.remote(lambda _: os._exit(1))
+    def exits(indices, seeds):
+        return WorkerCall(lambda _: os._exit(1), ())
 
     with pytest.raises(EvaluationError, match=r"^Ray worker 0 of 1 died and could not be restarted: \w+"):
         evaluator._evaluate_jobs(exits, 1, 1, always, 0)

@@ -1,7 +1,8 @@
 """What a Ray worker does, run in this process without a cluster: each job a naive episode from its seed, the
-seeded candidates rebuilt from its own table, failures named by job, and the envs it builds."""
+seeded candidates rebuilt from its own table, failures named by job, the envs it builds, and the groups it relays."""
 
 import functools
+import math
 import os
 import pickle
 import types
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 import torch as th
 from gymnasium.envs.mujoco.hopper_v5 import HopperEnv
+from ray.exceptions import ActorDiedError
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.monitor import Monitor
 from stable_baselines3.common.vec_env import DummyVecEnv, VecMonitor
@@ -21,13 +23,16 @@ from sb3_wp.evaluation import OpenLoopEvaluator, VecEnvEvaluator, ray_workers
 from sb3_wp.evaluation.base import queue_clock, sample_candidates
 from sb3_wp.evaluation.ray_workers import (
     EvaluationWorker,
+    WorkerCall,
     _check_int,
     _describe,
     _factory_from_spec,
     _JobFailure,
+    _WorkerFailure,
     batch_vec_env,
     gym_vec_env,
     job_seeds,
+    worker_groups,
 )
 from sb3_wp.rng import NoiseTable, TorchRNG
 
@@ -314,3 +319,73 @@ def test_failures_keep_their_fields_across_processes(failure, fields):
     copy = pickle.loads(pickle.dumps(failure))  # as Ray sends a worker's exception to the driver
     name, value = fields
     assert (getattr(copy, name), copy.message, copy.args) == (value, "ValueError: x", (value, "ValueError: x"))
+
+
+@pytest.mark.parametrize("n_workers", range(1, 21))
+def test_the_groups_are_contiguous_and_about_the_square_root_of_the_workers(n_workers):
+    groups = worker_groups(n_workers)
+    size = math.ceil(math.sqrt(n_workers))
+    assert [index for group in groups for index in group] == list(range(n_workers))  # each once, in order
+    assert all(group.step == 1 for group in groups)
+    assert len(groups) == math.ceil(n_workers / size)  # the driver's calls
+    assert max(len(group) for group in groups) == size  # a relay's calls: one fewer
+    if n_workers == 1:
+        assert groups == [range(0, 1)]
+
+
+def test_a_relay_without_members_returns_its_own_result_alone():
+    candidates, seeds = random_candidates(3), job_seeds(2, 3)
+    relayed = worker(2).relay(WorkerCall("run", (candidates, seeds, 5)), [])
+    (result,) = relayed.results
+    np.testing.assert_array_equal(result.episode_returns, worker(2).run(candidates, seeds, 5).episode_returns)
+    assert relayed.seconds >= 0.0
+
+
+def test_a_relay_names_its_own_failure_at_position_0():
+    candidates = random_candidates(3)
+    candidates[1] = np.nan
+    call = WorkerCall("run", (candidates, job_seeds(2, 3), 5))
+    with pytest.raises(_WorkerFailure) as failure:
+        worker(2, env_id=failing_hopper, env_kwargs=None).relay(call, [])
+    assert (failure.value.position, failure.value.kind, failure.value.job) == (0, "jobs", 1)
+    assert failure.value.message == "ValueError: non-finite action"
+
+
+@pytest.mark.parametrize(
+    "failure, expected",
+    [
+        (_WorkerFailure(2, "jobs", 1, "ValueError: x"), "W failed on candidate 1 (episode 2): ValueError: x"),
+        (
+            _WorkerFailure(2, "jobs", None, "ValueError: x"),
+            "W failed on its jobs 6..8 (candidates [0, 1, 2]): ValueError: x",
+        ),
+        (_WorkerFailure(2, "error", None, "KeyError: 'k'"), "W: KeyError: 'k'"),
+        (
+            _WorkerFailure(2, "died", None, "ActorDiedError: gone"),
+            "W died and could not be restarted: ActorDiedError: gone",
+        ),
+    ],
+    ids=["a job", "its jobs", "outside its jobs", "died"],
+)
+def test_a_workers_failure_is_described_by_its_jobs_in_the_update(failure, expected):
+    # The worker's jobs 6-8 of an update of 3 candidates: the third episode of each.
+    assert failure.describe("W", np.arange(6, 9), 3) == expected
+    copy = pickle.loads(pickle.dumps(failure))  # as Ray sends a relay's exception to the driver
+    assert (copy.position, copy.kind, copy.job, copy.message) == (2, failure.kind, failure.job, failure.message)
+
+
+def test_a_failure_is_classified_by_what_the_worker_raised():
+    assert vars(_WorkerFailure.of(3, _JobFailure(4, "ValueError: x"))) == {
+        "position": 3,
+        "kind": "jobs",
+        "job": 4,
+        "message": "ValueError: x",
+    }
+    assert vars(_WorkerFailure.of(1, KeyError("k"))) == {
+        "position": 1,
+        "kind": "error",
+        "job": None,
+        "message": "KeyError: 'k'",
+    }
+    died = _WorkerFailure.of(2, ActorDiedError())
+    assert (died.position, died.kind, died.job) == (2, "died", None) and died.message.startswith("ActorDiedError: ")

@@ -7,6 +7,7 @@ import torch as th
 from rl_zoo3.utils import get_wrapper_class
 from stable_baselines3.common.env_util import make_vec_env
 
+from experiments import compare
 from experiments.compare import _check_runs, train_and_evaluate, variant_hyperparams
 from sb3_wp import WeightPerturbation
 from sb3_wp.zoo import ConfigError, config_entries, wp_hyperparams_from_ars, zoo_config
@@ -88,10 +89,16 @@ def test_wp_ars_on_an_env_without_an_ars_entry_fails_before_training():
         del gym.registry["sb3_wp_test/NoArsEntry-v0"]
 
 
-def test_wp_ars_runs_no_sub_env_without_a_candidate():
-    # Swimmer's ARS entry has one pair; WP's entry runs 8 sub-envs.
-    assert variant_hyperparams("wp-ars", "Swimmer-v5")[1]["n_envs"] == 2
-    assert variant_hyperparams("wp-ars", "HalfCheetah-v5")[1].get("n_envs") is None
+@pytest.mark.parametrize(("n_delta", "n_envs"), [(1, 2), (3, 6), (4, None), (40, None)])
+def test_wp_ars_runs_no_sub_env_without_a_candidate(monkeypatch, n_delta, n_envs):
+    # WP's entry runs 8 sub-envs; ARS's update, n_delta pairs.
+    entries = {
+        "ars": {"learning_rate": 0.02, "delta_std": 0.01, "n_delta": n_delta, "alive_bonus_offset": 0},
+        "wp": {"policy": "LinearPolicy", "n_envs": 8, "vec_env": "batch"},
+    }
+    monkeypatch.setattr(compare, "zoo_config", lambda algo, env_id: algo)
+    monkeypatch.setattr(compare, "config_entries", lambda algo: {"Swimmer-v5": entries[algo]})
+    assert compare.ars_entry_for_wp("Swimmer-v5").get("n_envs") == n_envs
 
 
 def test_wp_ars_trains_the_wp_entry_with_the_ars_entrys_update(tmp_path):

@@ -32,17 +32,6 @@ CHECKOUT = Path(__file__).resolve().parents[2]
 ZOO_PAGE = CHECKOUT / "docs" / "ZOO.md"
 
 
-def comparable(hyperparams):
-    """The hyperparameters with the offset wrapper's function as its operation and arguments (partials compare by
-    identity)."""
-    result = dict(hyperparams)
-    if "env_wrapper" in result:
-        ((name, kwargs),) = result["env_wrapper"][0].items()
-        function = kwargs["func"]
-        result["env_wrapper"] = (name, function.func, function.args)
-    return result
-
-
 def enqueued_trial(point):
     study = optuna.create_study()
     study.enqueue_trial(point)
@@ -57,7 +46,7 @@ def test_the_enqueued_first_trial_samples_the_ars_entrys_update(env_id):
         # Optuna only warns when an enqueued value lies outside the space: the point must be inside it.
         warnings.simplefilter("error")
         sampled = sample_wp_params(trial, n_actions=1, n_envs=1, additional_args={})
-    assert comparable(sampled) == comparable(wp_hyperparams_from_ars(entry))
+    assert sampled == wp_hyperparams_from_ars(entry)
 
 
 def test_the_enqueued_point_is_ars_update_by_hand():
@@ -68,7 +57,7 @@ def test_the_enqueued_point_is_ars_update_by_hand():
     assert sampled["noise_kwargs"] == {"sigma": 0.025}
     assert (sampled["n_perturbations"], sampled["n_top"], sampled["antithetic"]) == (40, 30, True)
     assert (sampled["fitness_shaping"], sampled["baseline"], sampled["noise"]) == ("std", "none", "gaussian")
-    assert sampled["env_wrapper"][0]["gymnasium.wrappers.TransformReward"]["func"](5.0) == 4.0
+    assert sampled["env_wrapper"] == [{"sb3_wp.zoo.RewardOffset": {"offset": -1.0}}]
     assert sampled["vec_env"] == "dummy"
 
 
